@@ -1,0 +1,143 @@
+"""Loading visual meshes as single-material pieces, coping with PartNet-Mobility quirks.
+
+- Texture paths that leave the mesh's folder (``map_Kd ../images/texture_1.jpg``) are
+  resolved anywhere inside the object folder (trimesh refuses them by default and drops
+  the texture silently); names that leave the object folder are refused.
+- Every face stored twice (a textured front face and an untextured back face with
+  flipped winding) is reduced to one face, keeping the textured twin; renderers draw
+  surfaces double-sided, so nothing becomes invisible.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from trimesh.resolvers import FilePathResolver
+
+from artgen.errors import AssetError
+
+
+class ObjectFolderResolver(FilePathResolver):
+    """Resolve names relative to a mesh file, allowing any file inside `root`."""
+
+    def __init__(self, mesh_path: str | Path, root: str | Path):
+        super().__init__(str(mesh_path), allow_anywhere=True)
+        self.root = Path(root).resolve()
+        self.missing: list[str] = []
+
+    def absolute(self, name: str) -> Path:
+        path = super().absolute(name)
+        if not path.is_relative_to(self.root):
+            raise ValueError(f"'{name}' leaves the object folder {self.root}")
+        return path
+
+    def get(self, name: str):
+        try:
+            return super().get(name)
+        except (FileNotFoundError, ValueError):
+            self.missing.append(name)
+            raise
+
+
+@dataclass
+class LoadedMesh:
+    """The pieces of one mesh file, and what loading them noticed."""
+
+    pieces: list[trimesh.Trimesh]
+    missing_textures: list[str]
+    doubled_faces_removed: int
+
+
+def has_texture(mesh: trimesh.Trimesh) -> bool:
+    visual = mesh.visual
+    return (isinstance(visual, trimesh.visual.TextureVisuals) and visual.uv is not None
+            and getattr(visual.material, "image", None) is not None)
+
+
+def load_mesh_file(path: str | Path, root: str | Path) -> LoadedMesh:
+    """Load `path` (OBJ+MTL, GLB, PLY, ...) as a list of single-material meshes.
+
+    Raises AssetError when the file does not exist, does not parse, or holds no faces.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise AssetError(path, "mesh file does not exist")
+    resolver = ObjectFolderResolver(path, root)
+    try:
+        loaded = trimesh.load(str(path), resolver=resolver, group_material=True,
+                              process=False)
+    except Exception as e:  # trimesh raises many types for a broken file
+        raise AssetError(path, f"mesh does not parse: {type(e).__name__}: {e}") from None
+    if isinstance(loaded, trimesh.Scene):
+        pieces = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
+    elif isinstance(loaded, trimesh.Trimesh):
+        pieces = [loaded]
+    else:
+        pieces = []
+    pieces = [p for p in pieces if len(p.faces)]
+    if not pieces:
+        raise AssetError(path, "mesh has no faces")
+    pieces, removed = remove_doubled_faces(pieces)
+    missing = sorted({Path(m).name for m in resolver.missing if not m.endswith(".mtl")})
+    return LoadedMesh(pieces, missing, removed)
+
+
+def _face_keys(mesh: trimesh.Trimesh, decimals: int = 6) -> np.ndarray:
+    """One row per face: its three vertex positions, rounded, in a canonical order."""
+    tri = np.round(mesh.vertices[mesh.faces] * 10**decimals).astype(np.int64)
+    flat = tri.reshape(-1, 3)
+    rank = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
+    position = np.empty(len(flat), dtype=np.int64)
+    position[rank] = np.arange(len(flat))
+    per_face = np.argsort(position.reshape(-1, 3), axis=1)
+    ordered = np.take_along_axis(tri, per_face[..., None], axis=1)
+    return ordered.reshape(len(tri), 9)
+
+
+def remove_doubled_faces(pieces: list[trimesh.Trimesh]) -> tuple[list[trimesh.Trimesh], int]:
+    """Keep one face of each set of faces on the same three points.
+
+    Textured pieces are preferred, so the untextured back twin is the one dropped.
+    Returns the pieces (empty ones removed) and the number of faces dropped.
+    """
+    order = sorted(range(len(pieces)), key=lambda i: not has_texture(pieces[i]))
+    keys = [_face_keys(pieces[i]) for i in order]
+    _, first = np.unique(np.concatenate(keys), axis=0, return_index=True)
+    keep = np.zeros(sum(len(k) for k in keys), dtype=bool)
+    keep[first] = True
+    result: dict[int, trimesh.Trimesh] = {}
+    removed = 0
+    start = 0
+    for i, k in zip(order, keys):
+        mask = keep[start:start + len(k)]
+        start += len(k)
+        mesh = pieces[i]
+        if not mask.all():
+            removed += int((~mask).sum())
+            mesh = mesh.copy()
+            mesh.update_faces(mask)
+            mesh.remove_unreferenced_vertices()
+        if len(mesh.faces):
+            result[i] = mesh
+    return [result[i] for i in sorted(result)], removed
+
+
+def material_key(mesh: trimesh.Trimesh) -> str:
+    """A name for the look of a piece: its texture image's content, else its colour.
+
+    Pieces that share a texture image (or a plain colour) share a key, so a texture
+    swap changes them together.
+    """
+    material = getattr(mesh.visual, "material", None)
+    image = getattr(material, "image", None)
+    if image is not None:
+        return "image:" + hashlib.blake2b(image.tobytes(), digest_size=6).hexdigest()
+    if material is not None and hasattr(material, "main_color"):
+        r, g, b, _ = (int(c) for c in material.main_color)
+        return f"color:{r:02x}{g:02x}{b:02x}"
+    if mesh.visual.kind == "vertex":
+        return "vertex-colors"
+    return "color:default"
