@@ -248,9 +248,7 @@ class ArticulatedObject:
         for name, link in self.links.items():
             parts = []
             for p in link.parts:
-                mesh = p.mesh.copy()
-                mesh.apply_transform(matrix)
-                parts.append(MeshPart(p.name, mesh, p.source))
+                parts.append(MeshPart(p.name, moved_mesh(p.mesh, matrix), p.source))
             out.links[name] = Link(link.name, link.label, parts)
         out.joints = {}
         for name, j in self.joints.items():
@@ -265,6 +263,21 @@ class ArticulatedObject:
         out.meta = dict(self.meta)
         out.warnings = list(self.warnings)
         return out
+
+
+def moved_mesh(mesh: trimesh.Trimesh, matrix: np.ndarray) -> trimesh.Trimesh:
+    """`mesh` with its vertices mapped by the 4x4 `matrix`, sharing its material.
+
+    ``Trimesh.copy`` deep-copies texture images (and decodes them again); materials
+    are never modified in place here, so sharing them is safe and much faster.
+    """
+    visual = mesh.visual
+    if isinstance(visual, trimesh.visual.TextureVisuals):
+        visual = trimesh.visual.TextureVisuals(uv=visual.uv, material=visual.material)
+    else:
+        visual = visual.copy()
+    return trimesh.Trimesh(trimesh.transform_points(mesh.vertices, matrix), mesh.faces,
+                           visual=visual, process=False)
 
 
 def _aabb(points: np.ndarray) -> np.ndarray:

@@ -17,20 +17,16 @@ repaired silently    doubled faces (one kept); ``-0.0``; ``<limit>`` without
 from __future__ import annotations
 
 import json
-import logging
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
 from artgen.assets.articulated import (DEFAULT_CONTINUOUS_RANGE, ArticulatedObject,
-                                       Joint, Link, MeshPart)
+                                       Joint, Link, MeshPart, moved_mesh)
 from artgen.assets.meshes import LoadedMesh, load_mesh_file
 from artgen.assets.urdf import read as read_urdf
 from artgen.errors import AssetError
-
-log = logging.getLogger(__name__)
-
 
 def _primitive(geometry) -> trimesh.Trimesh | None:
     if geometry.box is not None:
@@ -76,7 +72,11 @@ def _read_json(path: Path, warnings: list[str]):
 def load_object(folder: str | Path,
                 continuous_range: tuple[float, float] = DEFAULT_CONTINUOUS_RANGE
                 ) -> ArticulatedObject:
-    """Load a PartNet-Mobility-format folder (real or procedural)."""
+    """Load a PartNet-Mobility-format folder (real or procedural).
+
+    Repairs are listed in the returned object's ``warnings`` (callers log or record
+    them); fatal problems raise AssetError.
+    """
     folder = Path(folder)
     urdf_path = folder / "mobility.urdf"
     if not folder.is_dir():
@@ -134,8 +134,8 @@ def load_object(folder: str | Path,
                     warnings.append(f"{urdf_path}: link '{link.name}' visual '{name}': "
                                     f"no geometry; dropped")
                     continue
-                mesh.apply_transform(poses[link.name] @ origin)
-                parts.append(MeshPart(name, mesh, "primitive"))
+                parts.append(MeshPart(name, moved_mesh(mesh, poses[link.name] @ origin),
+                                      "primitive"))
                 continue
             path = (folder / geometry.mesh.filename).resolve()
             if path not in cache:
@@ -152,9 +152,8 @@ def load_object(folder: str | Path,
             if geometry.mesh.scale is not None:
                 transform = transform @ np.diag(list(np.broadcast_to(geometry.mesh.scale, 3)) + [1.0])
             for piece in loaded.pieces:
-                mesh = piece.copy()
-                mesh.apply_transform(transform)
-                parts.append(MeshPart(name, mesh, geometry.mesh.filename))
+                parts.append(MeshPart(name, moved_mesh(piece, transform),
+                                      geometry.mesh.filename))
         kind, label = semantics.get(link.name, ("", ""))
         links[link.name] = Link(link.name, label, parts)
 
@@ -170,8 +169,6 @@ def load_object(folder: str | Path,
 
     meta = _read_json(folder / "meta.json", warnings) or {}
     mobility = _read_json(folder / "mobility_v2.json", warnings)
-    for w in warnings:
-        log.warning(w)
     return ArticulatedObject(
         name=folder.name, links=links, joints=joints,
         category=str(meta.get("model_cat", "")), source=str(folder),

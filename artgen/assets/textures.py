@@ -86,8 +86,9 @@ class TextureEntry:
         return procedural_texture(self.look, self.seed, size)
 
     def record(self) -> dict:
-        return {k: v for k, v in (("source", self.source), ("path", self.path),
-                                  ("look", self.look), ("seed", self.seed)) if v != ""}
+        if self.source == "file":
+            return {"source": "file", "path": self.path}
+        return {"source": "procedural", "look": self.look, "seed": self.seed}
 
 
 @dataclass

@@ -1,0 +1,40 @@
+# artgen: `make demo` runs the main job on the built-in objects, `make test` the tests.
+# Both work on a fresh machine: they run `setup` first, which does only what is missing.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+PIP    := $(VENV)/bin/pip
+STAMP  := $(VENV)/.artgen-installed
+EGL_DEBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: setup demo test bench clean
+
+setup: $(STAMP)
+
+# Debian packages for headless EGL rendering (installed only when one is missing),
+# then the virtual environment with artgen and every extra. torch is pinned to the
+# CPU wheel that lies on the build machines' disk (a plain `torch` pulls CUDA).
+$(STAMP): pyproject.toml
+	@missing=""; for p in $(EGL_DEBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -q && $$SUDO apt-get install -y -q $$missing; \
+	fi
+	test -x $(PY) || python3.11 -m venv $(VENV) || python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q "torch==2.13.0"
+	$(PIP) install -q -e ".[all]"
+	touch $(STAMP)
+
+demo: setup
+	$(VENV)/bin/artgen demo --out out/demo
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf out build .pytest_cache

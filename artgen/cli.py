@@ -1,0 +1,228 @@
+"""The ``artgen`` command: one CLI, a subcommand per stage."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from artgen import __version__
+from artgen.errors import ArtgenError
+
+
+def _fmt(v, digits: int = 3) -> str:
+    return "[" + ", ".join(f"{x + 0.0:.{digits}g}" for x in np.asarray(v, float)) + "]"
+
+
+def joint_table(obj) -> list[dict]:
+    """One row per joint, as `assets inspect` prints it."""
+    rows = []
+    for j in obj.joint_order():
+        unit = "rad" if j.type in ("revolute", "continuous") else ""
+        if j.type == "fixed":
+            limits = "-"
+        elif j.limited:
+            limits = f"[{j.lower:.4g}, {j.upper:.4g}] {unit}".strip()
+        else:
+            limits = f"none (range [{j.lower:.4g}, {j.upper:.4g}] {unit})"
+        labels = "/".join(x for x in (j.label, obj.links[j.child].label) if x)
+        rows.append({"name": j.name, "type": j.type, "parent": j.parent, "child": j.child,
+                     "axis": "-" if j.type == "fixed" else _fmt(j.axis),
+                     "pivot": "-" if j.type == "fixed" else _fmt(j.pivot), "limits": limits,
+                     "moves": ",".join(obj.moved_links(j.name)), "labels": labels or "-"})
+    return rows
+
+
+def _print_table(rows: list[dict], columns: list[tuple[str, str]]) -> None:
+    widths = [max(len(title), *(len(str(r[key])) for r in rows)) for key, title in columns]
+    print("  ".join(t.ljust(w) for (_, t), w in zip(columns, widths)))
+    for r in rows:
+        print("  ".join(str(r[k]).ljust(w) for (k, _), w in zip(columns, widths)))
+
+
+def _load(path: str):
+    """An object folder, or a spec file (generated with seed 0 into a temporary dir)."""
+    from artgen.assets import generate, load_object, load_spec
+    p = Path(path)
+    if p.suffix == ".toml":
+        import tempfile
+        folder = generate(load_spec(p), 0, tempfile.mkdtemp(prefix="artgen-"))
+        return load_object(folder)
+    return load_object(p)
+
+
+def cmd_inspect(args) -> int:
+    t0 = time.perf_counter()
+    obj = _load(args.path)
+    seconds = time.perf_counter() - t0
+    parts = [p for link in obj.links.values() for p in link.parts]
+    textures = {id(p.mesh.visual.material.image) for p in parts
+                if getattr(getattr(p.mesh.visual, "material", None), "image", None) is not None}
+    from artgen.assets.meshes import material_key
+    summary = {
+        "object": obj.name, "category": obj.category or "?", "source": obj.source,
+        "links": len(obj.links), "links_with_geometry": sum(bool(l.parts) for l in obj.links.values()),
+        "mesh_pieces": len(parts), "faces": int(sum(len(p.mesh.faces) for p in parts)),
+        "textured_pieces": sum(1 for p in parts if getattr(p.mesh.visual, "uv", None) is not None
+                               and getattr(p.mesh.visual.material, "image", None) is not None),
+        "texture_images": len(textures),
+        "material_groups": len({material_key(p.mesh) for p in parts}),
+        "doubled_faces_removed": obj.meta.get("doubled_faces_removed", 0),
+        "load_seconds": round(seconds, 3),
+    }
+    rows = joint_table(obj)
+    if args.json:
+        print(json.dumps({"summary": summary, "joints": rows, "warnings": obj.warnings},
+                         indent=2))
+        return 0
+    print(f"{obj.name}  {summary['category']}  ({obj.source})")
+    print(", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in summary.items()
+                    if k not in ("object", "category", "source")))
+    print()
+    _print_table(rows, [("name", "joint"), ("type", "type"), ("parent", "parent"),
+                        ("child", "child"), ("axis", "axis (world)"),
+                        ("pivot", "pivot (world)"), ("limits", "limits"),
+                        ("moves", "moves links"), ("labels", "labels")])
+    print()
+    lo, hi = obj.bounds()
+    print(f"bounds at rest: min {_fmt(lo)} max {_fmt(hi)}")
+    print(f"warnings: {len(obj.warnings)}")
+    for w in obj.warnings:
+        print(f"  - {w}")
+    return 0
+
+
+def cmd_generate(args) -> int:
+    from artgen.assets import builtin_specs, generate, load_spec
+    specs = [load_spec(p) for p in args.specs] if args.specs else builtin_specs()
+    for spec in specs:
+        for k in range(args.count):
+            folder = generate(spec, args.seed + k, args.out, texture_size=args.texture_size)
+            print(folder)
+    return 0
+
+
+def texture_bank(kind: str, seed: int):
+    """'procedural', 'none', 'dataset:ROOT' or a folder of images."""
+    from artgen.assets import TextureBank
+    if kind == "none":
+        return None
+    if kind == "procedural":
+        return TextureBank.procedural(64, seed)
+    if kind.startswith("dataset:"):
+        return TextureBank.from_dataset(kind.split(":", 1)[1])
+    return TextureBank.from_folder(kind)
+
+
+def variant_row(v) -> dict:
+    j = v.object.joints[v.joint]
+    swapped = sum(1 for t in v.textures.values() if t is not None)
+    return {"key": v.key, "type": j.type, "scale": _fmt(v.scale, 2),
+            "range": f"[{j.lower:.3g}, {j.upper:.3g}]", "axis": _fmt(j.axis, 2),
+            "textures": f"{swapped}/{len(v.textures)}",
+            "moves": len(v.object.moved_links(v.joint))}
+
+
+_VARIANT_COLUMNS = [("key", "variant"), ("type", "type"), ("scale", "scale xyz"),
+                    ("range", "range (normalized)"), ("axis", "axis"),
+                    ("textures", "swapped"), ("moves", "links moved")]
+
+
+def cmd_variants(args) -> int:
+    from artgen.augment import AugmentConfig, make_variant
+    obj = _load(args.path)
+    joints = [args.joint] if args.joint else [j.name for j in obj.movable_joints()
+                                              if j.limited]
+    bank = texture_bank(args.textures, args.seed)
+    config = AugmentConfig(scale_range=tuple(args.scale_range))
+    rows, records = [], []
+    for joint in joints:
+        for i in range(args.count):
+            v = make_variant(obj, joint, i, args.seed, config, bank)
+            rows.append(variant_row(v))
+            records.append(v.record())
+    _print_table(rows, _VARIANT_COLUMNS)
+    if args.out:
+        Path(args.out).write_text("".join(json.dumps(r) + "\n" for r in records))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """Generate every built-in object, load it, draw variants of each joint, summarise."""
+    from artgen.assets import builtin_specs, generate, load_object
+    from artgen.augment import AugmentConfig, make_variant
+    from tqdm import tqdm
+    out = Path(args.out)
+    specs = builtin_specs()
+    bank = texture_bank("procedural", args.seed)
+    rows, records = [], []
+    t0 = time.perf_counter()
+    for spec in tqdm(specs, desc="objects", unit="obj"):
+        obj = load_object(generate(spec, args.seed, out / "objects"))
+        for joint in (j for j in obj.movable_joints() if j.limited):
+            for i in range(args.variants):
+                v = make_variant(obj, joint.name, i, args.seed, AugmentConfig(), bank)
+                rows.append(variant_row(v) | {"category": obj.category})
+                records.append(v.record() | {"category": obj.category})
+    _print_table(rows, [("category", "category")] + _VARIANT_COLUMNS)
+    (out / "variants.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    print(f"\n{len(specs)} objects, {len(rows)} variants in "
+          f"{time.perf_counter() - t0:.1f}s; objects in {out / 'objects'}, "
+          f"records in {out / 'variants.jsonl'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="artgen", description="Articulated-object training data for LARM.")
+    parser.add_argument("--version", action="version", version=f"artgen {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    assets = sub.add_parser("assets", help="load, inspect and generate articulated objects")
+    asub = assets.add_subparsers(dest="assets_command", metavar="ACTION", required=True)
+    p = asub.add_parser("inspect", help="print an object's joint table, counts and warnings")
+    p.add_argument("path", help="a PartNet-Mobility object folder, or a spec .toml")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_inspect)
+    p = asub.add_parser("generate", help="write procedural objects from specs")
+    p.add_argument("specs", nargs="*", help="spec files (default: the built-in ones)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--count", type=int, default=1, help="objects per spec (seeds seed..)")
+    p.add_argument("--texture-size", type=int, default=256)
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("variants", help="draw augmented variants of an object's joints")
+    p.add_argument("path", help="an object folder, or a spec .toml")
+    p.add_argument("--joint", help="target joint (default: every limited movable joint)")
+    p.add_argument("--count", type=int, default=8, help="variants per joint")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scale-range", type=float, nargs=2, default=(0.5, 2.0))
+    p.add_argument("--textures", default="procedural",
+                   help="procedural | none | dataset:ROOT | a folder of images")
+    p.add_argument("--out", help="write the variant records here (JSON lines)")
+    p.set_defaults(func=cmd_variants)
+
+    p = sub.add_parser("demo", help="the main job on the built-in procedural objects")
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variants", type=int, default=2, help="variants per joint")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ArtgenError, ValueError, KeyError, FileNotFoundError) as e:
+        message = e.args[0] if isinstance(e, KeyError) and e.args else e
+        print(f"artgen: error: {message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
