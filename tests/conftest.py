@@ -1,0 +1,23 @@
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "partnet_mobility"
+
+
+@pytest.fixture(scope="session")
+def partnet_root() -> Path:
+    if not (SHARED / "7128" / "mobility.urdf").is_file():
+        pytest.skip(f"real PartNet-Mobility fixtures not found at {SHARED}")
+    return SHARED
+
+
+@pytest.fixture(scope="session")
+def procedural_dir(tmp_path_factory) -> Path:
+    """Every built-in spec generated once with seed 0."""
+    from artgen.assets import builtin_specs, generate
+    out = tmp_path_factory.mktemp("procedural")
+    for spec in builtin_specs():
+        generate(spec, 0, out)
+    return out
