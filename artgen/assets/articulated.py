@@ -16,6 +16,7 @@ from typing import Mapping
 import numpy as np
 import trimesh
 
+from artgen.assets.meshes import moved_mesh
 from artgen.assets.urdf import MOVABLE_TYPES
 
 #: Range used for continuous joints (which have no limits), in radians.
@@ -263,21 +264,6 @@ class ArticulatedObject:
         out.meta = dict(self.meta)
         out.warnings = list(self.warnings)
         return out
-
-
-def moved_mesh(mesh: trimesh.Trimesh, matrix: np.ndarray) -> trimesh.Trimesh:
-    """`mesh` with its vertices mapped by the 4x4 `matrix`, sharing its material.
-
-    ``Trimesh.copy`` deep-copies texture images (and decodes them again); materials
-    are never modified in place here, so sharing them is safe and much faster.
-    """
-    visual = mesh.visual
-    if isinstance(visual, trimesh.visual.TextureVisuals):
-        visual = trimesh.visual.TextureVisuals(uv=visual.uv, material=visual.material)
-    else:
-        visual = visual.copy()
-    return trimesh.Trimesh(trimesh.transform_points(mesh.vertices, matrix), mesh.faces,
-                           visual=visual, process=False)
 
 
 def _aabb(points: np.ndarray) -> np.ndarray:

@@ -51,6 +51,21 @@ class LoadedMesh:
     doubled_faces_removed: int
 
 
+def moved_mesh(mesh: trimesh.Trimesh, matrix: np.ndarray) -> trimesh.Trimesh:
+    """`mesh` with its vertices mapped by the 4x4 `matrix`, sharing its material.
+
+    ``Trimesh.copy`` deep-copies texture images (and decodes them again); materials
+    are never modified in place here, so sharing them is safe and much faster.
+    """
+    visual = mesh.visual
+    if isinstance(visual, trimesh.visual.TextureVisuals):
+        visual = trimesh.visual.TextureVisuals(uv=visual.uv, material=visual.material)
+    else:
+        visual = visual.copy()
+    return trimesh.Trimesh(trimesh.transform_points(mesh.vertices, matrix), mesh.faces,
+                           visual=visual, process=False)
+
+
 def has_texture(mesh: trimesh.Trimesh) -> bool:
     visual = mesh.visual
     return (isinstance(visual, trimesh.visual.TextureVisuals) and visual.uv is not None
@@ -72,7 +87,12 @@ def load_mesh_file(path: str | Path, root: str | Path) -> LoadedMesh:
     except Exception as e:  # trimesh raises many types for a broken file
         raise AssetError(path, f"mesh does not parse: {type(e).__name__}: {e}") from None
     if isinstance(loaded, trimesh.Scene):
-        pieces = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
+        pieces = []
+        for node in loaded.graph.nodes_geometry:
+            transform, name = loaded.graph[node]
+            geometry = loaded.geometry[name]
+            if isinstance(geometry, trimesh.Trimesh):
+                pieces.append(moved_mesh(geometry, transform))
     elif isinstance(loaded, trimesh.Trimesh):
         pieces = [loaded]
     else:
@@ -134,7 +154,11 @@ def material_key(mesh: trimesh.Trimesh) -> str:
     material = getattr(mesh.visual, "material", None)
     image = getattr(material, "image", None)
     if image is not None:
-        return "image:" + hashlib.blake2b(image.tobytes(), digest_size=6).hexdigest()
+        # hashing a 1024^2 image costs milliseconds: remember the key on the image
+        if "artgen_key" not in image.info:
+            digest = hashlib.blake2b(image.tobytes(), digest_size=6).hexdigest()
+            image.info["artgen_key"] = "image:" + digest
+        return image.info["artgen_key"]
     if material is not None and hasattr(material, "main_color"):
         r, g, b, _ = (int(c) for c in material.main_color)
         return f"color:{r:02x}{g:02x}{b:02x}"

@@ -23,8 +23,8 @@ import numpy as np
 import trimesh
 
 from artgen.assets.articulated import (DEFAULT_CONTINUOUS_RANGE, ArticulatedObject,
-                                       Joint, Link, MeshPart, moved_mesh)
-from artgen.assets.meshes import LoadedMesh, load_mesh_file
+                                       Joint, Link, MeshPart)
+from artgen.assets.meshes import LoadedMesh, load_mesh_file, moved_mesh
 from artgen.assets.urdf import read as read_urdf
 from artgen.errors import AssetError
 
