@@ -30,16 +30,21 @@ def test_malformed_xml_names_file_and_line(cabinet):
     assert e.value.path == str(path) and e.value.line
 
 
-def test_unknown_joint_type(cabinet):
-    edit_urdf(cabinet, 'type="revolute"', 'type="hinge"')
-    with pytest.raises(AssetError, match=r'<joint name="joint_0">: unknown joint type .hinge.'):
+@pytest.mark.parametrize("old,new,message", [
+    ('type="revolute"', 'type="hinge"', r'<joint name="joint_0">: unknown joint type .hinge.'),
+    ('type="revolute"', 'type="floating"', r'<joint name="joint_0">: .* not supported'),
+    ('<child link="link_0"/>', '<child link="link_9"/>', r"child link 'link_9' does not exist"),
+    ('<parent link="link_2"/>', "", r"joint_0.*missing <parent"),
+    # the body becomes a child of the door: link_2 -> link_0 -> link_2
+    ('<child link="link_2"/>\n    <parent link="base"/>',
+     '<child link="link_2"/>\n    <parent link="link_0"/>', "kinematic cycle"),
+    ('lower="0"', 'lower="5"', r"<joint name=\"joint_0\">: limit lower=5.0 > upper"),
+])
+def test_fatal_urdf_problems_name_the_element(cabinet, old, new, message):
+    path = edit_urdf(cabinet, old, new)
+    with pytest.raises(AssetError, match=message) as e:
         load_object(cabinet)
-
-
-def test_unsupported_floating_joint(cabinet):
-    edit_urdf(cabinet, 'type="revolute"', 'type="floating"')
-    with pytest.raises(AssetError, match="not supported"):
-        load_object(cabinet)
+    assert e.value.path == str(path)
 
 
 def test_non_numeric_limit(cabinet):
@@ -57,32 +62,6 @@ def test_revolute_without_limit(cabinet):
     limit = re.search(r"<limit [^>]*/>", text).group(0)
     edit_urdf(cabinet, limit, "")
     with pytest.raises(AssetError, match="revolute joint without <limit"):
-        load_object(cabinet)
-
-
-def test_missing_child_link(cabinet):
-    edit_urdf(cabinet, '<child link="link_0"/>', '<child link="link_9"/>')
-    with pytest.raises(AssetError, match=r"child link 'link_9' does not exist"):
-        load_object(cabinet)
-
-
-def test_missing_parent_element(cabinet):
-    edit_urdf(cabinet, '<parent link="link_2"/>', "")
-    with pytest.raises(AssetError, match=r"joint_0.*missing <parent"):
-        load_object(cabinet)
-
-
-def test_cycle(cabinet):
-    # make the body a child of the door: link_2 -> link_0 -> link_2
-    edit_urdf(cabinet, '<child link="link_2"/>\n    <parent link="base"/>',
-              '<child link="link_2"/>\n    <parent link="link_0"/>')
-    with pytest.raises(AssetError, match="kinematic cycle"):
-        load_object(cabinet)
-
-
-def test_lower_above_upper(cabinet):
-    edit_urdf(cabinet, 'lower="0"', 'lower="5"')
-    with pytest.raises(AssetError, match="lower=5.0 > upper"):
         load_object(cabinet)
 
 
