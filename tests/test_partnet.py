@@ -147,3 +147,14 @@ def test_normalization_puts_the_sweep_in_the_half_unit_sphere(partnet_root, join
     assert max(radii) <= 0.5 + 1e-9 and max(radii) > 0.5 - 1e-3
     boxes = np.array(boxes)
     np.testing.assert_allclose(boxes[:, 0].min(axis=0) + boxes[:, 1].max(axis=0), 0, atol=2e-3)
+
+
+def test_bounds_over_a_state_range_grow_with_the_range(partnet_root):
+    obj = load_object(partnet_root / "40147")
+    rest = obj.bounds()
+    half = obj.bounds("joint_1", q_range=(0.0, 0.5))
+    full = obj.bounds("joint_1")
+    np.testing.assert_allclose(obj.bounds("joint_1", q_range=(0.0, 0.0)), rest, atol=1e-12)
+    # the drawer slides 0.6 along -X: half the range reaches 0.3 further (if it sticks out)
+    assert full[0, 0] < half[0, 0] <= rest[0, 0]
+    np.testing.assert_allclose(half[0, 0] - full[0, 0], 0.3, atol=1e-9)

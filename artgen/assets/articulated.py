@@ -186,8 +186,9 @@ class ArticulatedObject:
         mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
         return mesh, np.concatenate(face_link), names
 
-    def sweep_points(self, joint: str, steps: int | None = None) -> np.ndarray:
-        """Hull vertices of every link at states sampled over `joint`'s whole range.
+    def sweep_points(self, joint: str, steps: int | None = None,
+                     q_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+        """Hull vertices of every link at states sampled over `joint`'s range of q.
 
         Other joints are at rest. Revolute sweeps are sampled at <= 2 degree steps;
         prismatic motion is linear, so its two ends bound it. Hull vertices suffice:
@@ -196,24 +197,25 @@ class ArticulatedObject:
         j = self._movable(joint)
         moved = set(self.moved_links(joint))
         if steps is None:
-            span = np.degrees(abs(j.upper - j.lower))
+            span = np.degrees(abs(j.upper - j.lower) * (q_range[1] - q_range[0]))
             steps = 2 if j.type == "prismatic" else max(2, int(np.ceil(span / 2)) + 1)
         hulls = {n: _hull_points(self.link_vertices(n)) for n in self.links}
         rest = self.link_transforms()
         points = [trimesh.transform_points(hulls[n], rest[n])
                   for n in self.links if n not in moved]
-        for q in np.linspace(0.0, 1.0, steps):
+        for q in np.linspace(q_range[0], q_range[1], steps):
             posed = self.link_transforms(q={joint: q})
             points += [trimesh.transform_points(hulls[n], posed[n]) for n in moved]
         return np.concatenate(points)
 
-    def bounds(self, joint: str | None = None) -> np.ndarray:
-        """(2, 3) axis-aligned bounds at rest, or swept over `joint`'s range."""
+    def bounds(self, joint: str | None = None,
+               q_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+        """(2, 3) axis-aligned bounds at rest, or swept over `joint` for q in `q_range`."""
         if joint is None:
             rest = self.link_transforms()
             pts = [trimesh.transform_points(self.link_vertices(n), rest[n]) for n in self.links]
             return _aabb(np.concatenate(pts))
-        return _aabb(self.sweep_points(joint))
+        return _aabb(self.sweep_points(joint, q_range=q_range))
 
     def normalization(self, joint: str) -> tuple[np.ndarray, float]:
         """(centre, scale) of the design contract: world = (p - centre) * scale.
