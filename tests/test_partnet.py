@@ -158,3 +158,16 @@ def test_bounds_over_a_state_range_grow_with_the_range(partnet_root):
     # the drawer slides 0.6 along -X: half the range reaches 0.3 further (if it sticks out)
     assert full[0, 0] < half[0, 0] <= rest[0, 0]
     np.testing.assert_allclose(half[0, 0] - full[0, 0], 0.3, atol=1e-9)
+
+
+def test_posed_mesh_face_link_ids_follow_the_links(partnet_root):
+    obj = load_object(partnet_root / "40147")
+    mesh, face_link, names = obj.posed_mesh(q={"joint_0": 1.0})
+    door = names.index("link_0")
+    expected = trimesh.transform_points(obj.link_vertices("link_0"),
+                                        obj.link_transforms(q={"joint_0": 1.0})["link_0"])
+    door_vertices = np.unique(mesh.faces[face_link == door])
+    np.testing.assert_allclose(np.sort(mesh.vertices[door_vertices], axis=0),
+                               np.sort(expected, axis=0), atol=1e-12)
+    assert len(face_link) == len(mesh.faces)
+    assert set(np.unique(face_link)) == {names.index(n) for n, l in obj.links.items() if l.parts}
