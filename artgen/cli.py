@@ -59,17 +59,15 @@ def cmd_inspect(args) -> int:
     obj = _load(args.path)
     seconds = time.perf_counter() - t0
     parts = [p for link in obj.links.values() for p in link.parts]
-    textures = {id(p.mesh.visual.material.image) for p in parts
-                if getattr(getattr(p.mesh.visual, "material", None), "image", None) is not None}
-    from artgen.assets.meshes import material_key
+    from artgen.assets.meshes import has_texture, material_key
+    groups = {material_key(p.mesh) for p in parts}
     summary = {
         "object": obj.name, "category": obj.category or "?", "source": obj.source,
         "links": len(obj.links), "links_with_geometry": sum(bool(l.parts) for l in obj.links.values()),
         "mesh_pieces": len(parts), "faces": int(sum(len(p.mesh.faces) for p in parts)),
-        "textured_pieces": sum(1 for p in parts if getattr(p.mesh.visual, "uv", None) is not None
-                               and getattr(p.mesh.visual.material, "image", None) is not None),
-        "texture_images": len(textures),
-        "material_groups": len({material_key(p.mesh) for p in parts}),
+        "textured_pieces": sum(1 for p in parts if has_texture(p.mesh)),
+        "texture_images": sum(1 for g in groups if g.startswith("image:")),
+        "material_groups": len(groups),
         "doubled_faces_removed": obj.meta.get("doubled_faces_removed", 0),
         "load_seconds": round(seconds, 3),
     }
