@@ -154,8 +154,7 @@ def load_object(folder: str | Path,
             for piece in loaded.pieces:
                 parts.append(MeshPart(name, moved_mesh(piece, transform),
                                       geometry.mesh.filename))
-        kind, label = semantics.get(link.name, ("", ""))
-        links[link.name] = Link(link.name, label, parts)
+        links[link.name] = Link(link.name, semantics.get(link.name, ("", ""))[1], parts)
 
     doubled = 0
     for path, loaded in cache.items():

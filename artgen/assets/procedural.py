@@ -43,6 +43,10 @@ class Face:
     def point(self, a: float, b: float, out: float = 0.0) -> np.ndarray:
         return self.corner + self.u * a + self.v * b + self.n * out
 
+    def offset(self, out: float) -> "Face":
+        """The same rectangle moved `out` along the normal (a panel's outer side)."""
+        return Face(self.point(0, 0, out), self.u, self.v, self.n, self.size)
+
     def sub(self, region, gap: float = GAP) -> "Face":
         (a0, a1), (b0, b1) = region
         su, sv = self.size
@@ -210,7 +214,7 @@ class _Builder:
             free = {"left": face.u, "right": -face.u, "bottom": face.v, "top": -face.v}[part.hinge]
             pivot = {"left": face.point(0, 0), "right": face.point(su, 0),
                      "bottom": face.point(0, 0), "top": face.point(0, sv)}[part.hinge]
-            outer = Face(face.point(0, 0, t), face.u, face.v, face.n, face.size)
+            outer = face.offset(t)
             if part.handle:
                 at = {"left": 0.9, "right": 0.1, "bottom": 0.9, "top": 0.1}[part.hinge]
                 link.pieces.append(self._handle(outer, not hinge_u, at, part.handle))
@@ -231,15 +235,14 @@ class _Builder:
             mesh = trimesh.util.concatenate([front] + [m for m, _ in shell])
             uv = np.concatenate([uv] + [u for _, u in shell])
             link.pieces.append(Piece(mesh, uv, part.material, part.name))
+            outer = face.offset(t)
             if part.handle:
-                outer = Face(face.point(0, 0, t), face.u, face.v, face.n, face.size)
                 link.pieces.append(self._handle(outer, True, 0.5, part.handle))
             link.kind = "slider"
             link.frame = face.point(su / 2, sv / 2)
             link.joint = {"type": "prismatic", "parent": parent_link, "axis": face.n,
                           "lower": 0.0, "upper": self.draw(part.travel) * face.depth}
-            self.faces[part.name] = {"front": Face(face.point(0, 0, t), face.u, face.v,
-                                                   face.n, face.size)}
+            self.faces[part.name] = {"front": outer}
         elif part.type == "knob":
             r, length = self.draw(part.radius), self.draw(part.length)
             centre = face.point(su / 2, sv / 2)
