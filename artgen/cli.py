@@ -173,6 +173,49 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _setting(text: str) -> tuple[str, object]:
+    """KEY=VALUE with VALUE parsed as JSON when it is JSON (numbers, true, lists)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"'{text}': expected KEY=VALUE")
+    try:
+        return key.replace("-", "_"), json.loads(value)
+    except json.JSONDecodeError:
+        return key.replace("-", "_"), value
+
+
+def cmd_render(args) -> int:
+    """Render one variant of one joint into a view folder, with a contact sheet."""
+    from artgen.augment import AugmentConfig, make_variant
+    from artgen.cameras import CameraConfig, PlanConfig
+    from artgen.render import get_renderer, plan_views, write_viewset
+    from artgen.render.sheet import contact_sheet
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise FileExistsError(f"{out} exists (use --overwrite to replace it)")
+    obj = _load(args.path)
+    joint = args.joint or next((j.name for j in obj.movable_joints() if j.limited), None)
+    if joint is None:
+        raise ValueError(f"{args.path}: no limited movable joint to target")
+    variant = make_variant(obj, joint, args.variant, args.seed,
+                           AugmentConfig(augment=not args.no_augment),
+                           texture_bank(args.textures, args.seed))
+    plan_cfg = PlanConfig(mode=args.mode, views=args.views, states=tuple(args.states),
+                          camera=CameraConfig(width=args.size, height=args.size))
+    t0 = time.perf_counter()
+    plan = plan_views(variant, plan_cfg)
+    t1 = time.perf_counter()
+    with get_renderer(args.backend, **dict(args.set)) as renderer:
+        views = renderer.render(variant, plan)
+    t2 = time.perf_counter()
+    write_viewset(views, out, links=args.links, overwrite=args.overwrite)
+    contact_sheet(views).save(out / "sheet.png")
+    print(f"{variant.key}: {len(views)} views {args.size}x{args.size} on {args.backend} "
+          f"in {t2 - t1:.1f}s ({(t2 - t1) / len(views):.3f} s/view; plan {t1 - t0:.1f}s)")
+    print(f"wrote {out} (contact sheet: {out / 'sheet.png'})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="artgen", description="Articulated-object training data for LARM.")
@@ -203,6 +246,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="procedural | none | dataset:ROOT | a folder of images")
     p.add_argument("--out", help="write the variant records here (JSON lines)")
     p.set_defaults(func=cmd_variants)
+
+    p = sub.add_parser("render", help="render one variant into a view folder, for inspection")
+    p.add_argument("path", help="an object folder, or a spec .toml")
+    p.add_argument("--joint", help="target joint (default: the first limited movable one)")
+    p.add_argument("--backend", default="pyrender", help="pyrender | cycles | sapien")
+    p.add_argument("--views", type=int, default=32, help="cameras (per state when paired)")
+    p.add_argument("--mode", default="mixed", choices=["mixed", "paired"])
+    p.add_argument("--states", type=float, nargs="+", default=[0, 0.25, 0.5, 0.75, 1],
+                   help="joint states of a paired plan")
+    p.add_argument("--size", type=int, default=256, help="image width and height")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variant", type=int, default=0, help="variant index")
+    p.add_argument("--no-augment", action="store_true", help="no scaling or texture swaps")
+    p.add_argument("--textures", default="procedural",
+                   help="procedural | none | dataset:ROOT | a folder of images")
+    p.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
+                   help="a backend setting, e.g. --set samples=64 (repeatable)")
+    p.add_argument("--links", action="store_true", help="also write the link-id maps")
+    p.add_argument("--out", required=True, help="output folder (written atomically)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("demo", help="the main job on the built-in procedural objects")
     p.add_argument("--out", default="out/demo")

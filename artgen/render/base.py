@@ -1,0 +1,85 @@
+"""The renderer interface: ``render(variant, plan) -> ViewSet`` on any backend.
+
+A backend implements `_draw(scene, views) -> (rgb, depth, ids)`; everything around it
+(scene building, label invariants, metadata) is shared here so backends cannot
+disagree on anything but pixels.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from artgen.cameras import Plan, View
+from artgen.errors import ArtgenError
+from artgen.render.scene import LightingConfig, Scene, build_scene
+from artgen.render.viewset import ViewSet, assemble, sample_meta
+
+
+class RenderError(ArtgenError):
+    """A render that failed: bad settings, a backend that is missing, a crashed worker."""
+
+
+class BackendUnavailable(RenderError):
+    """The backend cannot run on this machine (the message says why)."""
+
+
+@dataclass
+class RenderSettings:
+    """Settings every backend shares; backends add their own fields."""
+
+    background: tuple[int, int, int] = (255, 255, 255)
+    lighting: LightingConfig = field(default_factory=LightingConfig)
+
+    def record(self) -> dict:
+        return asdict(self)
+
+
+class Renderer:
+    """Base class: subclasses set `name`, `Settings`, and implement `_draw`."""
+
+    name = "base"
+    Settings = RenderSettings
+
+    def __init__(self, settings: RenderSettings | None = None, **overrides):
+        self.settings = settings or self.Settings(**overrides)
+        if settings is not None and overrides:
+            raise TypeError("pass either a settings object or keyword settings, not both")
+
+    # -- what backends provide ----------------------------------------------------------
+    def version(self) -> str:
+        raise NotImplementedError
+
+    def _draw(self, scene: Scene, views: Sequence[View]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rgb (N,H,W,3) uint8, depth (N,H,W) float32, ids (N,H,W) uint16)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    # -- shared -------------------------------------------------------------------------
+    def info(self) -> dict:
+        return {"name": self.name, "version": self.version(),
+                "settings": self.settings.record()}
+
+    def scene(self, variant) -> Scene:
+        return build_scene(variant, self.settings.lighting, self.settings.background)
+
+    def render(self, variant, plan: Plan, scene: Scene | None = None) -> ViewSet:
+        if not len(plan):
+            raise RenderError(f"{variant.key}: the plan has no views")
+        sizes = {(v.camera.width, v.camera.height) for v in plan.views}
+        if len(sizes) != 1:
+            raise RenderError(f"{variant.key}: views of one plan must share a resolution "
+                              f"(got {sorted(sizes)})")
+        scene = scene or self.scene(variant)
+        rgb, depth, ids = self._draw(scene, plan.views)
+        return assemble(rgb, depth, ids, sample_meta(variant, scene, plan, self.info()))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

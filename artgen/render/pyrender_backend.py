@@ -1,0 +1,185 @@
+"""pyrender (OpenGL through EGL): Mesa's llvmpipe on CPU, the NVIDIA driver on GPUs.
+
+Per variant the scene is uploaded once (one node per link); per view only link poses
+and the camera change. Two passes per view: the lit colour pass (4x multisampled, for
+anti-aliased RGB) and the label pass (pyrender's SEG flag, drawn without multisampling:
+every pixel is sampled at its centre), which gives the link ids and the planar depth.
+The colour pass's own depth is never used: it is resolved from off-centre samples
+(see docs/design.md, Backends).
+
+Faces are drawn once per side with their own normals and back-face culling: PartNet
+meshes are wound inconsistently and pyrender does not flip normals of back faces, so
+single faces drawn double-sided would be lit from the wrong side half the time.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Sequence
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np  # noqa: E402
+
+from artgen.cameras import CV_TO_GL, Camera, View  # noqa: E402
+from artgen.render.base import BackendUnavailable, Renderer, RenderSettings  # noqa: E402
+from artgen.render.scene import Scene, ScenePart  # noqa: E402
+
+
+@dataclass
+class PyrenderSettings(RenderSettings):
+    roughness: float = 0.8
+    metallic: float = 0.0
+
+
+def _basis(z: np.ndarray) -> np.ndarray:
+    """A rotation whose third column is the unit vector z."""
+    z = z / np.linalg.norm(z)
+    helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], 1)
+
+
+def two_sided(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Triangle soup with each face twice, once per winding, with flat normals."""
+    tri = vertices[faces]                                     # (F, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+    back = faces[:, ::-1]
+    positions = np.concatenate([tri, vertices[back]]).reshape(-1, 3)
+    normals = np.repeat(np.concatenate([n, -n]), 3, axis=0)
+    tex = None if uv is None else np.concatenate([uv[faces], uv[back]]).reshape(-1, 2)
+    return positions.astype(np.float32), normals.astype(np.float32), tex
+
+
+_OFFSCREEN = None
+
+
+def _offscreen(pyrender, width: int, height: int):
+    """The process's one offscreen GL context, resized on demand.
+
+    One per process because pyrender's EGL teardown calls eglTerminate, which destroys
+    every other context on the display too: a second renderer's close would break the
+    first. Uploaded buffers follow the scene being drawn (pyrender syncs per render).
+    """
+    global _OFFSCREEN
+    if _OFFSCREEN is None:
+        _OFFSCREEN = pyrender.OffscreenRenderer(width, height)
+    elif (_OFFSCREEN.viewport_width, _OFFSCREEN.viewport_height) != (width, height):
+        _OFFSCREEN.viewport_width, _OFFSCREEN.viewport_height = width, height
+    return _OFFSCREEN
+
+
+class PyrenderRenderer(Renderer):
+    name = "pyrender"
+    Settings = PyrenderSettings
+
+    def __init__(self, settings: PyrenderSettings | None = None, **overrides):
+        super().__init__(settings, **overrides)
+        try:
+            import pyrender
+        except Exception as exc:  # PyOpenGL fails to import without an EGL library
+            raise BackendUnavailable(f"pyrender cannot start: {exc} (install libegl1 "
+                                     "libegl-mesa0 libgl1-mesa-dri libgles2)") from exc
+        self._pr = pyrender
+        self._cached: tuple[Scene, object, list] | None = None   # (scene, pr.Scene, nodes)
+
+    def version(self) -> str:
+        return self._pr.__version__
+
+    # -- scene ----------------------------------------------------------------------------
+    def _primitive(self, part: ScenePart):
+        pr = self._pr
+        positions, normals, uv = two_sided(part.vertices, part.faces, part.uv)
+        texture = None
+        if part.texture is not None:
+            image = np.asarray(part.texture.convert("RGBA" if "A" in part.texture.mode
+                                                    else "RGB"))
+            texture = pr.Texture(source=image, source_channels="RGBA"[:image.shape[2]])
+        material = pr.MetallicRoughnessMaterial(
+            baseColorFactor=part.colour, baseColorTexture=texture,
+            metallicFactor=self.settings.metallic, roughnessFactor=self.settings.roughness,
+            doubleSided=False)
+        return pr.Primitive(positions=positions, normals=normals,
+                            texcoord_0=uv if texture is not None else None, material=material)
+
+    def _upload(self, scene: Scene):
+        """The pyrender scene of `scene` (cached for the last one drawn)."""
+        if self._cached is not None and self._cached[0] is scene:
+            return self._cached[1], self._cached[2]
+        pr = self._pr
+        light = scene.lighting
+        ambient = np.asarray(light.environment_colour) * light.environment_strength
+        bg = np.array([*scene.background, 255]) / 255.0
+        prs = pr.Scene(bg_color=bg, ambient_light=ambient)
+        nodes = []
+        for k in range(len(scene.link_names)):
+            prims = [self._primitive(p) for p in scene.parts if p.link == k and len(p.faces)]
+            node = pr.Node(name=scene.link_names[k],
+                           mesh=pr.Mesh(prims) if prims else None)
+            prs.add_node(node)
+            nodes.append(node)
+        for lt in light.lights:
+            pose = np.eye(4)
+            pose[:3, :3] = _basis(np.asarray(lt.direction))   # shines along -z = -direction
+            prs.add(pr.DirectionalLight(color=lt.colour, intensity=lt.intensity), pose=pose)
+        self._cached = (scene, prs, nodes)
+        return prs, nodes
+
+    def _target(self, width: int, height: int):
+        return _offscreen(self._pr, width, height)
+
+    def _place(self, prs, nodes, scene: Scene, camera: Camera, q: float, poses: dict):
+        if q not in poses:
+            poses[q] = scene.poses(q)
+        for node, pose in zip(nodes, poses[q]):
+            prs.set_pose(node, pose)
+        dist = float(np.linalg.norm(camera.c2w[:3, 3]))
+        near, far = max(1e-3, dist - 0.75), dist + 0.75  # object within radius 0.5 (+look-at jitter)
+        cam = self._pr.IntrinsicsCamera(camera.fx, camera.fy, camera.cx, camera.cy, near, far)
+        for old in list(prs.camera_nodes):
+            prs.remove_node(old)
+        prs.add(cam, pose=camera.c2w @ CV_TO_GL)
+
+    def labels(self, prs, nodes, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """(ids uint16, planar depth float32) from the single-sample SEG pass."""
+        seg_map = {n: ((k + 1) & 255, (k + 1) >> 8, 0) for k, n in enumerate(nodes)}
+        colour, depth = self._target(width, height).render(
+            prs, flags=self._pr.RenderFlags.SEG, seg_node_map=seg_map)
+        ids = colour[..., 0].astype(np.uint16) | (colour[..., 1].astype(np.uint16) << 8)
+        return ids, depth
+
+    def _draw(self, scene: Scene, views: Sequence[View]):
+        prs, nodes = self._upload(scene)
+        w, h = views[0].camera.width, views[0].camera.height
+        n = len(views)
+        rgb = np.empty((n, h, w, 3), np.uint8)
+        depth = np.empty((n, h, w), np.float32)
+        ids = np.empty((n, h, w), np.uint16)
+        poses: dict[float, np.ndarray] = {}
+        target = self._target(w, h)
+        for i, view in enumerate(views):
+            self._place(prs, nodes, scene, view.camera, view.q, poses)
+            rgb[i] = target.render(prs, flags=self._pr.RenderFlags.NONE)[0][..., :3]
+            ids[i], depth[i] = self.labels(prs, nodes, w, h)
+        return rgb, depth, ids
+
+    def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
+                size: int = 64) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel shares covered by the object and by the part, from low-res label passes."""
+        prs, nodes = self._upload(scene)
+        part_ids = np.asarray(scene.part_links) + 1
+        fg, part, poses = [], [], {}
+        for cam, q in zip(cameras, states):
+            s = size / max(cam.width, cam.height)
+            small = cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
+            self._place(prs, nodes, scene, small, q, poses)
+            ids, _ = self.labels(prs, nodes, small.width, small.height)
+            fg.append(float((ids > 0).mean()))
+            part.append(float(np.isin(ids, part_ids).mean()))
+        return np.array(fg), np.array(part)
+
+    def close(self) -> None:
+        self._cached = None   # the GL context stays for the process (see _offscreen)

@@ -1,0 +1,151 @@
+"""The declarative scene every backend draws: geometry, materials, lights, link poses.
+
+Built once per variant from its normalized object; backends map it to their own scene
+graph (pyrender nodes, Blender objects, SAPIEN actors) and per view only change link
+poses and the camera. Lighting is drawn once per variant, fixed to the object, so all
+views of a variant see the same illumination (what multi-view training assumes).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from PIL import Image
+
+from artgen.assets.articulated import ArticulatedObject
+from artgen.seeding import seed_sequence
+
+HDRI_SUFFIXES = (".hdr", ".exr")
+
+
+@dataclass
+class ScenePart:
+    """One single-material triangle mesh of a link, world coordinates at zero config."""
+
+    link: int
+    vertices: np.ndarray             # (V, 3) float32
+    faces: np.ndarray                # (F, 3) int32
+    uv: np.ndarray | None            # (V, 2) float32, with `texture`
+    texture: Image.Image | None      # RGB(A) image, sRGB
+    colour: np.ndarray               # (4,) float, sRGB in [0, 1], multiplies the texture
+
+
+@dataclass
+class Light:
+    direction: list[float]           # unit vector from the object towards the light
+    colour: list[float]              # linear RGB in [0, 1]
+    intensity: float                 # pyrender directional-light units (lux-like)
+    size: float                      # extent of the area light standing in for it (Cycles)
+
+
+@dataclass
+class LightingConfig:
+    lights: tuple[int, int] = (1, 3)                 # how many, inclusive
+    key_intensity: tuple[float, float] = (2.0, 4.0)
+    fill_intensity: tuple[float, float] = (0.5, 1.5)
+    elevation_deg: tuple[float, float] = (15.0, 75.0)
+    azimuth_deg: tuple[float, float] = (-120.0, 120.0)
+    size: tuple[float, float] = (0.5, 1.5)
+    environment_strength: tuple[float, float] = (0.3, 0.7)
+    tint: float = 0.15                               # max deviation from white, per channel
+    hdri_dir: str | None = None                      # Cycles: environment maps to draw from
+
+    def hdris(self) -> list[Path]:
+        if not self.hdri_dir:
+            return []
+        files = sorted(p for p in Path(self.hdri_dir).iterdir()
+                       if p.suffix.lower() in HDRI_SUFFIXES)
+        if not files:
+            raise FileNotFoundError(f"{self.hdri_dir}: no .hdr or .exr environment maps")
+        return files
+
+
+@dataclass
+class Lighting:
+    lights: list[Light]
+    environment_colour: list[float]
+    environment_strength: float
+    hdri: str | None = None
+    hdri_rotation_deg: float = 0.0
+
+    def record(self) -> dict:
+        return asdict(self)
+
+
+def _tint(rng: np.random.Generator, amount: float) -> list[float]:
+    return (1.0 - rng.uniform(0.0, amount, 3)).tolist()
+
+
+def sample_lighting(rng: np.random.Generator, config: LightingConfig) -> Lighting:
+    lights = []
+    for k in range(int(rng.integers(config.lights[0], config.lights[1] + 1))):
+        elev = np.radians(rng.uniform(*config.elevation_deg))
+        azim = np.radians(rng.uniform(*config.azimuth_deg))
+        direction = [-np.cos(elev) * np.cos(azim), -np.cos(elev) * np.sin(azim),
+                     np.sin(elev)]
+        span = config.key_intensity if k == 0 else config.fill_intensity
+        lights.append(Light([float(x) for x in direction], _tint(rng, config.tint),
+                            float(rng.uniform(*span)), float(rng.uniform(*config.size))))
+    hdris = config.hdris()
+    hdri = str(hdris[int(rng.integers(len(hdris)))]) if hdris else None
+    return Lighting(lights, _tint(rng, config.tint),
+                    float(rng.uniform(*config.environment_strength)), hdri,
+                    float(rng.uniform(0.0, 360.0)))
+
+
+def _material(mesh: trimesh.Trimesh) -> tuple[np.ndarray | None, Image.Image | None,
+                                               np.ndarray]:
+    """(uv, texture, colour) of a single-material trimesh."""
+    visual = mesh.visual
+    if isinstance(visual, trimesh.visual.TextureVisuals):
+        mat = visual.material
+        image = getattr(mat, "image", None) or getattr(mat, "baseColorTexture", None)
+        colour = getattr(mat, "diffuse", None)
+        if colour is None:
+            colour = getattr(mat, "baseColorFactor", None)
+        colour = np.array([255] * 4 if colour is None else colour, dtype=np.float64) / 255.0
+        uv = visual.uv
+        if image is not None and uv is not None and len(uv) == len(mesh.vertices):
+            return np.asarray(uv, dtype=np.float32), image, colour
+        return None, None, colour
+    colour = np.asarray(visual.main_color, dtype=np.float64) / 255.0
+    return None, None, colour
+
+
+@dataclass
+class Scene:
+    """A variant ready to draw: parts per link, which links form the part, lighting."""
+
+    key: str
+    link_names: list[str]
+    parts: list[ScenePart]
+    part_links: list[int]            # indices of the links the target joint moves
+    lighting: Lighting
+    object: ArticulatedObject = field(repr=False)
+    joint: str
+    background: tuple[int, int, int] = (255, 255, 255)
+
+    def poses(self, q: float) -> np.ndarray:
+        """(L, 4, 4) world displacement of each link with the target joint at q."""
+        transforms = self.object.link_transforms(q={self.joint: float(q)})
+        return np.stack([transforms[name] for name in self.link_names])
+
+
+def build_scene(variant, lighting: LightingConfig | None = None,
+                background: tuple[int, int, int] = (255, 255, 255)) -> Scene:
+    obj = variant.object
+    names = list(obj.links)
+    parts = []
+    for k, name in enumerate(names):
+        for p in obj.links[name].parts:
+            uv, image, colour = _material(p.mesh)
+            parts.append(ScenePart(k, np.asarray(p.mesh.vertices, dtype=np.float32),
+                                   np.asarray(p.mesh.faces, dtype=np.int32), uv, image, colour))
+    moved = set(obj.moved_links(variant.joint))
+    rng = np.random.default_rng(seed_sequence(variant.seed, obj.name, variant.joint,
+                                              variant.index, "lighting"))
+    return Scene(variant.key, names, parts, [k for k, n in enumerate(names) if n in moved],
+                 sample_lighting(rng, lighting or LightingConfig()), obj, variant.joint,
+                 tuple(background))

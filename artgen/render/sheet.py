@@ -1,0 +1,41 @@
+"""A contact sheet of a ViewSet: what a person checks at a glance.
+
+One column per view: RGB, depth (near bright, background black) and the masks over
+the RGB (part in red, the rest of the object as is, background dimmed), with q on top.
+"""
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+
+def _depth_image(depth: np.ndarray) -> np.ndarray:
+    hit = depth > 0
+    out = np.zeros(depth.shape + (3,), np.uint8)
+    if hit.any():
+        lo, hi = depth[hit].min(), depth[hit].max()
+        g = 1.0 - (depth - lo) / max(hi - lo, 1e-9)
+        out[hit] = (np.clip(0.2 + 0.8 * g[hit], 0, 1)[:, None] * 255).astype(np.uint8)
+    return out
+
+
+def _mask_image(rgb: np.ndarray, fg: np.ndarray, part: np.ndarray) -> np.ndarray:
+    out = rgb.astype(np.float32)
+    out[fg == 0] *= 0.25
+    red = np.array([255.0, 0.0, 0.0])
+    out[part > 0] = 0.45 * out[part > 0] + 0.55 * red
+    return out.astype(np.uint8)
+
+
+def contact_sheet(views, max_views: int = 16, label_height: int = 14) -> Image.Image:
+    n = min(len(views), max_views)
+    h, w = views.rgb.shape[1:3]
+    sheet = Image.new("RGB", (n * w, label_height + 3 * h), (40, 40, 40))
+    fg, part = views.fg, views.part
+    draw = ImageDraw.Draw(sheet)
+    for i in range(n):
+        column = np.concatenate([views.rgb[i], _depth_image(views.depth[i]),
+                                 _mask_image(views.rgb[i], fg[i], part[i])])
+        sheet.paste(Image.fromarray(column), (i * w, label_height))
+        draw.text((i * w + 2, 1), f"{i} q={views.q(i):.2f}", fill=(230, 230, 230))
+    return sheet

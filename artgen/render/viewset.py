@@ -1,0 +1,168 @@
+"""A rendered variant: arrays for every view plus the metadata of the contract.
+
+Backends produce RGB, planar depth and a link-id map per view; masks derive from the
+id map here, once for every backend: ``fg = ids > 0`` and ``part = ids in part links``
+(depth is zeroed wherever no surface was hit, so ``fg == depth > 0`` holds exactly).
+The per-view members are the contract's file names; the same bytes go into view
+folders (:func:`write_viewset`) and tar shards.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from artgen.cameras import Camera
+from artgen.imageio import decode_exr, decode_png, encode_exr, encode_png
+
+SCHEMA_VERSION = 1
+DEPTH_CHANNEL = "Z"
+
+
+@dataclass
+class ViewSet:
+    rgb: np.ndarray          # (N, H, W, 3) uint8, sRGB on the background colour
+    depth: np.ndarray        # (N, H, W) float32, planar, 0 = no surface
+    ids: np.ndarray          # (N, H, W) uint16, 0 = background, k+1 = link k
+    meta: dict               # meta.json
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+    @property
+    def part_ids(self) -> np.ndarray:
+        return np.asarray(self.meta["part_links"], dtype=np.int64) + 1
+
+    @property
+    def fg(self) -> np.ndarray:
+        return np.where(self.ids > 0, 255, 0).astype(np.uint8)
+
+    @property
+    def part(self) -> np.ndarray:
+        return np.where(np.isin(self.ids, self.part_ids), 255, 0).astype(np.uint8)
+
+    def camera(self, i: int) -> Camera:
+        return Camera.from_record(self.meta["views"][i])
+
+    def q(self, i: int) -> float:
+        return float(self.meta["views"][i]["q"])
+
+    def members(self, i: int, links: bool = False) -> dict[str, bytes]:
+        """The files of view i, named as in the contract (``{i:03d}.rgb.png``, ...)."""
+        ids = self.ids[i]
+        out = {
+            f"{i:03d}.rgb.png": encode_png(self.rgb[i]),
+            f"{i:03d}.depth.exr": encode_exr({DEPTH_CHANNEL: self.depth[i]}),
+            f"{i:03d}.fg.png": encode_png(np.where(ids > 0, 255, 0).astype(np.uint8)),
+            f"{i:03d}.part.png": encode_png(
+                np.where(np.isin(ids, self.part_ids), 255, 0).astype(np.uint8)),
+        }
+        if links:
+            out[f"{i:03d}.links.png"] = encode_png(
+                ids.astype(np.uint8 if ids.max(initial=0) < 256 else np.uint16))
+        return out
+
+    def all_members(self, links: bool = False) -> dict[str, bytes]:
+        out = {"meta.json": json.dumps(self.meta, indent=1).encode()}
+        for i in range(len(self)):
+            out.update(self.members(i, links))
+        return out
+
+    @classmethod
+    def from_members(cls, members: dict[str, bytes]) -> "ViewSet":
+        """Inverse of :meth:`all_members`; ids come from `links` when stored, else from
+        masks: the first static link's id off the part, the first part link's on it)."""
+        meta = json.loads(members["meta.json"])
+        n = len(meta["views"])
+        rgb, depth, ids = [], [], []
+        part_links = meta["part_links"]
+        static = next(k for k in range(len(meta["links"])) if k not in part_links) + 1
+        first_part = part_links[0] + 1 if part_links else static
+        for i in range(n):
+            rgb.append(decode_png(members[f"{i:03d}.rgb.png"])[..., :3])
+            depth.append(decode_exr(members[f"{i:03d}.depth.exr"])[DEPTH_CHANNEL])
+            if f"{i:03d}.links.png" in members:
+                ids.append(decode_png(members[f"{i:03d}.links.png"]).astype(np.uint16))
+            else:
+                fg = decode_png(members[f"{i:03d}.fg.png"]) > 0
+                part = decode_png(members[f"{i:03d}.part.png"]) > 0
+                ids.append(np.where(part, first_part, np.where(fg, static, 0)).astype(np.uint16))
+        return cls(np.stack(rgb), np.stack(depth).astype(np.float32), np.stack(ids), meta)
+
+
+def assemble(rgb: np.ndarray, depth: np.ndarray, ids: np.ndarray, meta: dict) -> ViewSet:
+    """A ViewSet from backend arrays, enforcing the label invariants of the contract."""
+    depth = np.where(ids > 0, depth, 0.0).astype(np.float32)
+    hit = depth > 0
+    ids = np.where(hit, ids, 0).astype(np.uint16)   # an id without a depth is no surface
+    return ViewSet(np.ascontiguousarray(rgb, dtype=np.uint8), depth, ids, meta)
+
+
+def joint_record(obj, joint) -> dict:
+    return {"name": joint.name, "type": joint.type, "parent": joint.parent,
+            "child": joint.child, "axis": np.asarray(joint.axis).tolist(),
+            "origin": np.asarray(joint.pivot).tolist(), "lower": joint.lower,
+            "upper": joint.upper, "limited": joint.limited, "label": joint.label,
+            "rest": joint.rest, "moves": obj.moved_links(joint.name) if joint.movable else []}
+
+
+def sample_meta(variant, scene, plan, renderer: dict) -> dict:
+    """meta.json of a variant rendered with `plan` (see docs/design.md, Shards)."""
+    obj = variant.object
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "key": variant.key,
+        "object": {"id": obj.name, "category": obj.category, "source": obj.source},
+        "seed": variant.seed,
+        "variant": variant.record(),
+        "target_joint": joint_record(obj, obj.joints[variant.joint]),
+        "joints": [joint_record(obj, j) for j in obj.joint_order()],
+        "links": scene.link_names,
+        "part_links": scene.part_links,
+        "lighting": scene.lighting.record(),
+        "background": list(scene.background),
+        "plan": plan.config.record(),
+        "views": [{"index": i, **v.record()} for i, v in enumerate(plan.views)],
+        "renderer": renderer,
+        "depth": {"kind": "planar", "units": "normalized", "background": 0.0,
+                  "channel": DEPTH_CHANNEL},
+    }
+
+
+def write_viewset(views: ViewSet, out_dir: str | Path, links: bool = False,
+                  overwrite: bool = False) -> Path:
+    """Write the view files and meta.json into `out_dir`, atomically.
+
+    Everything goes into a hidden sibling folder first, which is renamed into place
+    when complete: a reader never sees a half-written folder.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise FileExistsError(f"{out_dir} exists (pass overwrite=True to replace it)")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        for name, data in views.all_members(links).items():
+            (tmp / name).write_bytes(data)
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+            out_dir.rename(old)
+            tmp.rename(out_dir)
+            shutil.rmtree(old)
+        else:
+            tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def read_viewset(folder: str | Path) -> ViewSet:
+    folder = Path(folder)
+    return ViewSet.from_members({p.name: p.read_bytes() for p in folder.iterdir()
+                                 if p.is_file()})

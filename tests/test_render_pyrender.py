@@ -1,0 +1,147 @@
+"""pyrender renders checked against analytic geometry, ray casting and the contract."""
+import numpy as np
+import pytest
+import trimesh
+
+from artgen.assets import load_object
+from artgen.augment import AugmentConfig, make_variant
+from artgen.cameras import Camera, CameraConfig, Plan, PlanConfig, View, look_at
+from artgen.render import RenderError, get_renderer, plan_views, read_viewset, write_viewset
+from artgen.render.raycast import raycast_labels
+
+SMALL = CameraConfig(width=128, height=128)
+
+
+@pytest.fixture(scope="module", params=["7128", "40147"])
+def real_render(request, partnet_root, pyrender_renderer):
+    obj = load_object(partnet_root / request.param)
+    variant = make_variant(obj, "joint_0", 0, seed=5)
+    scene = pyrender_renderer.scene(variant)
+    plan = plan_views(variant, PlanConfig(views=6, camera=SMALL), pyrender_renderer, scene)
+    return variant, pyrender_renderer.render(variant, plan, scene)
+
+
+def test_planar_depth_of_a_face_equals_the_analytic_value(box_variant, pyrender_renderer):
+    """The body's front face is a known plane; every pixel that sees it has a known
+    planar depth (z in the camera frame) under an oblique camera and an off-centre
+    principal point, so a ray-distance depth, a flipped axis or a half-pixel shift fails."""
+    obj = box_variant.object
+    body = obj.links["base"].parts[0].mesh.vertices
+    x0, (ylo, zlo), (yhi, zhi) = body[:, 0].min(), body[:, 1:].min(0), body[:, 1:].max(0)
+    cam = Camera(look_at([-1.6, -0.7, 0.5], [0.02, 0.05, -0.03]), 150.0, 150.0, 70.3, 61.9,
+                 128, 128)
+    views = pyrender_renderer.render(box_variant, Plan([View(cam, 0.0, 0)], PlanConfig()))
+    o = cam.c2w[:3, 3]
+    v, u = np.mgrid[0:128, 0:128] + 0.5
+    d = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], -1) \
+        @ cam.c2w[:3, :3].T
+    t = (x0 - o[0]) / d[..., 0]
+    hit = o + t[..., None] * d
+    margin = 0.02   # stay a little inside the face, away from its edges
+    on_face = ((hit[..., 1] > ylo + margin) & (hit[..., 1] < yhi - margin) &
+               (hit[..., 2] > zlo + margin) & (hit[..., 2] < zhi - margin) & (t > 0))
+    analytic = (hit @ cam.w2c[:3, :3].T + cam.w2c[:3, 3])[..., 2]
+    assert on_face.sum() > 2000
+    rel = np.abs(views.depth[0][on_face] - analytic[on_face]) / analytic[on_face]
+    assert rel.max() < 1e-4
+    assert np.all(views.ids[0][on_face] == 1)       # the body is link 0
+
+
+def test_label_invariants(real_render):
+    _, views = real_render
+    assert views.depth.dtype == np.float32 and views.depth.min() == 0.0
+    for mask in (views.fg, views.part):
+        assert set(np.unique(mask)) <= {0, 255}
+    np.testing.assert_array_equal(views.fg > 0, views.depth > 0)
+    assert not np.any((views.part > 0) & (views.fg == 0))
+    assert (views.part > 0).any() and (views.fg > 0).mean() > 0.05
+
+
+def test_masks_and_depth_match_ray_casting(real_render):
+    variant, views = real_render
+    part_ids = views.part_ids
+    for i in range(len(views)):
+        ids, depth = raycast_labels(variant.object, views.camera(i), {variant.joint: views.q(i)})
+        a, b = np.isin(ids, part_ids), views.part[i] > 0
+        if a.sum() + b.sum():
+            assert (a & b).sum() / (a | b).sum() >= 0.98
+        fa, fb = ids > 0, views.fg[i] > 0
+        assert (fa & fb).sum() / (fa | fb).sum() >= 0.98
+        both = fa & fb
+        assert np.median(np.abs(depth[both] - views.depth[i][both])) < 1e-4
+
+
+def test_unprojected_depth_lies_on_the_posed_mesh(real_render):
+    variant, views = real_render
+    rng = np.random.default_rng(0)
+    for i in range(len(views)):
+        points = views.camera(i).unproject(views.depth[i])
+        points = points[rng.choice(len(points), min(len(points), 1500), replace=False)]
+        mesh, _, _ = variant.object.posed_mesh({variant.joint: views.q(i)})
+        _, dist, _ = trimesh.proximity.closest_point(mesh, points)
+        assert np.median(dist) < 0.005           # object size is 1 after normalization
+
+
+def test_joint_state_moves_the_part_and_only_the_part(partnet_root, pyrender_renderer):
+    obj = load_object(partnet_root / "40147")
+    variant = make_variant(obj, "joint_1", 0, seed=2)        # the drawer
+    cfg = PlanConfig(mode="paired", views=3, states=(0.0, 1.0), camera=SMALL)
+    views = pyrender_renderer.render(variant, plan_views(variant, cfg, pyrender_renderer))
+    part_ids = views.part_ids
+    for c in range(3):
+        a, b = 2 * c, 2 * c + 1
+        assert views.q(a) == 0.0 and views.q(b) == 1.0
+        static = (~np.isin(views.ids[a], part_ids) & (views.ids[a] > 0) &
+                  ~np.isin(views.ids[b], part_ids) & (views.ids[b] > 0))
+        assert static.sum() > 100
+        np.testing.assert_allclose(views.depth[a][static], views.depth[b][static], rtol=1e-5)
+        assert (views.part[a] != views.part[b]).mean() > 0.005
+
+
+def test_renders_are_bit_identical_for_the_same_seed(box_variant, pyrender_renderer):
+    cfg = PlanConfig(views=3, camera=CameraConfig(width=64, height=64))
+    one = pyrender_renderer.render(box_variant, plan_views(box_variant, cfg))
+    two = get_renderer("pyrender").render(box_variant, plan_views(box_variant, cfg))
+    for name in ("rgb", "depth", "ids"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+    assert one.meta == two.meta
+
+
+def test_background_colour_fills_the_empty_pixels(box_variant):
+    cfg = PlanConfig(views=2, camera=CameraConfig(width=64, height=64))
+    plan = plan_views(box_variant, cfg)
+    views = get_renderer("pyrender", background=(10, 200, 30)).render(box_variant, plan)
+    empty = views.fg == 0
+    far = empty.copy()      # away from the object's edges (the colour pass is anti-aliased)
+    for dy, dx in [(-1, 0), (1, 0), (0, -1), (0, 1)]:
+        far &= np.roll(empty, (dy, dx), axis=(1, 2))
+    assert np.all(views.rgb[far] == [10, 200, 30])
+    assert views.meta["background"] == [10, 200, 30]
+
+
+def test_view_folder_round_trip_and_atomic_writes(box_variant, pyrender_renderer, tmp_path):
+    cfg = PlanConfig(views=2, camera=CameraConfig(width=64, height=48))
+    views = pyrender_renderer.render(box_variant, plan_views(box_variant, cfg))
+    out = write_viewset(views, tmp_path / "v", links=True)
+    names = sorted(p.name for p in out.iterdir())
+    assert names[:5] == ["000.depth.exr", "000.fg.png", "000.links.png", "000.part.png",
+                         "000.rgb.png"] and "meta.json" in names
+    back = read_viewset(out)
+    np.testing.assert_array_equal(back.rgb, views.rgb)
+    np.testing.assert_array_equal(back.depth, views.depth)
+    np.testing.assert_array_equal(back.ids, views.ids)
+    meta = back.meta
+    assert meta["schema_version"] == 1 and meta["target_joint"]["name"] == "hinge"
+    assert meta["target_joint"]["moves"] == ["lid"] and meta["part_links"] == [1]
+    assert meta["renderer"]["name"] == "pyrender" and len(meta["views"]) == 2
+    with pytest.raises(FileExistsError):
+        write_viewset(views, out)
+    broken = type(views)(views.rgb.astype(np.float32), views.depth, views.ids, views.meta)
+    with pytest.raises(TypeError):
+        write_viewset(broken, tmp_path / "w")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v"]    # nothing half-written
+
+
+def test_unknown_backend_is_named():
+    with pytest.raises(RenderError, match="unknown backend 'povray'.*pyrender"):
+        get_renderer("povray")
