@@ -46,6 +46,7 @@ class Renderer:
         self.settings = settings or self.Settings(**overrides)
         if settings is not None and overrides:
             raise TypeError("pass either a settings object or keyword settings, not both")
+        self._last: tuple[object, Scene] | None = None   # (variant, its scene)
 
     # -- what backends provide ----------------------------------------------------------
     def version(self) -> str:
@@ -65,7 +66,11 @@ class Renderer:
                 "settings": self.settings.record()}
 
     def scene(self, variant) -> Scene:
-        return build_scene(variant, self.settings.lighting, self.settings.background)
+        """The variant's scene; the last one is kept, so plans of one variant share it."""
+        if self._last is None or self._last[0] is not variant:
+            self._last = (variant, build_scene(variant, self.settings.lighting,
+                                               self.settings.background))
+        return self._last[1]
 
     def render(self, variant, plan: Plan, scene: Scene | None = None) -> ViewSet:
         if not len(plan):

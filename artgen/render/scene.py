@@ -125,6 +125,7 @@ class Scene:
     lighting: Lighting
     object: ArticulatedObject = field(repr=False)
     joint: str
+    render_seed: int                 # seeds a backend's own sampling (Cycles)
     background: tuple[int, int, int] = (255, 255, 255)
 
     def poses(self, q: float) -> np.ndarray:
@@ -144,8 +145,9 @@ def build_scene(variant, lighting: LightingConfig | None = None,
             parts.append(ScenePart(k, np.asarray(p.mesh.vertices, dtype=np.float32),
                                    np.asarray(p.mesh.faces, dtype=np.int32), uv, image, colour))
     moved = set(obj.moved_links(variant.joint))
-    rng = np.random.default_rng(seed_sequence(variant.seed, obj.name, variant.joint,
-                                              variant.index, "lighting"))
+    path = (variant.seed, obj.name, variant.joint, variant.index)
+    rng = np.random.default_rng(seed_sequence(*path, "lighting"))
+    render_seed = int(seed_sequence(*path, "render").generate_state(1)[0] % 2**31)
     return Scene(variant.key, names, parts, [k for k, n in enumerate(names) if n in moved],
                  sample_lighting(rng, lighting or LightingConfig()), obj, variant.joint,
-                 tuple(background))
+                 render_seed, tuple(background))
