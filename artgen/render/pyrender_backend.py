@@ -9,7 +9,10 @@ The colour pass's own depth is never used: it is resolved from off-centre sample
 
 Faces are drawn once per side with their own normals and back-face culling: PartNet
 meshes are wound inconsistently and pyrender does not flip normals of back faces, so
-single faces drawn double-sided would be lit from the wrong side half the time.
+single faces drawn double-sided would be lit from the wrong side half the time. The
+label pass draws a second, lighter copy of each link (one indexed primitive per link
+with both windings; pyrender culls back faces in SEG mode whatever the material says),
+hidden from the colour pass.
 """
 from __future__ import annotations
 
@@ -84,7 +87,7 @@ class PyrenderRenderer(Renderer):
             raise BackendUnavailable(f"pyrender cannot start: {exc} (install libegl1 "
                                      "libegl-mesa0 libgl1-mesa-dri libgles2)") from exc
         self._pr = pyrender
-        self._cached: tuple[Scene, object, list] | None = None   # (scene, pr.Scene, nodes)
+        self._cached: tuple | None = None   # (scene, pr.Scene, link nodes, label nodes)
 
     def version(self) -> str:
         return self._pr.__version__
@@ -105,28 +108,41 @@ class PyrenderRenderer(Renderer):
         return pr.Primitive(positions=positions, normals=normals,
                             texcoord_0=uv if texture is not None else None, material=material)
 
+    def _label_primitive(self, parts: list[ScenePart]):
+        """All of a link's faces, both windings, in one indexed primitive (no shading)."""
+        offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+        faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
+        return self._pr.Primitive(
+            positions=np.concatenate([p.vertices for p in parts]),
+            indices=np.concatenate([faces, faces[:, ::-1]]),
+            material=self._pr.MetallicRoughnessMaterial())
+
     def _upload(self, scene: Scene):
         """The pyrender scene of `scene` (cached for the last one drawn)."""
         if self._cached is not None and self._cached[0] is scene:
-            return self._cached[1], self._cached[2]
+            return self._cached[1:]
         pr = self._pr
         light = scene.lighting
         ambient = np.asarray(light.environment_colour) * light.environment_strength
         bg = np.array([*scene.background, 255]) / 255.0
         prs = pr.Scene(bg_color=bg, ambient_light=ambient)
-        nodes = []
+        nodes, labels = [], []
         for k in range(len(scene.link_names)):
-            prims = [self._primitive(p) for p in scene.parts if p.link == k and len(p.faces)]
+            parts = [p for p in scene.parts if p.link == k and len(p.faces)]
             node = pr.Node(name=scene.link_names[k],
-                           mesh=pr.Mesh(prims) if prims else None)
+                           mesh=pr.Mesh([self._primitive(p) for p in parts]) if parts else None)
             prs.add_node(node)
             nodes.append(node)
+            if parts:
+                label = pr.Node(mesh=pr.Mesh([self._label_primitive(parts)], is_visible=False))
+                prs.add_node(label, parent_node=node)
+                labels.append((label, k + 1))
         for lt in light.lights:
             pose = np.eye(4)
             pose[:3, :3] = _basis(np.asarray(lt.direction))   # shines along -z = -direction
             prs.add(pr.DirectionalLight(color=lt.colour, intensity=lt.intensity), pose=pose)
-        self._cached = (scene, prs, nodes)
-        return prs, nodes
+        self._cached = (scene, prs, nodes, labels)
+        return prs, nodes, labels
 
     def _target(self, width: int, height: int):
         return _offscreen(self._pr, width, height)
@@ -143,40 +159,51 @@ class PyrenderRenderer(Renderer):
             prs.remove_node(old)
         prs.add(cam, pose=camera.c2w @ CV_TO_GL)
 
-    def labels(self, prs, nodes, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    def colour(self, prs, labels, width: int, height: int) -> np.ndarray:
+        """(H, W, 3) uint8 from the lit, multisampled colour pass."""
+        return self._target(width, height).render(prs, flags=self._pr.RenderFlags.NONE)[0]
+
+    def labels(self, prs, labels, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """(ids uint16, planar depth float32) from the single-sample SEG pass."""
-        seg_map = {n: ((k + 1) & 255, (k + 1) >> 8, 0) for k, n in enumerate(nodes)}
-        colour, depth = self._target(width, height).render(
-            prs, flags=self._pr.RenderFlags.SEG, seg_node_map=seg_map)
-        ids = colour[..., 0].astype(np.uint16) | (colour[..., 1].astype(np.uint16) << 8)
+        seg_map = {node: (k & 255, k >> 8, 0) for node, k in labels}
+        for node, _ in labels:
+            node.mesh.is_visible = True
+        try:
+            colour, depth = self._target(width, height).render(
+                prs, flags=self._pr.RenderFlags.SEG, seg_node_map=seg_map)
+        finally:
+            for node, _ in labels:
+                node.mesh.is_visible = False
+        ids = colour[..., 0].astype(np.uint16)
+        if len(labels) > 254:                     # ids past 255 continue in green
+            ids |= colour[..., 1].astype(np.uint16) << 8
         return ids, depth
 
     def _draw(self, scene: Scene, views: Sequence[View]):
-        prs, nodes = self._upload(scene)
+        prs, nodes, labels = self._upload(scene)
         w, h = views[0].camera.width, views[0].camera.height
         n = len(views)
         rgb = np.empty((n, h, w, 3), np.uint8)
         depth = np.empty((n, h, w), np.float32)
         ids = np.empty((n, h, w), np.uint16)
         poses: dict[float, np.ndarray] = {}
-        target = self._target(w, h)
         for i, view in enumerate(views):
             self._place(prs, nodes, scene, view.camera, view.q, poses)
-            rgb[i] = target.render(prs, flags=self._pr.RenderFlags.NONE)[0][..., :3]
-            ids[i], depth[i] = self.labels(prs, nodes, w, h)
+            rgb[i] = self.colour(prs, labels, w, h)
+            ids[i], depth[i] = self.labels(prs, labels, w, h)
         return rgb, depth, ids
 
     def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
                 size: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """Pixel shares covered by the object and by the part, from low-res label passes."""
-        prs, nodes = self._upload(scene)
+        prs, nodes, labels = self._upload(scene)
         part_ids = np.asarray(scene.part_links) + 1
         fg, part, poses = [], [], {}
         for cam, q in zip(cameras, states):
             s = size / max(cam.width, cam.height)
             small = cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
             self._place(prs, nodes, scene, small, q, poses)
-            ids, _ = self.labels(prs, nodes, small.width, small.height)
+            ids, _ = self.labels(prs, labels, small.width, small.height)
             fg.append(float((ids > 0).mean()))
             part.append(float(np.isin(ids, part_ids).mean()))
         return np.array(fg), np.array(part)

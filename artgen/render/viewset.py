@@ -96,10 +96,12 @@ class ViewSet:
 
 
 def assemble(rgb: np.ndarray, depth: np.ndarray, ids: np.ndarray, meta: dict) -> ViewSet:
-    """A ViewSet from backend arrays, enforcing the label invariants of the contract."""
-    depth = np.where(ids > 0, depth, 0.0).astype(np.float32)
-    hit = depth > 0
-    ids = np.where(hit, ids, 0).astype(np.uint16)   # an id without a depth is no surface
+    """A ViewSet from backend arrays (taken over, not copied), enforcing the label
+    invariants of the contract: no depth without a surface id and no id without depth."""
+    depth = depth.astype(np.float32, copy=False)
+    ids = ids.astype(np.uint16, copy=False)
+    np.copyto(depth, 0.0, where=ids == 0)
+    ids[~(depth > 0)] = 0
     return ViewSet(np.ascontiguousarray(rgb, dtype=np.uint8), depth, ids, meta)
 
 

@@ -1,0 +1,150 @@
+"""Render speed and memory on the real microwave (7128): `python benchmarks/render.py`.
+
+Prints, per backend and resolution, artgen's seconds per view (RGB, depth, fg and part
+all produced) and the backend's bare render time of the same scene from a plain loop,
+and their ratio; then Cycles against the paper's released pipeline (a Blender session
+per joint state, meshes re-imported, a separate one-sample segmentation render per
+view); then a Cycles worker's resident memory over many variants in a row.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from artgen.assets import load_object
+from artgen.augment import AugmentConfig, make_variant
+from artgen.cameras import CameraConfig, PlanConfig
+from artgen.render import get_renderer, plan_views
+from artgen.render.cycles_backend import BlenderWorker, CyclesRenderer
+
+ROOT = Path(__file__).resolve().parents[1]
+MICROWAVE = ROOT.parent / "shared" / "partnet_mobility" / "7128"
+
+
+def variant_of(obj, index=0):
+    return make_variant(obj, "joint_0", index, seed=0, config=AugmentConfig())
+
+
+def bench_pyrender(variant, size: int, views: int) -> None:
+    from artgen.render.pyrender_backend import PyrenderRenderer
+    r = PyrenderRenderer()
+    scene = r.scene(variant)
+    plan = plan_views(variant, PlanConfig(views=views, camera=CameraConfig(size, size)), r,
+                      scene)
+    r.render(variant, plan, scene)                       # warm up: upload, shaders
+    prs, nodes, _ = r._upload(scene)
+    target = r._target(size, size)
+    bare, full = [], []
+    for _ in range(5):                                   # interleaved, best of 5
+        t0 = time.perf_counter()
+        for v in plan.views:                             # the plain loop: move and draw
+            r._place(prs, nodes, scene, v.camera, v.q, {})
+            target.render(prs)
+        bare.append((time.perf_counter() - t0) / views)
+        t0 = time.perf_counter()
+        out = r.render(variant, plan, scene)
+        full.append((time.perf_counter() - t0) / views)
+    t0 = time.perf_counter()
+    out.all_members()
+    encode = (time.perf_counter() - t0) / views
+    print(f"pyrender {size}x{size}: {min(full):.4f} s/view (artgen, 4 outputs) vs "
+          f"{min(bare):.4f} s/view bare colour+depth: ratio {min(full) / min(bare):.2f}; "
+          f"encoding the view files +{encode:.4f} s/view")
+
+
+def bench_cycles(variant, size: int, views: int, samples: int) -> None:
+    plan = plan_views(variant, PlanConfig(views=views, camera=CameraConfig(size, size)))
+    with CyclesRenderer(samples=samples) as r:
+        scene = r.scene(variant)
+        r.render(variant, plan, scene)                   # worker start, scene, warm up
+        t0 = time.perf_counter()
+        r.render(variant, plan, scene)
+        full = (time.perf_counter() - t0) / views
+        requests = r.view_requests(scene, plan.views)
+        for q in requests:
+            q["labels"] = False
+        results = r.worker.request("render", requests, 3600)
+        bare = float(np.mean([x["seconds"] for x in results]))
+    print(f"cycles {size}x{size} ({samples} samples): {full:.3f} s/view (artgen, 4 "
+          f"outputs) vs {bare:.3f} s/view bare RGB render: ratio {full / bare:.3f}")
+
+
+def bench_released_pipeline(variant, size: int, views: int, samples: int,
+                            states=(0.0, 0.25, 0.5, 0.75, 1.0)) -> None:
+    """Same samples/resolution: artgen (one worker, one render per view with labels)
+    vs one Blender session per state with a separate 1-sample label render per view."""
+    cfg = PlanConfig(mode="paired", views=views, states=tuple(states),
+                     camera=CameraConfig(size, size))
+    plan = plan_views(variant, cfg)
+    t0 = time.perf_counter()
+    with CyclesRenderer(samples=samples) as r:
+        r.render(variant, plan)
+    ours = time.perf_counter() - t0
+    helper = CyclesRenderer(samples=samples)
+    scene = helper.scene(variant)
+    t0 = time.perf_counter()
+    for q in states:
+        worker = BlenderWorker()                          # a fresh Blender per state
+        worker.request("scene", helper._spec(scene), 3600)   # meshes imported again
+        group = [v for v in plan.views if v.q == q]
+        rgb = helper.view_requests(scene, group)
+        for x in rgb:
+            x["labels"] = False
+        seg = [dict(x, labels=True, samples=1) for x in rgb]
+        worker.request("render", rgb, 3600)
+        worker.request("render", seg, 3600)
+        worker.close()
+    theirs = time.perf_counter() - t0
+    n = len(plan)
+    print(f"cycles vs released pipeline, {len(states)} states x {views} views, {size}x{size},"
+          f" {samples} samples: artgen {ours:.1f}s ({ours / n:.3f} s/view), released-style "
+          f"{theirs:.1f}s ({theirs / n:.3f} s/view): {theirs / ours:.2f}x faster")
+
+
+def bench_memory(obj, variants: int, max_variants: int) -> None:
+    plan_cfg = PlanConfig(views=1, camera=CameraConfig(64, 64))
+    rss = []
+    with CyclesRenderer(samples=1, denoise=False, max_variants=max_variants,
+                        max_rss_mb=1e9) as r:
+        for k in range(variants):
+            v = variant_of(obj, k)
+            r.render(v, plan_views(v, plan_cfg))
+            rss.append(r.stats()["rss_mb"])
+        started = r.workers_started
+    rss = np.array(rss)
+    print(f"cycles worker memory over {variants} variants (recycled every {max_variants}): "
+          f"first {rss[0]:.0f} MB, max {rss.max():.0f} MB, last {rss[-1]:.0f} MB, growth "
+          f"over the first worker's life {rss[:max_variants].max() - rss[0]:+.0f} MB; "
+          f"{started} worker(s)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--views", type=int, default=32)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    parser.add_argument("--samples", type=int, default=32, help="Cycles samples")
+    parser.add_argument("--compare-size", type=int, default=256)
+    parser.add_argument("--memory-variants", type=int, default=50)
+    parser.add_argument("--skip", nargs="*", default=[],
+                        choices=["pyrender", "cycles", "released", "memory"])
+    args = parser.parse_args()
+    obj = load_object(MICROWAVE)
+    variant = variant_of(obj)
+    for size in args.sizes:
+        if "pyrender" not in args.skip:
+            bench_pyrender(variant, size, args.views)
+    for size in args.sizes:
+        if "cycles" not in args.skip:
+            bench_cycles(variant, size, args.views, args.samples)
+    if "released" not in args.skip:
+        bench_released_pipeline(variant, args.compare_size, args.views, args.samples)
+    if "memory" not in args.skip:
+        bench_memory(obj, args.memory_variants, max_variants=args.memory_variants)
+        bench_memory(obj, args.memory_variants, max_variants=CyclesRenderer.Settings.max_variants)
+
+
+if __name__ == "__main__":
+    main()
