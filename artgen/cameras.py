@@ -137,7 +137,8 @@ class CameraConfig:
     principal_jitter: float = 0.02                    # of the image size, each axis
     lookat_jitter: float = 0.05                       # normalized units, each axis
     min_coverage: float = 0.05      # share of pixels the object covers, per view
-    min_part_pixels: float = 0.002  # share of pixels that make the part "visible"
+    min_part_pixels: int = 12       # visible part pixels (at this resolution) that count
+                                    # as "the part is visible" (knobs are small)
     part_visible_share: float = 0.5 # share of views in which the part must be visible
     max_attempts: int = 50          # per view, camera draws before giving up
 
@@ -286,6 +287,7 @@ def make_plan(variant, config: PlanConfig | None = None,
     part_seen = np.zeros(config.views, dtype=bool)
     attempts = np.zeros(config.views, dtype=int)
     best = np.full(config.views, -1.0)         # best coverage measured; -1: none in frame
+    part_min = cam_cfg.min_part_pixels / (cam_cfg.width * cam_cfg.height)   # as a share
 
     def draw(slots: list[int]) -> list[tuple[int, Camera]]:
         """The next in-frame camera of each slot that has draws left."""
@@ -314,7 +316,7 @@ def make_plan(variant, config: PlanConfig | None = None,
         for (i, cam), f, p in zip(drawn, fg, part):
             best[i] = max(best[i], f)
             if f >= cam_cfg.min_coverage:
-                cameras[i], part_seen[i] = cam, p >= cam_cfg.min_part_pixels
+                cameras[i], part_seen[i] = cam, p >= part_min
             else:
                 pending.append(i)
     need_part = int(np.ceil(cam_cfg.part_visible_share * config.views))
@@ -327,7 +329,7 @@ def make_plan(variant, config: PlanConfig | None = None,
                 f"{need_part} are required (part_visible_share={cam_cfg.part_visible_share})")
         fg, part = measured([c for _, c in drawn], [slot_states[i] for i, _ in drawn])
         for (i, cam), f, p in zip(drawn, fg, part):
-            if f >= cam_cfg.min_coverage and p >= cam_cfg.min_part_pixels:
+            if f >= cam_cfg.min_coverage and p >= part_min:
                 cameras[i], part_seen[i] = cam, True
     views = [View(cameras[i], q, i) for i in range(config.views) for q in slot_states[i]]
     return Plan(views, config)

@@ -149,27 +149,43 @@ def cmd_variants(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """Generate every built-in object, load it, draw variants of each joint, summarise."""
+    """Generate every built-in object, draw variants of each joint, render them."""
     from artgen.assets import builtin_specs, generate, load_object
     from artgen.augment import AugmentConfig, make_variant
+    from artgen.cameras import CameraConfig, PlanConfig
+    from artgen.render import plan_views, write_viewset
+    from artgen.render.pyrender_backend import PyrenderRenderer
+    from artgen.render.sheet import contact_sheet, overview
     from tqdm import tqdm
     out = Path(args.out)
     specs = builtin_specs()
     bank = texture_bank("procedural", args.seed)
-    rows, records = [], []
+    plan_cfg = PlanConfig(views=args.views, camera=CameraConfig(args.size, args.size))
+    rows, records, firsts = [], [], []
     t0 = time.perf_counter()
-    for spec in tqdm(specs, desc="objects", unit="obj"):
+    renderer = PyrenderRenderer()
+    variants = []
+    for spec in specs:
         obj = load_object(generate(spec, args.seed, out / "objects"))
         for joint in (j for j in obj.movable_joints() if j.limited):
-            for i in range(args.variants):
-                v = make_variant(obj, joint.name, i, args.seed, AugmentConfig(), bank)
-                rows.append(variant_row(v) | {"category": obj.category})
-                records.append(v.record() | {"category": obj.category})
+            variants += [(obj, joint.name, i) for i in range(args.variants)]
+    for obj, joint, i in tqdm(variants, desc="variants", unit="variant"):
+        v = make_variant(obj, joint, i, args.seed, AugmentConfig(), bank)
+        views = renderer.render(v, plan_views(v, plan_cfg, renderer, renderer.scene(v)))
+        folder = write_viewset(views, out / "views" / v.key, overwrite=True)
+        contact_sheet(views).save(folder / "sheet.png")
+        firsts.append(views)
+        rows.append(variant_row(v) | {"category": obj.category})
+        records.append(v.record() | {"category": obj.category})
+    renderer.close()
     _print_table(rows, [("category", "category")] + _VARIANT_COLUMNS)
     (out / "variants.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
-    print(f"\n{len(specs)} objects, {len(rows)} variants in "
-          f"{time.perf_counter() - t0:.1f}s; objects in {out / 'objects'}, "
-          f"records in {out / 'variants.jsonl'}")
+    overview(firsts).save(out / "overview.png")
+    n_views = sum(len(v) for v in firsts)
+    print(f"\n{len(specs)} objects, {len(rows)} variants, {n_views} views "
+          f"({args.size}x{args.size}, pyrender) in {time.perf_counter() - t0:.1f}s\n"
+          f"views in {out / 'views'}/<variant>/ (each with sheet.png), overview in "
+          f"{out / 'overview.png'}, records in {out / 'variants.jsonl'}")
     return 0
 
 
@@ -272,6 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variants", type=int, default=2, help="variants per joint")
+    p.add_argument("--views", type=int, default=8, help="views per variant")
+    p.add_argument("--size", type=int, default=192, help="image width and height")
     p.set_defaults(func=cmd_demo)
     return parser
 

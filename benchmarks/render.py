@@ -60,16 +60,19 @@ def bench_cycles(variant, size: int, views: int, samples: int) -> None:
     with CyclesRenderer(samples=samples) as r:
         scene = r.scene(variant)
         r.render(variant, plan, scene)                   # worker start, scene, warm up
-        t0 = time.perf_counter()
-        r.render(variant, plan, scene)
-        full = (time.perf_counter() - t0) / views
-        requests = r.view_requests(scene, plan.views)
-        for q in requests:
-            q["labels"] = False
-        results = r.worker.request("render", requests, 3600)
-        bare = float(np.mean([x["seconds"] for x in results]))
-    print(f"cycles {size}x{size} ({samples} samples): {full:.3f} s/view (artgen, 4 "
-          f"outputs) vs {bare:.3f} s/view bare RGB render: ratio {full / bare:.3f}")
+        bare_requests = r.view_requests(scene, plan.views)
+        for q in bare_requests:
+            q["labels"] = False                          # RGB only: Combined pass alone
+        full, bare = [], []
+        for _ in range(2):                               # interleaved, best of 2
+            t0 = time.perf_counter()
+            r.render(variant, plan, scene)
+            full.append((time.perf_counter() - t0) / views)
+            results = r.worker.request("render", bare_requests, 3600)
+            bare.append(float(np.mean([x["seconds"] for x in results])))
+    print(f"cycles {size}x{size} ({samples} samples): {min(full):.3f} s/view (artgen, 4 "
+          f"outputs) vs {min(bare):.3f} s/view bare RGB render: ratio "
+          f"{min(full) / min(bare):.3f}")
 
 
 def bench_released_pipeline(variant, size: int, views: int, samples: int,

@@ -1,5 +1,7 @@
 """Cycles (bpy worker): the contract's labels, agreement with pyrender, lighting, and
 the worker's lifecycle (reuse, recycling, recovery from a dead worker)."""
+import importlib.util
+
 import numpy as np
 import OpenEXR
 import pytest
@@ -10,7 +12,8 @@ from artgen.cameras import Camera, CameraConfig, Plan, PlanConfig, View, look_at
 from artgen.render import RenderError, get_renderer, plan_views
 from artgen.render.scene import LightingConfig
 
-pytest.importorskip("bpy")
+if importlib.util.find_spec("bpy") is None:   # never import bpy here: it lives in the worker
+    pytest.skip("bpy is not installed (pip install artgen[blender])", allow_module_level=True)
 SMALL = CameraConfig(width=128, height=128)
 FAST = dict(samples=4, denoise=False)
 

@@ -194,13 +194,14 @@ class PyrenderRenderer(Renderer):
         return rgb, depth, ids
 
     def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
-                size: int = 64) -> tuple[np.ndarray, np.ndarray]:
-        """Pixel shares covered by the object and by the part, from low-res label passes."""
+                size: int = 256) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel shares covered by the object and by the part, from label passes at the
+        cameras' resolution up to `size` (small parts need the real resolution)."""
         prs, nodes, labels = self._upload(scene)
         part_ids = np.asarray(scene.part_links) + 1
         fg, part, poses = [], [], {}
         for cam, q in zip(cameras, states):
-            s = size / max(cam.width, cam.height)
+            s = min(1.0, size / max(cam.width, cam.height))
             small = cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
             self._place(prs, nodes, scene, small, q, poses)
             ids, _ = self.labels(prs, labels, small.width, small.height)

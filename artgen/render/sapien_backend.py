@@ -53,7 +53,9 @@ class SapienRenderer(Renderer):
         self._sapien = sapien
         try:
             sapien.render.set_camera_shader_dir(self.settings.shader)
-            self._probe = sapien.Scene()      # fails here without a Vulkan device
+            # fails here without a Vulkan device; probing with sapien.Scene() instead
+            # leaves a half-built scene whose __del__ crashes the interpreter
+            sapien.render.RenderSystem()
         except RuntimeError as exc:
             raise BackendUnavailable(f"sapien: {exc}") from exc
         self._loaded: tuple[Scene, object, list, dict] | None = None

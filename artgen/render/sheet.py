@@ -39,3 +39,17 @@ def contact_sheet(views, max_views: int = 16, label_height: int = 14) -> Image.I
         sheet.paste(Image.fromarray(column), (i * w, label_height))
         draw.text((i * w + 2, 1), f"{i} q={views.q(i):.2f}", fill=(230, 230, 230))
     return sheet
+
+
+def overview(viewsets, columns: int = 8, label_height: int = 14) -> Image.Image:
+    """One tile per variant (its first view, part in red), labelled with its key."""
+    h, w = viewsets[0].rgb.shape[1:3]
+    rows = (len(viewsets) + columns - 1) // columns
+    sheet = Image.new("RGB", (columns * w, rows * (h + label_height)), (40, 40, 40))
+    draw = ImageDraw.Draw(sheet)
+    for k, views in enumerate(viewsets):
+        x, y = (k % columns) * w, (k // columns) * (h + label_height)
+        tile = _mask_image(views.rgb[0], views.fg[0], views.part[0])
+        sheet.paste(Image.fromarray(tile).resize((w, h)), (x, y + label_height))
+        draw.text((x + 2, y + 1), views.meta["key"][:w // 6], fill=(230, 230, 230))
+    return sheet
