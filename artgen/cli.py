@@ -169,9 +169,14 @@ def cmd_demo(args) -> int:
         obj = load_object(generate(spec, args.seed, out / "objects"))
         for joint in (j for j in obj.movable_joints() if j.limited):
             variants += [(obj, joint.name, i) for i in range(args.variants)]
+    failures = []
     for obj, joint, i in tqdm(variants, desc="variants", unit="variant"):
         v = make_variant(obj, joint, i, args.seed, AugmentConfig(), bank)
-        views = renderer.render(v, plan_views(v, plan_cfg, renderer, renderer.scene(v)))
+        try:
+            views = renderer.render(v, plan_views(v, plan_cfg, renderer, renderer.scene(v)))
+        except ArtgenError as exc:       # e.g. a knob too small to see at this size
+            failures.append(str(exc))
+            continue
         folder = write_viewset(views, out / "views" / v.key, overwrite=True)
         contact_sheet(views).save(folder / "sheet.png")
         firsts.append(views)
@@ -182,10 +187,13 @@ def cmd_demo(args) -> int:
     (out / "variants.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     overview(firsts).save(out / "overview.png")
     n_views = sum(len(v) for v in firsts)
+    for line in failures:
+        print(f"skipped {line}", file=sys.stderr)
     print(f"\n{len(specs)} objects, {len(rows)} variants, {n_views} views "
           f"({args.size}x{args.size}, pyrender) in {time.perf_counter() - t0:.1f}s\n"
           f"views in {out / 'views'}/<variant>/ (each with sheet.png), overview in "
-          f"{out / 'overview.png'}, records in {out / 'variants.jsonl'}")
+          f"{out / 'overview.png'}, records in {out / 'variants.jsonl'}"
+          + (f"; {len(failures)} variants skipped (see above)" if failures else ""))
     return 0
 
 
@@ -301,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:   # output piped into `head` and the like
         sys.stderr.close()
         return 0
-    except (ArtgenError, ValueError, KeyError, FileNotFoundError) as e:
+    except (ArtgenError, ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
         message = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"artgen: error: {message}", file=sys.stderr)
         return 2

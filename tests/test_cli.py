@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from artgen.cli import main
 
 
@@ -36,14 +38,52 @@ def test_inspect_bad_urdf_exits_2_naming_the_file(tmp_path):
     assert "mobility.urdf" in out.stderr and "malformed XML" in out.stderr
 
 
-def test_demo_writes_variant_records(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--variants", "1"]) == 0
+def test_demo_renders_every_variant(tmp_path, capsys):
+    from artgen.render import read_viewset
+    assert main(["demo", "--out", str(tmp_path), "--variants", "1", "--views", "2",
+                 "--size", "96"]) == 0
     records = [json.loads(l) for l in (tmp_path / "variants.jsonl").read_text().splitlines()]
     categories = {r["category"] for r in records}
     assert {"Microwave", "Oven", "Table", "TrashCan", "Safe", "Refrigerator",
             "StorageFurniture"} <= categories
     assert all(len(r["scale"]) == 3 and r["normalization"]["scale"] > 0 for r in records)
-    assert "variants in" in capsys.readouterr().out
+    keys = {f"{r['object']}_{r['joint']}_{r['index']:03d}" for r in records}
+    assert {p.name for p in (tmp_path / "views").iterdir()} == keys
+    views = read_viewset(tmp_path / "views" / sorted(keys)[0])
+    assert len(views) == 2 and (views.part > 0).any()
+    assert (tmp_path / "overview.png").is_file()
+    assert f"{len(keys)} variants, {2 * len(keys)} views" in capsys.readouterr().out
+
+
+def test_render_command_writes_a_view_folder(tmp_path, capsys):
+    from artgen.assets.specs import builtin_spec_dir
+    from artgen.render import read_viewset
+    out = tmp_path / "r"
+    assert main(["render", str(builtin_spec_dir() / "safe.toml"), "--views", "3", "--size",
+                 "48", "--mode", "paired", "--states", "0", "1", "--links", "--out",
+                 str(out)]) == 0
+    views = read_viewset(out)
+    assert len(views) == 6 and [views.q(i) for i in range(2)] == [0.0, 1.0]
+    assert (out / "sheet.png").is_file() and (out / "000.links.png").is_file()
+    assert "6 views" in capsys.readouterr().out
+    assert main(["render", str(builtin_spec_dir() / "safe.toml"), "--out", str(out)]) == 2
+    assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--backend", "povray"], "unknown backend"),
+    (["--views", "0"], "at least 1"),
+    (["--mode", "paired", "--states", "0", "1.5"], "outside"),
+    (["--set", "samples=4"], "samples"),
+])
+def test_render_command_refuses_bad_input_and_writes_nothing(tmp_path, capsys, args,
+                                                             message):
+    from artgen.assets.specs import builtin_spec_dir
+    out = tmp_path / "r"
+    assert main(["render", str(builtin_spec_dir() / "table.toml"), "--size", "32",
+                 "--out", str(out), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
 def test_variants_for_a_spec_file(tmp_path, capsys):
