@@ -224,12 +224,18 @@ def cmd_render(args) -> int:
     variant = make_variant(obj, joint, args.variant, args.seed,
                            AugmentConfig(augment=not args.no_augment),
                            texture_bank(args.textures, args.seed))
+    ranges = {name: tuple(getattr(args, name)) for name in
+              ("distance", "elevation_deg", "azimuth_deg", "fov_deg")
+              if getattr(args, name) is not None}
     plan_cfg = PlanConfig(mode=args.mode, views=args.views, states=tuple(args.states),
-                          camera=CameraConfig(width=args.size, height=args.size))
+                          camera=CameraConfig(width=args.size, height=args.size, **ranges))
     t0 = time.perf_counter()
     plan = plan_views(variant, plan_cfg)
     t1 = time.perf_counter()
-    with get_renderer(args.backend, **dict(args.set)) as renderer:
+    settings = dict(args.set)
+    if args.hdri:
+        settings.setdefault("lighting", {})["hdri_dir"] = args.hdri
+    with get_renderer(args.backend, **settings) as renderer:
         views = renderer.render(variant, plan)
     t2 = time.perf_counter()
     write_viewset(views, out, links=args.links, overwrite=args.overwrite)
@@ -280,6 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--states", type=float, nargs="+", default=[0, 0.25, 0.5, 0.75, 1],
                    help="joint states of a paired plan")
     p.add_argument("--size", type=int, default=256, help="image width and height")
+    for flag, dest, default in (("--distance", "distance", "1.2 2.0"),
+                                ("--elevation", "elevation_deg", "-5 60"),
+                                ("--azimuth", "azimuth_deg", "-90 90"),
+                                ("--fov", "fov_deg", "30 45")):
+        p.add_argument(flag, dest=dest, type=float, nargs=2, metavar=("LO", "HI"),
+                       help=f"camera range (default {default})")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variant", type=int, default=0, help="variant index")
     p.add_argument("--no-augment", action="store_true", help="no scaling or texture swaps")
@@ -287,6 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="procedural | none | dataset:ROOT | a folder of images")
     p.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a backend setting, e.g. --set samples=64 (repeatable)")
+    p.add_argument("--hdri", metavar="DIR", help="environment maps (.hdr/.exr) to light "
+                   "with (cycles)")
     p.add_argument("--links", action="store_true", help="also write the link-id maps")
     p.add_argument("--out", required=True, help="output folder (written atomically)")
     p.add_argument("--overwrite", action="store_true")

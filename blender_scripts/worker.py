@@ -31,13 +31,10 @@ import numpy as np
 import OpenEXR
 from mathutils import Matrix
 
+from artgen.colour import srgb_to_linear
+
 CV_TO_BLENDER = np.diag([1.0, -1.0, -1.0, 1.0])   # OpenCV camera axes -> Blender's
 LIGHT_DISTANCE = 4.0                               # area lights sit this far out
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def rss_mb() -> float:

@@ -75,6 +75,7 @@ def test_render_command_writes_a_view_folder(tmp_path, capsys):
     (["--views", "0"], "at least 1"),
     (["--mode", "paired", "--states", "0", "1.5"], "outside"),
     (["--set", "samples=4"], "samples"),
+    (["--distance", "0.1", "0.2"], "in frame"),
 ])
 def test_render_command_refuses_bad_input_and_writes_nothing(tmp_path, capsys, args,
                                                              message):

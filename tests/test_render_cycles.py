@@ -8,9 +8,10 @@ import pytest
 
 from artgen.assets import load_object
 from artgen.augment import AugmentConfig, make_variant
-from artgen.cameras import Camera, CameraConfig, Plan, PlanConfig, View, look_at
+from artgen.cameras import CameraConfig, Plan, PlanConfig, View
 from artgen.render import RenderError, get_renderer, plan_views
 from artgen.render.scene import LightingConfig
+from helpers import front_face_depth, oblique_camera
 
 if importlib.util.find_spec("bpy") is None:   # never import bpy here: it lives in the worker
     pytest.skip("bpy is not installed (pip install artgen[blender])", allow_module_level=True)
@@ -30,25 +31,13 @@ def iou(a, b):
 
 
 def test_planar_depth_of_a_face_equals_the_analytic_value(box_variant, cycles):
-    obj = box_variant.object
-    body = obj.links["base"].parts[0].mesh.vertices
-    x0, (ylo, zlo), (yhi, zhi) = body[:, 0].min(), body[:, 1:].min(0), body[:, 1:].max(0)
-    cam = Camera(look_at([-1.6, -0.7, 0.5], [0.02, 0.05, -0.03]), 150.0, 150.0, 70.3, 61.9,
-                 128, 128)
+    cam = oblique_camera()
     views = cycles.render(box_variant, Plan([View(cam, 0.0, 0)], PlanConfig()))
-    o = cam.c2w[:3, 3]
-    v, u = np.mgrid[0:128, 0:128] + 0.5
-    d = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], -1) \
-        @ cam.c2w[:3, :3].T
-    t = (x0 - o[0]) / d[..., 0]
-    hit = o + t[..., None] * d
-    margin = 0.02
-    on_face = ((hit[..., 1] > ylo + margin) & (hit[..., 1] < yhi - margin) &
-               (hit[..., 2] > zlo + margin) & (hit[..., 2] < zhi - margin) & (t > 0))
-    analytic = (hit @ cam.w2c[:3, :3].T + cam.w2c[:3, 3])[..., 2]
+    on_face, analytic = front_face_depth(box_variant, cam)
+    assert on_face.sum() > 2000
     rel = np.abs(views.depth[0][on_face] - analytic[on_face]) / analytic[on_face]
-    assert on_face.sum() > 2000 and rel.max() < 1e-3
-    assert np.all(views.ids[0][on_face] == 1)
+    assert rel.max() < 1e-3
+    assert np.all(views.ids[0][on_face] == 1)       # the body is link 0
 
 
 @pytest.mark.slow

@@ -5,9 +5,10 @@ import trimesh
 
 from artgen.assets import load_object
 from artgen.augment import AugmentConfig, make_variant
-from artgen.cameras import Camera, CameraConfig, Plan, PlanConfig, View, look_at
+from artgen.cameras import CameraConfig, Plan, PlanConfig, View
 from artgen.render import RenderError, get_renderer, plan_views, read_viewset, write_viewset
 from artgen.render.raycast import raycast_labels
+from helpers import front_face_depth, oblique_camera
 
 SMALL = CameraConfig(width=128, height=128)
 
@@ -25,22 +26,9 @@ def test_planar_depth_of_a_face_equals_the_analytic_value(box_variant, pyrender_
     """The body's front face is a known plane; every pixel that sees it has a known
     planar depth (z in the camera frame) under an oblique camera and an off-centre
     principal point, so a ray-distance depth, a flipped axis or a half-pixel shift fails."""
-    obj = box_variant.object
-    body = obj.links["base"].parts[0].mesh.vertices
-    x0, (ylo, zlo), (yhi, zhi) = body[:, 0].min(), body[:, 1:].min(0), body[:, 1:].max(0)
-    cam = Camera(look_at([-1.6, -0.7, 0.5], [0.02, 0.05, -0.03]), 150.0, 150.0, 70.3, 61.9,
-                 128, 128)
+    cam = oblique_camera()
     views = pyrender_renderer.render(box_variant, Plan([View(cam, 0.0, 0)], PlanConfig()))
-    o = cam.c2w[:3, 3]
-    v, u = np.mgrid[0:128, 0:128] + 0.5
-    d = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], -1) \
-        @ cam.c2w[:3, :3].T
-    t = (x0 - o[0]) / d[..., 0]
-    hit = o + t[..., None] * d
-    margin = 0.02   # stay a little inside the face, away from its edges
-    on_face = ((hit[..., 1] > ylo + margin) & (hit[..., 1] < yhi - margin) &
-               (hit[..., 2] > zlo + margin) & (hit[..., 2] < zhi - margin) & (t > 0))
-    analytic = (hit @ cam.w2c[:3, :3].T + cam.w2c[:3, 3])[..., 2]
+    on_face, analytic = front_face_depth(box_variant, cam)
     assert on_face.sum() > 2000
     rel = np.abs(views.depth[0][on_face] - analytic[on_face]) / analytic[on_face]
     assert rel.max() < 1e-4

@@ -32,6 +32,14 @@ class RenderSettings:
     background: tuple[int, int, int] = (255, 255, 255)
     lighting: LightingConfig = field(default_factory=LightingConfig)
 
+    def __post_init__(self):      # settings read from JSON/CLI arrive as lists and dicts
+        if isinstance(self.lighting, dict):
+            self.lighting = LightingConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                              for k, v in self.lighting.items()})
+        self.background = tuple(int(c) for c in self.background)
+        if len(self.background) != 3 or not all(0 <= c <= 255 for c in self.background):
+            raise RenderError(f"background {self.background}: expected 3 values in 0..255")
+
     def record(self) -> dict:
         return asdict(self)
 

@@ -28,6 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from artgen.cameras import View
+from artgen.colour import linear_to_srgb, srgb_to_linear
 from artgen.render.base import BackendUnavailable, Renderer, RenderError, RenderSettings
 from artgen.render.scene import Scene
 
@@ -47,21 +48,15 @@ class CyclesSettings(RenderSettings):
     max_rss_mb: float = 6000.0         # ... or when it holds more memory than this
     timeout_s: float = 900.0           # for one request (a scene, or one variant's views)
 
+    def __post_init__(self):
+        super().__post_init__()
+        self.validate()
+
     def validate(self) -> None:
         if self.device not in ("auto", "cpu", "gpu"):
             raise RenderError(f"cycles: device '{self.device}' (choose auto, cpu or gpu)")
         if self.samples < 1 or self.bounces < 0:
             raise RenderError("cycles: samples must be >= 1 and bounces >= 0")
-
-
-def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 class BlenderWorker:
@@ -136,7 +131,6 @@ class CyclesRenderer(Renderer):
 
     def __init__(self, settings: CyclesSettings | None = None, **overrides):
         super().__init__(settings, **overrides)
-        self.settings.validate()
         try:
             import importlib.metadata as md
             self._version = md.version("bpy")

@@ -1,0 +1,50 @@
+"""Test helpers: a hand-built object whose surfaces are known analytically."""
+
+
+def box_object():
+    """A unit cube body (centred at the origin) with a lid hinged on its top back edge.
+
+    Built by hand so tests know every surface analytically: the front face is the
+    plane x = -0.5 of the body, the lid turns about the line x = 0.5, z = 0.5 along +Y.
+    """
+    import numpy as np
+    import trimesh
+    from artgen.assets.articulated import ArticulatedObject, Joint, Link, MeshPart
+    body = trimesh.creation.box((1.0, 1.0, 1.0))
+    lid = trimesh.creation.box((1.0, 1.0, 0.05),
+                               trimesh.transformations.translation_matrix([0, 0, 0.525]))
+    links = {"base": Link("base", "body", [MeshPart("body", body)]),
+             "lid": Link("lid", "lid", [MeshPart("lid", lid)])}
+    joint = Joint("hinge", "revolute", "base", "lid", np.array([0.0, -1.0, 0.0]),
+                  np.array([0.5, 0.0, 0.5]), 0.0, 1.2)
+    return ArticulatedObject("box", links, {"hinge": joint}, category="Box")
+
+
+def front_face_depth(variant, camera):
+    """(mask, depth): the pixels whose centre ray meets the body's front face (x = const)
+    of `box_object` well inside its edges, and the analytic planar depth there."""
+    import numpy as np
+    body = variant.object.links["base"].parts[0].mesh.vertices
+    x0, (ylo, zlo), (yhi, zhi) = body[:, 0].min(), body[:, 1:].min(0), body[:, 1:].max(0)
+    o = camera.c2w[:3, 3]
+    v, u = np.mgrid[0:camera.height, 0:camera.width] + 0.5
+    d = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy,
+                  np.ones_like(u)], -1) @ camera.c2w[:3, :3].T
+    t = (x0 - o[0]) / d[..., 0]
+    hit = o + t[..., None] * d
+    margin = 0.02
+    mask = ((hit[..., 1] > ylo + margin) & (hit[..., 1] < yhi - margin) &
+            (hit[..., 2] > zlo + margin) & (hit[..., 2] < zhi - margin) & (t > 0))
+    return mask, (hit @ camera.w2c[:3, :3].T + camera.w2c[:3, 3])[..., 2]
+
+
+#: An oblique camera with an off-centre principal point that sees the box's front face.
+OBLIQUE = dict(eye=[-1.6, -0.7, 0.5], target=[0.02, 0.05, -0.03], f=150.0, cx=70.3,
+               cy=61.9, size=128)
+
+
+def oblique_camera():
+    from artgen.cameras import Camera, look_at
+    c = OBLIQUE
+    return Camera(look_at(c["eye"], c["target"]), c["f"], c["f"], c["cx"], c["cy"],
+                  c["size"], c["size"])
