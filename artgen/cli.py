@@ -2,14 +2,17 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from artgen import __version__
+from artgen.assets.textures import TextureBank
 from artgen.errors import ArtgenError
 
 
@@ -103,18 +106,6 @@ def cmd_generate(args) -> int:
     return 0
 
 
-def texture_bank(kind: str, seed: int):
-    """'procedural', 'none', 'dataset:ROOT' or a folder of images."""
-    from artgen.assets import TextureBank
-    if kind == "none":
-        return None
-    if kind == "procedural":
-        return TextureBank.procedural(64, seed)
-    if kind.startswith("dataset:"):
-        return TextureBank.from_dataset(kind.split(":", 1)[1])
-    return TextureBank.from_folder(kind)
-
-
 def variant_row(v) -> dict:
     j = v.object.joints[v.joint]
     swapped = sum(1 for t in v.textures.values() if t is not None)
@@ -134,7 +125,7 @@ def cmd_variants(args) -> int:
     obj = _load(args.path)
     joints = [args.joint] if args.joint else [j.name for j in obj.movable_joints()
                                               if j.limited]
-    bank = texture_bank(args.textures, args.seed)
+    bank = TextureBank.from_spec(args.textures, args.seed)
     config = AugmentConfig(scale_range=tuple(args.scale_range))
     rows, records = [], []
     for joint in joints:
@@ -148,52 +139,79 @@ def cmd_variants(args) -> int:
     return 0
 
 
+DEMO_RECIPE = Path(__file__).resolve().parents[1] / "asset_specs" / "demo.toml"
+
+
 def cmd_demo(args) -> int:
-    """Generate every built-in object, draw variants of each joint, render them."""
-    from artgen.assets import builtin_specs, generate, load_object
-    from artgen.augment import AugmentConfig, make_variant
-    from artgen.cameras import CameraConfig, PlanConfig
-    from artgen.render import plan_views, write_viewset
-    from artgen.render.pyrender_backend import PyrenderRenderer
-    from artgen.render.sheet import contact_sheet, overview
-    from tqdm import tqdm
+    """Build the demo recipe (built-in procedural objects) and draw an overview of it."""
+    from artgen.build import Build, load_recipe
+    from artgen.render import ViewSet
+    from artgen.render.sheet import overview
+    from artgen.shards import read_tar
+    recipe = load_recipe(args.recipe)
+    summary = Build(recipe, args.out).run(args.workers, progress=not args.no_progress)
     out = Path(args.out)
-    specs = builtin_specs()
-    bank = texture_bank("procedural", args.seed)
-    plan_cfg = PlanConfig(views=args.views, camera=CameraConfig(args.size, args.size))
-    rows, records, firsts = [], [], []
-    t0 = time.perf_counter()
-    renderer = PyrenderRenderer()
-    variants = []
-    for spec in specs:
-        obj = load_object(generate(spec, args.seed, out / "objects"))
-        for joint in (j for j in obj.movable_joints() if j.limited):
-            variants += [(obj, joint.name, i) for i in range(args.variants)]
-    failures = []
-    for obj, joint, i in tqdm(variants, desc="variants", unit="variant"):
-        v = make_variant(obj, joint, i, args.seed, AugmentConfig(), bank)
-        try:
-            views = renderer.render(v, plan_views(v, plan_cfg, renderer, renderer.scene(v)))
-        except ArtgenError as exc:       # e.g. a knob too small to see at this size
-            failures.append(str(exc))
-            continue
-        folder = write_viewset(views, out / "views" / v.key, overwrite=True)
-        contact_sheet(views).save(folder / "sheet.png")
-        firsts.append(views)
-        rows.append(variant_row(v) | {"category": obj.category})
-        records.append(v.record() | {"category": obj.category})
-    renderer.close()
-    _print_table(rows, [("category", "category")] + _VARIANT_COLUMNS)
-    (out / "variants.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
-    overview(firsts).save(out / "overview.png")
-    n_views = sum(len(v) for v in firsts)
-    for line in failures:
-        print(f"skipped {line}", file=sys.stderr)
-    print(f"\n{len(specs)} objects, {len(rows)} variants, {n_views} views "
-          f"({args.size}x{args.size}, pyrender) in {time.perf_counter() - t0:.1f}s\n"
-          f"views in {out / 'views'}/<variant>/ (each with sheet.png), overview in "
-          f"{out / 'overview.png'}, records in {out / 'variants.jsonl'}"
-          + (f"; {len(failures)} variants skipped (see above)" if failures else ""))
+    samples = [ViewSet.from_members(m) for shard in sorted(out.glob("*.tar"))
+               for m in read_tar(shard).values()]
+    if samples:
+        overview(samples).save(out / "overview.png")
+    print(summary.line())
+    print(f"shards, manifest.json and index.jsonl in {out}; one tile per sample in "
+          f"{out / 'overview.png'}")
+    return 0
+
+
+def _calibrate(recipe, job, views: int = 4) -> float:
+    """Seconds per view of the recipe's renderer on one real variant (a short render)."""
+    from artgen.build.worker import ShardWorker
+    cal = copy.deepcopy(recipe)
+    cal.plan.views = min(cal.plan.views, views)
+    if cal.plan.mode == "paired":
+        cal.plan.states = cal.plan.states[:2]
+    worker = ShardWorker(cal, tempfile.mkdtemp(prefix="artgen-cal-"))
+    try:
+        worker.render_job(job)                       # warm up: load, scene, worker start
+        t0 = time.perf_counter()
+        worker.render_job(job)
+        n = cal.plan.views * (len(cal.plan.states) if cal.plan.mode == "paired" else 1)
+        return (time.perf_counter() - t0) / n
+    finally:
+        worker.close()
+
+
+def cmd_build(args) -> int:
+    """Build a dataset from a recipe (or, with --dry-run, print what it would do)."""
+    from artgen.build import Build, load_recipe, plan_build
+    from artgen.build.plan import views_per_variant
+    recipe = load_recipe(args.recipe, data_root=args.data_root)
+    if not args.dry_run and not args.out:
+        raise ValueError("build needs --out DIR (or --dry-run)")
+    if args.dry_run:
+        plan = plan_build(recipe, tempfile.mkdtemp(prefix="artgen-dry-"))
+        rows = [{"name": o.name, "category": o.category or "-", "split": o.split,
+                 "joints": ",".join(o.joints) or "-", "note": o.error[:60] or ""}
+                for o in plan.objects]
+        _print_table(rows, [("name", "object"), ("category", "category"),
+                            ("split", "split"), ("joints", "target joints"),
+                            ("note", "problem")])
+        info = plan.summary()
+        per_split = ", ".join(f"{k} {v}" for k, v in info["variants_per_split"].items())
+        print(f"\n{info['objects']} objects ({info['unusable_objects']} unusable), "
+              f"{info['joints']} target joints, {info['variants']} variants ({per_split}), "
+              f"{info['views']} views of {recipe.plan.camera.width}x"
+              f"{recipe.plan.camera.height} on {recipe.render.backend}, "
+              f"{info['shards']} shards")
+        if plan.jobs:
+            per_view = _calibrate(recipe, plan.jobs[0])
+            total = per_view * info["views"] / max(1, args.workers)
+            print(f"calibration: {per_view:.3f} s/view on this machine -> about "
+                  f"{total / 60:.1f} min with {args.workers} worker(s)")
+        return 0
+    summary = Build(recipe, args.out).run(args.workers, args.executor, args.ray_address,
+                                          progress=not args.no_progress)
+    print(summary.line())
+    if summary.failures:
+        print(f"failures are listed in {Path(args.out) / 'failures.jsonl'}")
     return 0
 
 
@@ -223,7 +241,7 @@ def cmd_render(args) -> int:
         raise ValueError(f"{args.path}: no limited movable joint to target")
     variant = make_variant(obj, joint, args.variant, args.seed,
                            AugmentConfig(augment=not args.no_augment),
-                           texture_bank(args.textures, args.seed))
+                           TextureBank.from_spec(args.textures, args.seed))
     ranges = {name: tuple(getattr(args, name)) for name in
               ("distance", "elevation_deg", "azimuth_deg", "fov_deg")
               if getattr(args, name) is not None}
@@ -306,12 +324,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("demo", help="the main job on the built-in procedural objects")
+    p = sub.add_parser("build", help="build a dataset (shards, manifest) from a recipe")
+    p.add_argument("recipe", help="a recipe .toml (see asset_specs/demo.toml)")
+    p.add_argument("--out", help="output folder; a rerun resumes it")
+    p.add_argument("--workers", type=int, default=1, help="worker processes / Ray tasks")
+    p.add_argument("--executor", default="local", choices=["local", "ray"])
+    p.add_argument("--ray-address", help="join this Ray cluster (default: start a local one)")
+    p.add_argument("--data-root", help="PartNet-Mobility root (overrides the recipe's)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print objects, joints, variants and a time estimate; write nothing")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_build)
+
+    p = sub.add_parser("demo", help="the main job on the built-in procedural objects: "
+                       "build asset_specs/demo.toml")
     p.add_argument("--out", default="out/demo")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--variants", type=int, default=2, help="variants per joint")
-    p.add_argument("--views", type=int, default=8, help="views per variant")
-    p.add_argument("--size", type=int, default=192, help="image width and height")
+    p.add_argument("--recipe", default=str(DEMO_RECIPE), help=argparse.SUPPRESS)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
     return parser
 

@@ -145,3 +145,14 @@ class TextureBank:
         seeds = np.random.SeedSequence(seed).generate_state(count)
         return cls([TextureEntry("procedural", look=looks[i % len(looks)], seed=int(s))
                     for i, s in enumerate(seeds)])
+
+    @classmethod
+    def from_spec(cls, kind: str, seed: int = 0) -> "TextureBank | None":
+        """'procedural', 'none' (None: no swaps), 'dataset:ROOT' or a folder of images."""
+        if kind == "none":
+            return None
+        if kind == "procedural":
+            return cls.procedural(64, seed)
+        if kind.startswith("dataset:"):
+            return cls.from_dataset(kind.split(":", 1)[1])
+        return cls.from_folder(kind)

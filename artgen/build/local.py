@@ -1,0 +1,157 @@
+"""The local executor: N worker processes, each rendering whole shards.
+
+The driver watches every worker: a worker reports the variant it starts, and one
+that runs past the recipe's ``render.timeout_s`` on a variant, or dies, is killed and
+replaced; its shard goes back on the queue (staged variants are kept), and after
+``render.retries`` further attempts the variant is recorded as failed with the tail of
+that worker's log. Workers are spawned (not forked): GL contexts and Blender do not
+survive a fork.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from multiprocessing.connection import wait
+from pathlib import Path
+from typing import Callable
+
+from artgen.build.plan import Job
+from artgen.build.recipe import Recipe
+from artgen.build.worker import partial_dir, record_failure
+
+Task = tuple[str, list[Job]]
+STARTUP_S = 300.0    # extra time a fresh worker gets before its first variant starts
+
+
+def _worker_main(conn, recipe: Recipe, out: str, log: str) -> None:
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    sys.stdout = open(1, "w", buffering=1, closefd=False)
+    sys.stderr = open(2, "w", buffering=1, closefd=False)
+    from artgen.build.worker import ShardWorker
+    worker = ShardWorker(recipe, out)
+    try:
+        while True:
+            task = conn.recv()
+            if task is None:
+                return
+            shard, jobs = task
+            result = worker.run_shard(shard, jobs, lambda key: conn.send(("start", key)))
+            conn.send(("done", result))
+    except (EOFError, BrokenPipeError):
+        return
+    finally:
+        worker.close()
+
+
+@dataclass
+class _Slot:
+    number: int
+    proc: mp.Process | None = None
+    conn: object = None
+    task: Task | None = None
+    key: str | None = None          # the variant being rendered (None: not started yet)
+    since: float = 0.0              # when that variant (or the task) started
+    log: str = ""
+
+
+@dataclass
+class LocalExecutor:
+    recipe: Recipe
+    out: Path
+    workers: int = 1
+    attempts: dict[str, int] = field(default_factory=dict)
+
+    def _start(self, slot: _Slot) -> None:
+        ctx = mp.get_context("spawn")
+        ours, theirs = ctx.Pipe()
+        logs = self.out / ".logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        slot.log = str(logs / f"worker-{slot.number}.log")
+        slot.proc = ctx.Process(target=_worker_main, daemon=True,
+                                args=(theirs, self.recipe, str(self.out), slot.log))
+        slot.proc.start()
+        theirs.close()
+        slot.conn, slot.task, slot.key = ours, None, None
+
+    def _log_tail(self, slot: _Slot, chars: int = 2000) -> str:
+        try:
+            return Path(slot.log).read_text(errors="replace")[-chars:]
+        except OSError:
+            return ""
+
+    def _lost(self, slot: _Slot, why: str, queue: deque) -> None:
+        """The worker hung or died on `slot.key`: count an attempt, requeue the shard."""
+        shard, jobs = slot.task
+        staging = partial_dir(self.out, shard)
+        key = slot.key or next((j.key for j in jobs
+                                if not (staging / f"{j.key}.tar").exists()
+                                and not (staging / f"{j.key}.failed.json").exists()), None)
+        if slot.proc.is_alive():
+            slot.proc.kill()
+        slot.proc.join()
+        if key is not None:
+            self.attempts[key] = self.attempts.get(key, 0) + 1
+            if self.attempts[key] > self.recipe.render.retries:
+                job = next(j for j in jobs if j.key == key)
+                staging.mkdir(parents=True, exist_ok=True)
+                record_failure(staging, job, "render",
+                               f"{why} ({self.attempts[key]} attempts)",
+                               stderr=self._log_tail(slot))
+        queue.appendleft(slot.task)
+        self._start(slot)
+
+    def run(self, tasks: list[Task], on_result: Callable[[dict], None],
+            on_start: Callable[[str], None] = lambda key: None) -> None:
+        queue = deque(tasks)
+        slots = [_Slot(k) for k in range(max(1, min(self.workers, len(tasks))))]
+        for slot in slots:
+            self._start(slot)
+        timeout = self.recipe.render.timeout_s
+        try:
+            while queue or any(s.task for s in slots):
+                for slot in slots:
+                    if slot.task is None and queue:
+                        slot.task = queue.popleft()
+                        slot.key, slot.since = None, time.monotonic()
+                        slot.conn.send(slot.task)
+                busy = [s for s in slots if s.task is not None]
+                ready = wait([s.conn for s in busy] + [s.proc.sentinel for s in busy],
+                             timeout=1.0)
+                now = time.monotonic()
+                for slot in busy:
+                    if slot.conn in ready:
+                        try:
+                            while slot.conn.poll():
+                                kind, payload = slot.conn.recv()
+                                if kind == "start":
+                                    slot.key, slot.since = payload, now
+                                    on_start(payload)
+                                else:
+                                    slot.task, slot.key = None, None
+                                    on_result(payload)
+                                    break
+                        except (EOFError, OSError):
+                            self._lost(slot, f"worker died (exit {slot.proc.exitcode})",
+                                       queue)
+                            continue
+                    elif slot.proc.sentinel in ready and not slot.proc.is_alive():
+                        self._lost(slot, f"worker died (exit {slot.proc.exitcode})", queue)
+                    elif slot.task is not None and now - slot.since > (
+                            timeout if slot.key else timeout + STARTUP_S):
+                        self._lost(slot, f"timed out after {timeout:g}s", queue)
+        finally:
+            for slot in slots:
+                try:
+                    slot.conn.send(None)
+                except (OSError, BrokenPipeError):
+                    pass
+            for slot in slots:
+                slot.proc.join(timeout=30)
+                if slot.proc.is_alive():
+                    slot.proc.kill()

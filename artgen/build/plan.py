@@ -1,0 +1,164 @@
+"""From a recipe to the build's job list: objects, target joints, variants, splits, shards.
+
+The job list depends only on the recipe (and the objects it finds), never on the
+executor, so every executor produces the same keys. Splits are by object: held-out
+categories go to ``heldout``; of the rest, ``round(test_share * n)`` objects (at least
+one when the share is positive and there are two or more objects), chosen by a seeded
+hash of their ids, go to ``test`` and the others to ``train``. Within a split, jobs are
+sorted by key and cut into shards of ``samples_per_shard``.
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from artgen.build.recipe import Recipe
+from artgen.errors import SpecError
+
+SPLITS = ("train", "test", "heldout")
+
+
+@dataclass
+class ObjectEntry:
+    name: str
+    folder: str
+    category: str
+    split: str = "train"
+    joints: list[str] = field(default_factory=list)
+    error: str = ""                     # why it cannot be used (recorded as a failure)
+
+
+@dataclass
+class Job:
+    key: str
+    object: str
+    folder: str
+    joint: str
+    index: int
+    split: str
+    shard: str = ""
+
+
+@dataclass
+class BuildPlan:
+    recipe: Recipe
+    objects: list[ObjectEntry]
+    jobs: list[Job]
+    shards: dict[str, list[Job]]
+
+    def summary(self) -> dict:
+        per_split = {s: sum(1 for j in self.jobs if j.split == s) for s in SPLITS}
+        return {"objects": len(self.objects),
+                "unusable_objects": sum(1 for o in self.objects if o.error),
+                "joints": sum(len(o.joints) for o in self.objects),
+                "variants": len(self.jobs), "views": len(self.jobs) * views_per_variant(
+                    self.recipe), "shards": len(self.shards), "variants_per_split": per_split}
+
+    def record(self) -> dict:
+        return {"objects": [asdict(o) for o in self.objects]}
+
+
+def views_per_variant(recipe: Recipe) -> int:
+    plan = recipe.plan
+    return plan.views * (len(plan.states) if plan.mode == "paired" else 1)
+
+
+def _procedural_objects(recipe: Recipe, out: Path) -> list[tuple[str, Path]]:
+    from artgen.assets import builtin_specs, generate, load_spec
+    from artgen.assets.specs import builtin_spec_dir
+    names = recipe.objects.specs
+    if names:
+        specs = []
+        for name in names:
+            p = Path(name)
+            if p.suffix != ".toml":
+                p = builtin_spec_dir() / f"{name}.toml"
+            if not p.is_file():
+                raise SpecError(recipe.path, "objects.specs", f"no spec '{name}' ({p})")
+            specs.append(load_spec(p))
+    else:
+        specs = builtin_specs()
+    folders = []
+    for spec in specs:
+        for k in range(recipe.objects.per_spec):
+            folder = generate(spec, recipe.seed + k, out / "objects")
+            folders.append((folder.name, folder))
+    return folders
+
+
+def _partnet_objects(recipe: Recipe) -> list[tuple[str, Path]]:
+    root = Path(recipe.objects.data_root)
+    if not root.is_dir():
+        raise SpecError(recipe.path, "objects.data_root", f"{root} is not a folder")
+    if recipe.objects.ids:
+        return [(str(i), root / str(i)) for i in recipe.objects.ids]
+    return [(p.name, p) for p in sorted(root.iterdir()) if (p / "mobility.urdf").is_file()]
+
+
+def _targets(obj, recipe: Recipe) -> list[str]:
+    types = set(recipe.joints.types)
+    return [j.name for j in obj.movable_joints()
+            if j.type in types and (j.limited or j.type == "continuous")]
+
+
+def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:
+    held = set(recipe.split.held_out_categories)
+    rest = []
+    for e in entries:
+        if e.category in held:
+            e.split = "heldout"
+        else:
+            rest.append(e)
+    n = len(rest)
+    k = int(round(recipe.split.test_share * n))
+    if recipe.split.test_share > 0 and n >= 2:
+        k = min(max(k, 1), n - 1)
+    order = sorted(rest, key=lambda e: (zlib.crc32(f"{recipe.seed}:{e.name}".encode()), e.name))
+    for e in order[:k]:
+        e.split = "test"
+
+
+def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
+    """Find the objects, their target joints and the jobs; procedural objects are
+    generated into ``out/objects`` (deterministically, so a rerun finds the same)."""
+    from artgen.assets import load_object
+    out = Path(out)
+    if recipe.objects.source == "procedural":
+        found = _procedural_objects(recipe, out)
+    else:
+        found = _partnet_objects(recipe)
+    continuous = tuple(np.radians(recipe.joints.continuous_range_deg))
+    entries = []
+    for name, folder in found:
+        if "." in name:
+            entries.append(ObjectEntry(name, str(folder), "", error="object names must not "
+                                       "contain '.' (webdataset splits keys at dots)"))
+            continue
+        try:
+            obj = load_object(folder, continuous_range=continuous)
+        except Exception as exc:            # a broken object is recorded, the build goes on
+            entries.append(ObjectEntry(name, str(folder), "", error=str(exc)))
+            continue
+        cats = recipe.objects.categories
+        if (cats and obj.category not in cats) or obj.category in \
+                recipe.objects.exclude_categories:
+            continue
+        entries.append(ObjectEntry(name, str(folder), obj.category,
+                                   joints=_targets(obj, recipe)))
+    _split([e for e in entries if not e.error], recipe)
+    jobs = [Job(f"{e.name}_{joint}_{i:03d}", e.name, e.folder, joint, i, e.split)
+            for e in entries if not e.error for joint in e.joints
+            for i in range(recipe.variants.per_joint)]
+    shards: dict[str, list[Job]] = {}
+    size = recipe.shards.samples_per_shard
+    for split in SPLITS:
+        group = sorted((j for j in jobs if j.split == split), key=lambda j: j.key)
+        for s in range(0, len(group), size):
+            name = f"{split}-{s // size:06d}.tar"
+            for j in group[s:s + size]:
+                j.shard = name
+            shards[name] = group[s:s + size]
+    return BuildPlan(recipe, entries, jobs, shards)

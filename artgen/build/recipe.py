@@ -1,0 +1,208 @@
+"""Dataset recipes: TOML files that say what a build renders, validated field by field.
+
+A recipe has a name and a seed and these tables (every field optional, defaults below):
+``[objects]`` where objects come from, ``[joints]`` which are targets, ``[variants]``
+augmentation, ``[plan]`` and ``[plan.camera]`` the view plan, ``[render]`` the backend
+and its settings, ``[split]`` the split rule, ``[shards]`` the shard size. Unknown
+fields, wrong types and impossible values are SpecErrors naming the file and the field.
+See docs/building.md for every field.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from artgen.augment import AugmentConfig
+from artgen.cameras import CameraConfig, PlanConfig, PlanError
+from artgen.errors import SpecError
+
+SOURCES = ("procedural", "partnet")
+JOINT_TYPES = ("revolute", "prismatic", "continuous")
+
+
+@dataclass
+class ObjectsConfig:
+    source: str = "procedural"        # procedural | partnet
+    specs: list = field(default_factory=list)      # procedural: names or .toml paths; [] = all
+    per_spec: int = 1                 # procedural: objects per spec (seeds 0..per_spec-1)
+    data_root: str = ""               # partnet: the dataset root (or --data-root)
+    ids: list = field(default_factory=list)        # partnet: object ids; [] = every folder
+    categories: list = field(default_factory=list)  # keep only these ([] = all)
+    exclude_categories: list = field(default_factory=list)
+
+
+@dataclass
+class JointsConfig:
+    types: list = field(default_factory=lambda: ["revolute", "prismatic"])
+    continuous_range_deg: tuple = (0.0, 360.0)   # used when "continuous" is in types
+
+
+@dataclass
+class VariantsConfig:
+    per_joint: int = 8
+    augment: bool = True
+    scale_range: tuple = (0.5, 2.0)
+    texture_swap_prob: float = 0.5
+    texture_size: int = 256
+    textures: str = "procedural"      # procedural | none | dataset | a folder of images
+
+    def augment_config(self) -> AugmentConfig:
+        return AugmentConfig(tuple(self.scale_range), self.texture_swap_prob,
+                             self.texture_size, self.augment)
+
+
+@dataclass
+class RenderConfig:
+    backend: str = "pyrender"
+    settings: dict = field(default_factory=dict)
+    links: bool = False               # also store the link-id maps
+    timeout_s: float = 600.0          # per variant; a render past it is killed and retried
+    retries: int = 1                  # further attempts after a timeout or a crash
+
+
+@dataclass
+class SplitConfig:
+    test_share: float = 0.2           # share of objects (not views) in "test"
+    held_out_categories: list = field(default_factory=list)   # whole categories -> "heldout"
+
+
+@dataclass
+class ShardConfig:
+    samples_per_shard: int = 16
+
+
+@dataclass
+class Recipe:
+    name: str = "recipe"
+    seed: int = 0
+    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
+    joints: JointsConfig = field(default_factory=JointsConfig)
+    variants: VariantsConfig = field(default_factory=VariantsConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    shards: ShardConfig = field(default_factory=ShardConfig)
+    path: str = ""
+
+    def record(self) -> dict:
+        out = dataclasses.asdict(self)
+        out.pop("path")
+        return out
+
+
+def _convert(path: str, name: str, value: Any, default: Any, hint: Any):
+    """`value` from TOML as the type of `default` (a dataclass is parsed recursively)."""
+    if dataclasses.is_dataclass(default):
+        if not isinstance(value, dict):
+            raise SpecError(path, name, f"expected a table, got {value!r}")
+        return _parse(type(default), value, path, name + ".")
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int) and hint is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, (int, float)):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif isinstance(default, str) or default is None:
+        ok = isinstance(value, str)
+    elif isinstance(default, tuple):
+        ok = isinstance(value, list) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        value = tuple(float(v) for v in value) if ok else value
+        if ok and len(default) == 2 and len(value) != 2:
+            raise SpecError(path, name, f"expected [min, max], got {list(value)}")
+    elif isinstance(default, list):
+        ok = isinstance(value, list)
+    elif isinstance(default, dict):
+        ok = isinstance(value, dict)
+    else:
+        ok = True
+    if not ok:
+        raise SpecError(path, name, f"expected {type(default).__name__}, got {value!r}")
+    return value
+
+
+def _parse(cls, table: dict, path: str, prefix: str = ""):
+    defaults = cls()
+    names = {f.name for f in dataclasses.fields(cls) if f.name != "path"}
+    hints = get_type_hints(cls)
+    kwargs = {}
+    for key, value in table.items():
+        if key not in names:
+            raise SpecError(path, prefix + key,
+                            f"unknown field (expected one of {', '.join(sorted(names))})")
+        kwargs[key] = _convert(path, prefix + key, value, getattr(defaults, key),
+                               hints.get(key))
+    return cls(**kwargs)
+
+
+def _check(path: str, r: Recipe) -> None:
+    def bad(name, problem):
+        raise SpecError(path, name, problem)
+    o = r.objects
+    if o.source not in SOURCES:
+        bad("objects.source", f"'{o.source}': expected one of {', '.join(SOURCES)}")
+    if o.per_spec < 1:
+        bad("objects.per_spec", "must be at least 1")
+    unknown = sorted(set(r.joints.types) - set(JOINT_TYPES))
+    if unknown or not r.joints.types:
+        bad("joints.types", f"{unknown or 'empty'}: expected some of {', '.join(JOINT_TYPES)}")
+    lo, hi = r.joints.continuous_range_deg
+    if not lo < hi:
+        bad("joints.continuous_range_deg", f"[{lo}, {hi}] is empty")
+    v = r.variants
+    if v.per_joint < 1:
+        bad("variants.per_joint", "must be at least 1")
+    if not 0 < v.scale_range[0] <= v.scale_range[1]:
+        bad("variants.scale_range", f"{list(v.scale_range)}: need 0 < min <= max")
+    if not 0 <= v.texture_swap_prob <= 1:
+        bad("variants.texture_swap_prob", "must lie in [0, 1]")
+    from artgen.render import BACKENDS
+    if r.render.backend not in BACKENDS:
+        bad("render.backend", f"'{r.render.backend}': expected one of {', '.join(BACKENDS)}")
+    if r.render.timeout_s <= 0 or r.render.retries < 0:
+        bad("render", "timeout_s must be > 0 and retries >= 0")
+    if not 0 <= r.split.test_share < 1:
+        bad("split.test_share", "must lie in [0, 1)")
+    if r.shards.samples_per_shard < 1:
+        bad("shards.samples_per_shard", "must be at least 1")
+    try:
+        r.plan.validate()
+    except PlanError as exc:
+        bad("plan", str(exc))
+
+
+def parse_recipe(table: dict, path: str = "<recipe>") -> Recipe:
+    table = dict(table)
+    plan = table.pop("plan", {})
+    if not isinstance(plan, dict):
+        raise SpecError(path, "plan", "expected a table")
+    camera = plan.pop("camera", {})
+    recipe = _parse(Recipe, table, path)
+    recipe.plan = _parse(PlanConfig, plan, path, "plan.")
+    recipe.plan.camera = _parse(CameraConfig, camera, path, "plan.camera.")
+    recipe.plan.states = tuple(recipe.plan.states)
+    recipe.path = path
+    _check(path, recipe)
+    return recipe
+
+
+def load_recipe(path: str | Path, data_root: str | None = None) -> Recipe:
+    """Read and validate a recipe; `data_root` overrides ``objects.data_root``."""
+    path = Path(path)
+    try:
+        table = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such recipe") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path, "-", f"not valid TOML: {exc}") from None
+    recipe = parse_recipe(table, str(path))
+    if data_root:
+        recipe.objects.data_root = str(data_root)
+    if recipe.objects.source == "partnet" and not recipe.objects.data_root:
+        raise SpecError(path, "objects.data_root", "a partnet recipe needs a dataset root "
+                        "(set it here or pass --data-root)")
+    return recipe

@@ -1,0 +1,193 @@
+"""The build driver: plan, resume, hand shards to an executor, keep the manifest.
+
+Output folder::
+
+    build.json        the recipe this folder is built from (a rerun must match it)
+    manifest.json     summary: counts per split, shards, objects and their splits
+    index.jsonl       one line per finished sample: key, shard, split, sha256, ...
+    failures.jsonl    one line per failed variant or object: stage, error, tails
+    {split}-{i:06d}.tar
+    objects/          generated procedural objects (procedural recipes)
+    .partial/ .logs/  staging of unfinished shards, worker logs
+
+A variant is done when its key is in index.jsonl or failures.jsonl; a rerun skips
+done variants, reuses staged ones and finishes the rest. The driver alone appends to
+the two logs (each line written whole and flushed; a torn last line from a kill is
+cut off on the next start) and rewrites manifest.json atomically.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from artgen import __version__
+from artgen.build.plan import SPLITS, BuildPlan, plan_build, views_per_variant
+from artgen.build.recipe import Recipe
+from artgen.build.worker import PARTIAL, partial_dir
+from artgen.errors import ArtgenError
+from artgen.render.viewset import SCHEMA_VERSION
+
+
+class BuildError(ArtgenError):
+    """A build that cannot start (for example, a folder built from another recipe)."""
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """The complete lines of a JSON-lines log; a torn last line is cut off the file."""
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    good = data[:data.rfind(b"\n") + 1]
+    if len(good) != len(data):
+        with open(path, "r+b") as f:
+            f.truncate(len(good))
+    return [json.loads(line) for line in good.decode().splitlines() if line.strip()]
+
+
+def append_jsonl(path: Path, records: list[dict]) -> None:
+    if not records:
+        return
+    with open(path, "ab") as f:
+        f.write("".join(json.dumps(r) + "\n" for r in records).encode())
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+@dataclass
+class BuildSummary:
+    out: Path
+    samples: int
+    failures: int
+    rendered_now: int
+    seconds: float
+    views: int
+
+    def line(self) -> str:
+        rate = self.rendered_now * self.views / self.seconds if self.seconds else 0.0
+        return (f"{self.samples} samples in {self.out} ({self.failures} failed); this run "
+                f"rendered {self.rendered_now} variants in {self.seconds:.1f}s "
+                f"({rate:.1f} views/s)")
+
+
+class Build:
+    def __init__(self, recipe: Recipe, out: str | Path):
+        self.recipe = recipe
+        self.out = Path(out)
+        self.index_path = self.out / "index.jsonl"
+        self.failures_path = self.out / "failures.jsonl"
+
+    def _claim_folder(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        stamp = self.out / "build.json"
+        record = json.loads(json.dumps({"recipe": self.recipe.record(), "artgen": __version__}))
+        if stamp.exists():
+            old = json.loads(stamp.read_text())
+            if old["recipe"] != record["recipe"]:
+                raise BuildError(f"{self.out} holds a build of another recipe (see "
+                                 f"{stamp}); use a new folder")
+        else:
+            write_json(stamp, record)
+
+    def plan(self) -> BuildPlan:
+        return plan_build(self.recipe, self.out)
+
+    def run(self, workers: int = 1, executor: str = "local", ray_address: str | None = None,
+            progress: bool = True) -> BuildSummary:
+        self._claim_folder()
+        plan = self.plan()
+        index = {r["key"]: r for r in read_jsonl(self.index_path)}
+        failures = {r["key"]: r for r in read_jsonl(self.failures_path)}
+        object_failures = [{"key": o.name, "object": o.name, "joint": "", "shard": "",
+                            "stage": "load", "error": o.error.splitlines()[0],
+                            "detail": o.error[-2000:], "traceback_tail": "",
+                            "stderr_tail": ""}
+                           for o in plan.objects if o.error and o.name not in failures]
+        append_jsonl(self.failures_path, object_failures)
+        failures.update({r["key"]: r for r in object_failures})
+        done = set(index) | set(failures)
+        tasks = []
+        for shard, jobs in plan.shards.items():
+            if all(j.key in done for j in jobs):
+                shutil.rmtree(partial_dir(self.out, shard), ignore_errors=True)
+            else:
+                tasks.append((shard, jobs))
+        todo = sum(1 for _, jobs in tasks for j in jobs if j.key not in done)
+        bar = tqdm(total=len(plan.jobs), initial=len(plan.jobs) - todo, unit="variant",
+                   desc=f"build {self.recipe.name}", disable=not progress, smoothing=0.1)
+        started = time.perf_counter()
+        rendered = 0
+
+        def on_result(result: dict) -> None:
+            nonlocal rendered
+            new_fail = [r for r in result["failures"] if r["key"] not in failures]
+            new_index = [r for r in result["index"] if r["key"] not in index]
+            append_jsonl(self.failures_path, new_fail)
+            append_jsonl(self.index_path, new_index)
+            failures.update({r["key"]: r for r in new_fail})
+            index.update({r["key"]: r for r in new_index})
+            shutil.rmtree(partial_dir(self.out, result["shard"]), ignore_errors=True)
+            fresh = len(new_fail) + len(new_index)
+            rendered += fresh
+            bar.update(fresh)
+            bar.set_postfix(failed=len(failures), refresh=False)
+
+        try:
+            if tasks:
+                run_tasks(self.recipe, self.out, tasks, on_result, workers, executor,
+                          ray_address)
+        finally:
+            bar.close()
+        seconds = time.perf_counter() - started
+        self.write_manifest(plan, index, failures)
+        partial = self.out / PARTIAL
+        if partial.exists() and not any(partial.iterdir()):
+            partial.rmdir()
+        return BuildSummary(self.out, len(index), len(failures), rendered, seconds,
+                            views_per_variant(self.recipe))
+
+    def write_manifest(self, plan: BuildPlan, index: dict, failures: dict) -> None:
+        shards: dict[str, dict] = {}
+        for r in index.values():
+            s = shards.setdefault(r["shard"], {"split": r["split"], "samples": 0})
+            s["samples"] += 1
+        for name, s in shards.items():
+            s["bytes"] = (self.out / name).stat().st_size
+        splits = {split: {"samples": sum(1 for r in index.values() if r["split"] == split),
+                          "objects": sorted({o.name for o in plan.objects
+                                             if o.split == split and not o.error})}
+                  for split in SPLITS}
+        write_json(self.out / "manifest.json", {
+            "schema_version": SCHEMA_VERSION, "artgen": __version__,
+            "recipe": self.recipe.name, "seed": self.recipe.seed,
+            "views_per_sample": views_per_variant(self.recipe),
+            "samples": len(index), "failures": len(failures),
+            "planned": len(plan.jobs),
+            "complete": {j.key for j in plan.jobs} <= set(index) | set(failures),
+            "splits": splits, "shards": dict(sorted(shards.items())),
+            "objects": [{"name": o.name, "category": o.category, "split": o.split,
+                         "joints": o.joints, "error": o.error} for o in plan.objects],
+        })
+
+
+def run_tasks(recipe, out, tasks, on_result, workers: int, executor: str,
+              ray_address: str | None) -> None:
+    if executor == "local":
+        from artgen.build.local import LocalExecutor
+        LocalExecutor(recipe, out, workers).run(tasks, on_result)
+    elif executor == "ray":
+        from artgen.build.ray_executor import RayExecutor
+        RayExecutor(recipe, out, workers, ray_address).run(tasks, on_result)
+    else:
+        raise BuildError(f"unknown executor '{executor}' (choose local or ray)")

@@ -1,0 +1,163 @@
+"""What a build worker does with one shard: render its variants, write the shard.
+
+Every finished variant is staged first (``.partial/<shard>/<key>.tar``, written
+atomically), and a variant that fails leaves ``<key>.failed.json`` (stage, error,
+traceback tail): a worker that is killed loses at most the variant it was rendering,
+and a rerun renders nothing twice. When every variant of the shard is staged or
+failed, the shard tar is written (temporary name, renamed) and the index entries and
+failures go back to the driver, which owns the manifest and removes the staging.
+
+A worker keeps its loaded objects and its renderer between shards (a renderer's
+scene and GL context, or a Blender worker, are expensive to start).
+"""
+from __future__ import annotations
+
+import json
+import os
+import traceback
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from artgen.build.plan import Job
+from artgen.build.recipe import Recipe
+from artgen.shards.tar import read_tar, sample_sha256, write_tar
+
+PARTIAL = ".partial"
+
+
+def partial_dir(out: Path, shard: str) -> Path:
+    return out / PARTIAL / shard
+
+
+class ShardWorker:
+    """Renders shards of one recipe; reuses objects, texture bank and renderer."""
+
+    def __init__(self, recipe: Recipe, out: str | Path):
+        self.recipe = recipe
+        self.out = Path(out)
+        self._objects: dict[str, object] = {}
+        self._renderer = None
+        self._bank = None
+        self._bank_ready = False
+
+    # -- cached parts -------------------------------------------------------------------
+    def obj(self, folder: str):
+        from artgen.assets import load_object
+        if folder not in self._objects:
+            if len(self._objects) >= 4:
+                self._objects.pop(next(iter(self._objects)))
+            rng = tuple(np.radians(self.recipe.joints.continuous_range_deg))
+            self._objects[folder] = load_object(folder, continuous_range=rng)
+        return self._objects[folder]
+
+    def bank(self):
+        if not self._bank_ready:
+            from artgen.assets.textures import TextureBank
+            kind = self.recipe.variants.textures
+            if kind == "dataset":
+                kind = f"dataset:{self.recipe.objects.data_root}"
+            self._bank = TextureBank.from_spec(kind, self.recipe.seed)
+            self._bank_ready = True
+        return self._bank
+
+    def renderer(self):
+        if self._renderer is None:
+            from artgen.render import get_renderer
+            self._renderer = get_renderer(self.recipe.render.backend,
+                                          **self.recipe.render.settings)
+        return self._renderer
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- one variant --------------------------------------------------------------------
+    def render_job(self, job: Job) -> dict[str, bytes]:
+        """The sample's members; raises with `.stage` set on the exception."""
+        from artgen.augment import make_variant
+        from artgen.render import plan_views
+        stage = "load"
+        try:
+            obj = self.obj(job.folder)
+            stage = "augment"
+            variant = make_variant(obj, job.joint, job.index, self.recipe.seed,
+                                   self.recipe.variants.augment_config(), self.bank())
+            stage = "plan"
+            renderer = self.renderer()
+            measurer = renderer if renderer.name == "pyrender" else None
+            scene = renderer.scene(variant)
+            plan = plan_views(variant, self.recipe.plan, measurer,
+                              scene if measurer is not None else None)
+            stage = "render"
+            views = renderer.render(variant, plan, scene)
+            stage = "encode"
+            views.meta["split"] = job.split
+            views.meta["recipe"] = self.recipe.name
+            return views.all_members(self.recipe.render.links)
+        except Exception as exc:
+            exc.stage = stage
+            raise
+
+    # -- one shard ----------------------------------------------------------------------
+    def run_shard(self, shard: str, jobs: list[Job],
+                  on_start: Callable[[str], None] = lambda key: None) -> dict:
+        """Render what is not staged yet, then write the shard; returns the result."""
+        staging = partial_dir(self.out, shard)
+        staging.mkdir(parents=True, exist_ok=True)
+        for job in jobs:
+            staged, failed = staging / f"{job.key}.tar", staging / f"{job.key}.failed.json"
+            if staged.exists() or failed.exists():
+                continue
+            on_start(job.key)
+            try:
+                members = self.render_job(job)
+            except Exception as exc:
+                record_failure(staging, job, getattr(exc, "stage", "render"), exc,
+                               traceback.format_exc())
+                continue
+            write_tar(staged, [(job.key, members)])
+        return finish_shard(self.out, shard, jobs)
+
+
+def record_failure(staging: Path, job: Job, stage: str, error: BaseException | str,
+                   trace: str = "", stderr: str = "") -> None:
+    text = str(error)
+    record = {"key": job.key, "object": job.object, "joint": job.joint, "shard": job.shard,
+              "stage": stage, "error": text.splitlines()[0] if text else repr(error),
+              "detail": text[-2000:], "traceback_tail": trace[-2000:],
+              "stderr_tail": stderr[-2000:]}
+    tmp = staging / f".{job.key}.failed.tmp"
+    tmp.write_text(json.dumps(record))
+    os.replace(tmp, staging / f"{job.key}.failed.json")
+
+
+def finish_shard(out: Path, shard: str, jobs: list[Job]) -> dict:
+    """Write the shard from its staged samples (all must be staged or failed)."""
+    staging = partial_dir(out, shard)
+    samples, index, failures = [], [], []
+    for job in jobs:
+        failed = staging / f"{job.key}.failed.json"
+        if failed.exists():
+            failures.append(json.loads(failed.read_text()))
+            continue
+        members = read_tar(staging / f"{job.key}.tar")[job.key]
+        samples.append((job.key, members))
+        meta = json.loads(members["meta.json"])
+        index.append({"key": job.key, "shard": shard, "split": job.split,
+                      "object": job.object, "joint": job.joint, "index": job.index,
+                      "views": len(meta["views"]), "sha256": sample_sha256(members)})
+    if samples:
+        write_tar(out / shard, samples)
+    return {"shard": shard, "index": index, "failures": failures}
+
+
+def job_from_dict(d: dict) -> Job:
+    return Job(**d)
+
+
+def job_to_dict(job: Job) -> dict:
+    return asdict(job)
