@@ -38,21 +38,28 @@ def test_inspect_bad_urdf_exits_2_naming_the_file(tmp_path):
     assert "mobility.urdf" in out.stderr and "malformed XML" in out.stderr
 
 
-def test_demo_renders_every_variant(tmp_path, capsys):
-    from artgen.render import read_viewset
-    assert main(["demo", "--out", str(tmp_path), "--variants", "1", "--views", "2",
-                 "--size", "96"]) == 0
-    records = [json.loads(l) for l in (tmp_path / "variants.jsonl").read_text().splitlines()]
-    categories = {r["category"] for r in records}
+def test_demo_builds_the_demo_recipe(tmp_path, capsys):
+    from artgen.cli import DEMO_RECIPE
+    text = DEMO_RECIPE.read_text()
+    for old, new in (("per_joint = 4", "per_joint = 1"), ("views = 16", "views = 2"),
+                     ("width = 192", "width = 64"), ("height = 192", "height = 64")):
+        assert old in text
+        text = text.replace(old, new)
+    small = tmp_path / "demo.toml"
+    small.write_text(text)
+    out = tmp_path / "out"
+    assert main(["demo", "--out", str(out), "--recipe", str(small), "--no-progress"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["samples"] + manifest["failures"] == 11
+    failures = [json.loads(l) for l in (out / "failures.jsonl").read_text().splitlines()] \
+        if manifest["failures"] else []
+    assert all(f["stage"] == "plan" for f in failures)   # knobs too small to see at 64 px
+    categories = {o["category"] for o in manifest["objects"]}
     assert {"Microwave", "Oven", "Table", "TrashCan", "Safe", "Refrigerator",
-            "StorageFurniture"} <= categories
-    assert all(len(r["scale"]) == 3 and r["normalization"]["scale"] > 0 for r in records)
-    keys = {f"{r['object']}_{r['joint']}_{r['index']:03d}" for r in records}
-    assert {p.name for p in (tmp_path / "views").iterdir()} == keys
-    views = read_viewset(tmp_path / "views" / sorted(keys)[0])
-    assert len(views) == 2 and (views.part > 0).any()
-    assert (tmp_path / "overview.png").is_file()
-    assert f"{len(keys)} variants, {2 * len(keys)} views" in capsys.readouterr().out
+            "StorageFurniture"} == categories
+    assert manifest["splits"]["heldout"]["objects"] == ["oven-0"]
+    assert (out / "overview.png").is_file()
+    assert f"{manifest['samples']} samples" in capsys.readouterr().out
 
 
 def test_render_command_writes_a_view_folder(tmp_path, capsys):

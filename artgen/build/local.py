@@ -122,7 +122,7 @@ class LocalExecutor:
                         slot.conn.send(slot.task)
                 busy = [s for s in slots if s.task is not None]
                 ready = wait([s.conn for s in busy] + [s.proc.sentinel for s in busy],
-                             timeout=1.0)
+                             timeout=min(1.0, max(0.02, timeout / 4)))
                 now = time.monotonic()
                 for slot in busy:
                     if slot.conn in ready:

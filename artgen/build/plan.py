@@ -40,6 +40,7 @@ class Job:
     index: int
     split: str
     shard: str = ""
+    source: str = ""                    # provenance that does not depend on paths
 
 
 @dataclass
@@ -149,7 +150,10 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
         entries.append(ObjectEntry(name, str(folder), obj.category,
                                    joints=_targets(obj, recipe)))
     _split([e for e in entries if not e.error], recipe)
-    jobs = [Job(f"{e.name}_{joint}_{i:03d}", e.name, e.folder, joint, i, e.split)
+    kind = ("procedural:objects/" if recipe.objects.source == "procedural"
+            else "partnet-mobility:")
+    jobs = [Job(f"{e.name}_{joint}_{i:03d}", e.name, e.folder, joint, i, e.split,
+                source=kind + e.name)
             for e in entries if not e.error for joint in e.joints
             for i in range(recipe.variants.per_joint)]
     shards: dict[str, list[Job]] = {}

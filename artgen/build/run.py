@@ -127,10 +127,13 @@ class Build:
         bar = tqdm(total=len(plan.jobs), initial=len(plan.jobs) - todo, unit="variant",
                    desc=f"build {self.recipe.name}", disable=not progress, smoothing=0.1)
         started = time.perf_counter()
-        rendered = 0
+        rendered = 0            # variants this run actually rendered (staged ones are not)
+
+        def on_start(key: str) -> None:
+            nonlocal rendered
+            rendered += 1
 
         def on_result(result: dict) -> None:
-            nonlocal rendered
             new_fail = [r for r in result["failures"] if r["key"] not in failures]
             new_index = [r for r in result["index"] if r["key"] not in index]
             append_jsonl(self.failures_path, new_fail)
@@ -138,15 +141,13 @@ class Build:
             failures.update({r["key"]: r for r in new_fail})
             index.update({r["key"]: r for r in new_index})
             shutil.rmtree(partial_dir(self.out, result["shard"]), ignore_errors=True)
-            fresh = len(new_fail) + len(new_index)
-            rendered += fresh
-            bar.update(fresh)
+            bar.update(len(new_fail) + len(new_index))
             bar.set_postfix(failed=len(failures), refresh=False)
 
         try:
             if tasks:
-                run_tasks(self.recipe, self.out, tasks, on_result, workers, executor,
-                          ray_address)
+                run_tasks(self.recipe, self.out, tasks, on_result, on_start, workers,
+                          executor, ray_address)
         finally:
             bar.close()
         seconds = time.perf_counter() - started
@@ -181,13 +182,13 @@ class Build:
         })
 
 
-def run_tasks(recipe, out, tasks, on_result, workers: int, executor: str,
+def run_tasks(recipe, out, tasks, on_result, on_start, workers: int, executor: str,
               ray_address: str | None) -> None:
     if executor == "local":
         from artgen.build.local import LocalExecutor
-        LocalExecutor(recipe, out, workers).run(tasks, on_result)
+        LocalExecutor(recipe, out, workers).run(tasks, on_result, on_start)
     elif executor == "ray":
         from artgen.build.ray_executor import RayExecutor
-        RayExecutor(recipe, out, workers, ray_address).run(tasks, on_result)
+        RayExecutor(recipe, out, workers, ray_address).run(tasks, on_result, on_start)
     else:
         raise BuildError(f"unknown executor '{executor}' (choose local or ray)")

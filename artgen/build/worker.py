@@ -95,6 +95,7 @@ class ShardWorker:
             stage = "render"
             views = renderer.render(variant, plan, scene)
             stage = "encode"
+            views.meta["object"]["source"] = job.source   # not the machine's path
             views.meta["split"] = job.split
             views.meta["recipe"] = self.recipe.name
             return views.all_members(self.recipe.render.links)

@@ -1,0 +1,163 @@
+"""Builds: recipe validation, executors agree bit for bit, failures are recorded, a
+killed build resumes without rendering anything twice."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from artgen.build import Build, load_recipe, parse_recipe
+from artgen.errors import SpecError
+from artgen.shards import read_tar, sample_sha256
+
+TINY = """
+name = "tiny"
+seed = 3
+[objects]
+source = "procedural"
+specs = {specs}
+[variants]
+per_joint = {per_joint}
+[plan]
+views = {views}
+[plan.camera]
+width = {size}
+height = {size}
+[shards]
+samples_per_shard = 3
+{extra}
+"""
+
+
+def tiny(tmp_path, specs=("table", "storage_furniture"), per_joint=2, extra="",
+         name="tiny.toml", views=2, size=48):
+    path = tmp_path / name
+    path.write_text(TINY.format(specs=json.dumps(list(specs)), per_joint=per_joint,
+                                extra=extra, views=views, size=size))
+    return load_recipe(path)
+
+
+def index_of(out):
+    return [json.loads(l) for l in (Path(out) / "index.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("table, field", [
+    ({"name": "x", "sede": 1}, "sede"),
+    ({"objects": {"source": "shapenet"}}, "objects.source"),
+    ({"variants": {"per_joint": "eight"}}, "variants.per_joint"),
+    ({"variants": {"scale_range": [2.0, 1.0]}}, "variants.scale_range"),
+    ({"joints": {"types": ["planar"]}}, "joints.types"),
+    ({"render": {"backend": "povray"}}, "render.backend"),
+    ({"plan": {"views": 0}}, "plan"),
+    ({"plan": {"camera": {"fov_deg": [10, 200]}}}, "plan"),
+    ({"plan": {"camera": {"widht": 64}}}, "plan.camera.widht"),
+    ({"split": {"test_share": 1.5}}, "split.test_share"),
+])
+def test_bad_recipes_name_the_field(table, field):
+    with pytest.raises(SpecError) as err:
+        parse_recipe(table, "r.toml")
+    assert err.value.field == field and "r.toml" in str(err.value)
+
+
+def test_partnet_recipe_needs_a_root_and_shipped_recipes_parse(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text('[objects]\nsource = "partnet"\n')
+    with pytest.raises(SpecError, match="data_root"):
+        load_recipe(path)
+    assert load_recipe(path, data_root=str(tmp_path)).objects.data_root == str(tmp_path)
+    from artgen.cli import DEMO_RECIPE
+    paper = load_recipe(DEMO_RECIPE.parent / "larm_paper.toml", data_root=str(tmp_path))
+    assert paper.plan.views == 32 and paper.plan.camera.width == 512
+    assert paper.variants.per_joint == 8 and "Oven" in paper.split.held_out_categories
+    assert load_recipe(DEMO_RECIPE).objects.source == "procedural"
+
+
+def test_one_and_two_workers_write_identical_shards(tmp_path):
+    recipe = tiny(tmp_path)
+    one = Build(recipe, tmp_path / "one").run(workers=1, progress=False)
+    two = Build(recipe, tmp_path / "two").run(workers=2, progress=False)
+    assert one.samples == two.samples == 6 and one.failures == two.failures == 0
+    shards = sorted(p.name for p in (tmp_path / "one").glob("*.tar"))
+    assert shards == sorted(p.name for p in (tmp_path / "two").glob("*.tar"))
+    for name in shards:
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes()
+    entries = index_of(tmp_path / "one")
+    assert sorted(e["key"] for e in entries) == sorted(e["key"] for e in index_of(tmp_path / "two"))
+    for e in entries:                                  # the index matches the shards
+        members = read_tar(tmp_path / "one" / e["shard"])[e["key"]]
+        assert sample_sha256(members) == e["sha256"]
+        meta = json.loads(members["meta.json"])
+        assert meta["split"] == e["split"] and len(meta["views"]) == 2
+    manifest = json.loads((tmp_path / "one" / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["samples"] == 6
+    train, test = manifest["splits"]["train"]["objects"], manifest["splits"]["test"]["objects"]
+    assert len(train) == len(test) == 1 and not set(train) & set(test)   # split by object
+    again = Build(recipe, tmp_path / "one").run(progress=False)             # nothing to do
+    assert again.rendered_now == 0 and again.samples == 6
+    other = tiny(tmp_path, per_joint=1, name="other.toml")
+    with pytest.raises(Exception, match="another recipe"):
+        Build(other, tmp_path / "one").run(progress=False)
+
+
+def test_broken_objects_are_recorded_and_the_build_goes_on(tmp_path, partnet_root):
+    root = tmp_path / "root"
+    shutil.copytree(partnet_root / "40147", root / "40147")
+    (root / "99999").mkdir()
+    (root / "99999" / "mobility.urdf").write_text("<robot name='x'><link name='a'>")
+    path = tmp_path / "p.toml"
+    path.write_text('[objects]\nsource = "partnet"\n[variants]\nper_joint = 1\n'
+                    '[plan]\nviews = 2\n[plan.camera]\nwidth = 48\nheight = 48\n')
+    summary = Build(load_recipe(path, data_root=str(root)), tmp_path / "out").run(
+        progress=False)
+    assert summary.samples == 2 and summary.failures == 1
+    failure = json.loads((tmp_path / "out" / "failures.jsonl").read_text())
+    assert failure["object"] == "99999" and failure["stage"] == "load"
+    assert "mobility.urdf" in failure["error"]
+
+
+def test_a_render_past_its_timeout_is_retried_then_recorded(tmp_path):
+    recipe = tiny(tmp_path, specs=("table",), per_joint=1, views=32, size=256,
+                  extra="[render]\ntimeout_s = 0.2\nretries = 1\n")
+    summary = Build(recipe, tmp_path / "out").run(progress=False)
+    assert summary.samples == 0 and summary.failures == 1
+    failure = json.loads((tmp_path / "out" / "failures.jsonl").read_text())
+    assert "timed out" in failure["error"] and "2 attempts" in failure["error"]
+    assert failure["stage"] == "render"
+
+
+@pytest.mark.slow
+def test_a_killed_build_resumes_and_renders_nothing_twice(tmp_path):
+    recipe_path = tiny(tmp_path, specs=("storage_furniture", "refrigerator", "table"),
+                       per_joint=4).path
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "artgen.cli", "build", recipe_path, "--out", str(out),
+           "--workers", "2", "--no-progress"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:      # kill once some work is finished, not all
+        staged = list(out.glob(".partial/*/*.tar"))
+        if (out / "index.jsonl").exists() or len(staged) >= 3:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)     # the driver and its workers, no clean-up
+    proc.wait()
+    indexed = {e["key"] for e in index_of(out)} if (out / "index.jsonl").exists() else set()
+    staged = {p.stem for p in out.glob(".partial/*/*.tar")}
+    finished_before = indexed | staged
+    assert 0 < len(finished_before) < 20
+    summary = Build(load_recipe(recipe_path), out).run(workers=2, progress=False)
+    assert summary.samples == 20 and summary.failures == 0
+    assert summary.rendered_now == 20 - len(finished_before)     # nothing rendered twice
+    entries = index_of(out)
+    assert sorted(e["key"] for e in entries) == sorted({e["key"] for e in entries})
+    for e in entries:
+        assert sample_sha256(read_tar(out / e["shard"])[e["key"]]) == e["sha256"]
+    on_disk = [k for p in out.glob("*.tar") for k in read_tar(p)]
+    assert sorted(on_disk) == sorted(e["key"] for e in entries)   # no duplicate, no extra
+    assert not (out / ".partial").exists() and not list(out.glob(".*.tmp*"))
