@@ -215,6 +215,38 @@ def cmd_build(args) -> int:
     return 0
 
 
+def cmd_shards_verify(args) -> int:
+    from artgen.shards.verify import verify
+    report = verify(args.folder)
+    for line in report.problems:
+        print(line)
+    print(f"{report.shards} shards, {report.samples} samples checked: "
+          + ("ok" if report.ok else f"{len(report.problems)} problems"))
+    return 0 if report.ok else 1
+
+
+def cmd_shards_stats(args) -> int:
+    from artgen.shards.verify import stats
+    info = stats(args.folder)
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    print(f"{info['samples']} samples, {info['views']} views, {info['shards']} shards, "
+          f"{info['bytes'] / 1e6:.1f} MB ({info['bytes_per_sample'] / 1e6:.2f} MB/sample)"
+          + ("" if info["complete"] else "; the build is not complete"))
+    rows = [{"split": k, "samples": v["samples"], "views": v["views"],
+             "objects": v["objects"],
+             "categories": ", ".join(f"{c} {n}" for c, n in sorted(v["categories"].items()))}
+            for k, v in info["splits"].items()]
+    if rows:
+        _print_table(rows, [("split", "split"), ("samples", "samples"), ("views", "views"),
+                            ("objects", "objects"), ("categories", "categories (objects)")])
+    if info["failures"]:
+        print("failures by stage: " + ", ".join(f"{k} {v}" for k, v in
+                                                info["failures"].items()))
+    return 0
+
+
 def _setting(text: str) -> tuple[str, object]:
     """KEY=VALUE with VALUE parsed as JSON when it is JSON (numbers, true, lists)."""
     key, sep, value = text.partition("=")
@@ -335,6 +367,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print objects, joints, variants and a time estimate; write nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_build)
+
+    shards = sub.add_parser("shards", help="check and summarise a finished build")
+    ssub = shards.add_subparsers(dest="shards_command", metavar="ACTION", required=True)
+    p = ssub.add_parser("verify", help="check every shard against the index (exit 1 on "
+                        "problems)")
+    p.add_argument("folder")
+    p.set_defaults(func=cmd_shards_verify)
+    p = ssub.add_parser("stats", help="samples, objects, categories per split; failures")
+    p.add_argument("folder")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_shards_stats)
 
     p = sub.add_parser("demo", help="the main job on the built-in procedural objects: "
                        "build asset_specs/demo.toml")

@@ -161,3 +161,42 @@ def test_a_killed_build_resumes_and_renders_nothing_twice(tmp_path):
     on_disk = [k for p in out.glob("*.tar") for k in read_tar(p)]
     assert sorted(on_disk) == sorted(e["key"] for e in entries)   # no duplicate, no extra
     assert not (out / ".partial").exists() and not list(out.glob(".*.tmp*"))
+
+
+@pytest.mark.slow
+def test_ray_executor_writes_the_same_shards_as_local(tmp_path):
+    pytest.importorskip("ray")
+    recipe = tiny(tmp_path)
+    Build(recipe, tmp_path / "local").run(workers=2, progress=False)
+    summary = Build(recipe, tmp_path / "ray").run(workers=2, executor="ray", progress=False)
+    import ray
+    ray.shutdown()
+    assert summary.samples == 6 and summary.rendered_now == 6
+    names = sorted(p.name for p in (tmp_path / "local").glob("*.tar"))
+    assert names == sorted(p.name for p in (tmp_path / "ray").glob("*.tar"))
+    for name in names:
+        assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "ray" / name).read_bytes()
+
+
+def test_verify_finds_truncation_corruption_and_strays(tmp_path, capsys):
+    from artgen.cli import main
+    from artgen.shards.verify import stats, verify
+    out = tmp_path / "out"
+    Build(tiny(tmp_path), out).run(progress=False)
+    assert verify(out).ok and verify(out).samples == 6
+    info = stats(out)
+    assert info["samples"] == 6 and sum(s["objects"] for s in info["splits"].values()) == 2
+    assert main(["shards", "verify", str(out)]) == 0
+    shards = sorted(out.glob("*.tar"))
+    data = bytearray(shards[0].read_bytes())
+    spot = data.find(b"PNG")                              # a byte inside an image
+    data[spot + 40] ^= 0xFF
+    shards[0].write_bytes(bytes(data))
+    shards[1].write_bytes(shards[1].read_bytes()[:1000])  # truncated
+    (out / "train-999999.tar").write_bytes(shards[2].read_bytes())
+    problems = "\n".join(verify(out).problems)
+    assert f"{shards[0].name}: " in problems and "checksum" in problems
+    assert f"{shards[1].name}: " in problems
+    assert "train-999999.tar: a shard the index does not list" in problems
+    assert main(["shards", "verify", str(out)]) == 1
+    assert "problems" in capsys.readouterr().out

@@ -1,0 +1,108 @@
+"""The Ray executor: one actor per worker, each rendering whole shards.
+
+Without an address it starts a local Ray with `workers` CPUs; with ``--ray-address``
+(``auto``, ``ray://host:10001``, ``host:6379``) it joins that cluster. Actors write
+staged variants and finished shards straight to the output folder (which must be
+shared by the cluster's nodes); the driver only collects index entries and owns the
+manifest. An actor whose shard runs past ``render.timeout_s`` per variant (plus a
+start-up allowance), or that dies, is killed and replaced; its shard is queued again,
+and after ``render.retries`` further attempts the variant it was on is recorded as
+failed.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from artgen.build.local import STARTUP_S, Task
+from artgen.build.recipe import Recipe
+from artgen.build.worker import partial_dir, record_failure
+
+
+class _ShardActor:
+    def __init__(self, recipe: Recipe, out: str):
+        from artgen.build.worker import ShardWorker
+        self.worker = ShardWorker(recipe, out)
+
+    def run_shard(self, shard, jobs):
+        started = []
+        result = self.worker.run_shard(shard, jobs, started.append)
+        result["rendered"] = started
+        return result
+
+
+@dataclass
+class RayExecutor:
+    recipe: Recipe
+    out: Path
+    workers: int = 1
+    address: str | None = None
+    attempts: dict[str, int] = field(default_factory=dict)
+
+    def _init(self):
+        import ray
+        if not ray.is_initialized():
+            if self.address:
+                ray.init(address=self.address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=max(1, self.workers), include_dashboard=False,
+                         log_to_driver=False)
+        return ray
+
+    def run(self, tasks: list[Task], on_result: Callable[[dict], None],
+            on_start: Callable[[str], None] = lambda key: None) -> None:
+        ray = self._init()
+        actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_ShardActor)
+        n = max(1, min(self.workers, len(tasks)))
+        actors = [actor_cls.remote(self.recipe, str(self.out)) for _ in range(n)]
+        idle = deque(actors)
+        queue = deque(tasks)
+        running: dict = {}                      # ref -> (actor, task, submitted at)
+        try:
+            while queue or running:
+                while idle and queue:
+                    actor, task = idle.popleft(), queue.popleft()
+                    running[actor.run_shard.remote(*task)] = (actor, task, time.monotonic())
+                ready, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
+                for ref in ready:
+                    actor, task, _ = running.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except Exception as exc:    # the actor died (crash, OOM, node lost)
+                        idle.append(self._replace(ray, actor_cls, actor, task, queue,
+                                                  f"worker died: {type(exc).__name__}"))
+                        continue
+                    for key in result.pop("rendered"):
+                        on_start(key)
+                    on_result(result)
+                    idle.append(actor)
+                now = time.monotonic()
+                for ref, (actor, task, since) in list(running.items()):
+                    limit = self.recipe.render.timeout_s * len(task[1]) + STARTUP_S
+                    if now - since > limit:
+                        running.pop(ref)
+                        idle.append(self._replace(ray, actor_cls, actor, task, queue,
+                                                  f"timed out after {limit:.0f}s"))
+        finally:
+            for actor in list(idle) + [a for a, _, _ in running.values()]:
+                ray.kill(actor)
+
+    def _replace(self, ray, actor_cls, actor, task, queue, why: str):
+        """Kill `actor`, count an attempt for the shard's next unfinished variant,
+        queue the shard again and return a fresh actor."""
+        ray.kill(actor)
+        shard, jobs = task
+        staging = partial_dir(self.out, shard)
+        job = next((j for j in jobs if not (staging / f"{j.key}.tar").exists()
+                    and not (staging / f"{j.key}.failed.json").exists()), None)
+        if job is not None:
+            self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
+            if self.attempts[job.key] > self.recipe.render.retries:
+                staging.mkdir(parents=True, exist_ok=True)
+                record_failure(staging, job, "render",
+                               f"{why} ({self.attempts[job.key]} attempts)")
+        queue.appendleft(task)
+        return actor_cls.remote(self.recipe, str(self.out))
