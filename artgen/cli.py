@@ -247,6 +247,16 @@ def cmd_shards_stats(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from artgen.shards.export import export
+    result = export(args.folder, args.format, args.out, args.split)
+    for line in result["warnings"]:
+        print(f"warning: {line}", file=sys.stderr)
+    print(f"exported {result['variants']} variants as {result['format']} to {args.out}; "
+          f"list file {result['list']}")
+    return 0
+
+
 def _setting(text: str) -> tuple[str, object]:
     """KEY=VALUE with VALUE parsed as JSON when it is JSON (numbers, true, lists)."""
     key, sep, value = text.partition("=")
@@ -378,6 +388,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("folder")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_shards_stats)
+
+    p = sub.add_parser("export", help="write a build in the layout other code reads")
+    p.add_argument("folder", help="a build folder")
+    p.add_argument("--format", required=True, choices=["larm", "lvsm"])
+    p.add_argument("--out", required=True)
+    p.add_argument("--split", help="only this split (default: all)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("demo", help="the main job on the built-in procedural objects: "
                        "build asset_specs/demo.toml")
