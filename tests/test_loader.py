@@ -59,7 +59,8 @@ def all_keys(folder):
 def test_sample_tensors_match_the_stored_views(many_shards):
     ds = LarmShards(many_shards, inputs=2, targets=2, with_plucker=True, shuffle=False)
     sample = next(iter(ds))
-    assert sample["rgb"].shape == (6, 3, 32, 40) and sample["rgb"].dtype == torch.float32
+    assert sample["rgb"].shape == (6, 3, 32, 40) and sample["rgb"].dtype == torch.uint8
+    assert sample["fg"].dtype == torch.bool and sample["depth"].dtype == torch.float32
     assert sample["depth"].shape == sample["fg"].shape == (6, 1, 32, 40)
     assert sample["plucker"].shape == (6, 6, 32, 40)
     assert sample["q"][:2].tolist() == [0, 0] and sample["q"][2:4].tolist() == [1, 1]
@@ -72,12 +73,10 @@ def test_sample_tensors_match_the_stored_views(many_shards):
         depth = decode_exr(members[f"{i:03d}.depth.exr"])["Z"]
         np.testing.assert_array_equal(sample["depth"][v, 0].numpy(), depth)
         rgb = decode_png(members[f"{i:03d}.rgb.png"])
-        np.testing.assert_allclose(sample["rgb"][v].permute(1, 2, 0).numpy() * 255, rgb,
-                                   atol=1e-3)
+        np.testing.assert_array_equal(sample["rgb"][v].permute(1, 2, 0).numpy(), rgb)
         assert sample["q"][v] == meta["views"][i]["q"]
-    assert set(sample["fg"].unique().tolist()) <= {0.0, 1.0}
-    assert torch.all(sample["part"] <= sample["fg"])
-    assert torch.equal(sample["fg"] > 0, sample["depth"] > 0)
+    assert not torch.any(sample["part"] & ~sample["fg"])
+    assert torch.equal(sample["fg"], sample["depth"] > 0)
     assert sample["joint"]["axis"].shape == (3,)
 
 
@@ -87,7 +86,7 @@ def test_resizing_scales_intrinsics_and_keeps_masks_binary(many_shards):
     assert half["rgb"].shape[-2:] == (16, 20) and full["key"] == half["key"]
     np.testing.assert_allclose(half["fxfycxcy"].numpy(), full["fxfycxcy"].numpy() / 2,
                                rtol=1e-6)
-    assert set(half["part"].unique().tolist()) <= {0.0, 1.0}
+    assert half["part"].dtype == torch.bool and half["part"].any()
 
 
 @pytest.mark.parametrize("fixture", ["many_shards", "few_shards"])

@@ -22,6 +22,8 @@ from artgen.imageio import decode_exr, decode_png, encode_exr, encode_png
 
 SCHEMA_VERSION = 1
 DEPTH_CHANNEL = "Z"
+#: the files every view has, as ``{i:03d}.<name>``
+VIEW_FILES = ("rgb.png", "depth.exr", "fg.png", "part.png")
 
 
 @dataclass

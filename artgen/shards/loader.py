@@ -4,9 +4,9 @@ Each shard sample (one variant, all its views) becomes one training sample: `inp
 views at q=0, `inputs` views at q=1 and `targets` other views, decoded (only the views
 chosen), resized and stacked as tensors::
 
-    rgb       (V, 3, H, W) float32 in [0, 1]      V = 2 * inputs + targets, in that order
+    rgb       (V, 3, H, W) uint8, sRGB                V = 2 * inputs + targets, in order
     depth     (V, 1, H, W) float32, planar, normalized units, 0 = no surface
-    fg, part  (V, 1, H, W) float32, 0 or 1
+    fg, part  (V, 1, H, W) bool
     c2w       (V, 4, 4)    float32, OpenCV axes
     fxfycxcy  (V, 4)       float32, pixels of the output size
     q         (V,)         float32
@@ -19,7 +19,7 @@ shard list is shuffled from `seed` and `epoch`, then shared out among DDP ranks 
 DataLoader workers: whole shards when there are at least as many shards as readers,
 otherwise every reader reads every shard and keeps every n-th sample. Either way no
 sample repeats within an epoch across ranks. Nothing model-specific (depth scaling,
-normalization) happens here.
+normalization, uint8 to float, which is cheaper on the GPU) happens here.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ import json
 import os
 import zlib
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -35,7 +35,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from artgen.cameras import Camera, plucker
 from artgen.imageio import decode_exr, decode_png
-from artgen.render.viewset import DEPTH_CHANNEL
+from artgen.render.viewset import DEPTH_CHANNEL, VIEW_FILES
 
 
 def build_shards(folder: str | Path, split: str = "train") -> list[str]:
@@ -97,20 +97,31 @@ def _resize(array: np.ndarray, size: tuple[int, int], nearest: bool) -> np.ndarr
 
 
 def decode_sample(members: dict[str, bytes], views: list[int],
-                  size: tuple[int, int] | None = None, with_plucker: bool = False) -> dict:
-    """The tensors of the chosen views of one shard sample (see the module docstring)."""
-    meta = json.loads(members["meta.json"])
-    rgb, depth, fg, part, c2w, intr, q, rays = [], [], [], [], [], [], [], []
-    for i in views:
+                  size: tuple[int, int] | None = None, with_plucker: bool = False,
+                  meta: dict | None = None) -> dict:
+    """The tensors of the chosen views of one shard sample (see the module docstring);
+    `meta` is the parsed meta.json when the caller has it already."""
+    meta = meta if meta is not None else json.loads(members["meta.json"])
+    first = meta["views"][views[0]]
+    h, w = size or (first["height"], first["width"])
+    n = len(views)
+    # decoded straight into the output buffers: copies dominate the cost at 512 px
+    rgb = np.empty((n, 3, h, w), np.uint8)
+    depth = np.empty((n, 1, h, w), np.float32)
+    fg = np.empty((n, 1, h, w), bool)
+    part = np.empty((n, 1, h, w), bool)
+    c2w, intr, q, rays = [], [], [], []
+    for k, i in enumerate(views):
         record = meta["views"][i]
-        cam = Camera.from_record(record)
-        h, w = size or (cam.height, cam.width)
-        cam = cam.scaled(w, h)
-        rgb.append(_resize(decode_png(members[f"{i:03d}.rgb.png"])[..., :3], (h, w), False))
-        depth.append(_resize(decode_exr(members[f"{i:03d}.depth.exr"])[DEPTH_CHANNEL],
-                             (h, w), True))
-        fg.append(_resize(decode_png(members[f"{i:03d}.fg.png"]), (h, w), True))
-        part.append(_resize(decode_png(members[f"{i:03d}.part.png"]), (h, w), True))
+        cam = Camera.from_record(record).scaled(w, h)
+        rgb[k] = _resize(decode_png(members[f"{i:03d}.rgb.png"])[..., :3], (h, w),
+                         False).transpose(2, 0, 1)
+        depth[k, 0] = _resize(decode_exr(members[f"{i:03d}.depth.exr"])[DEPTH_CHANNEL],
+                              (h, w), True)
+        np.greater(_resize(decode_png(members[f"{i:03d}.fg.png"]), (h, w), True), 0,
+                   out=fg[k, 0])
+        np.greater(_resize(decode_png(members[f"{i:03d}.part.png"]), (h, w), True), 0,
+                   out=part[k, 0])
         c2w.append(cam.c2w)
         intr.append(cam.fxfycxcy)
         q.append(record["q"])
@@ -119,10 +130,10 @@ def decode_sample(members: dict[str, bytes], views: list[int],
     joint = meta["target_joint"]
     out = {
         "key": meta["key"],
-        "rgb": torch.from_numpy(np.stack(rgb)).permute(0, 3, 1, 2).float().div_(255.0),
-        "depth": torch.from_numpy(np.stack(depth).astype(np.float32)).unsqueeze(1),
-        "fg": torch.from_numpy(np.stack(fg) > 0).unsqueeze(1).float(),
-        "part": torch.from_numpy(np.stack(part) > 0).unsqueeze(1).float(),
+        "rgb": torch.from_numpy(rgb),
+        "depth": torch.from_numpy(depth),
+        "fg": torch.from_numpy(fg),
+        "part": torch.from_numpy(part),
         "c2w": torch.tensor(np.stack(c2w), dtype=torch.float32),
         "fxfycxcy": torch.tensor(intr, dtype=torch.float32),
         "q": torch.tensor(q, dtype=torch.float32),
@@ -137,13 +148,82 @@ def decode_sample(members: dict[str, bytes], views: list[int],
     return out
 
 
-def iter_shard(url: str) -> Iterator[tuple[str, dict[str, bytes]]]:
-    """(key, members) of each sample of a shard, through webdataset's tar reader."""
-    from webdataset import tariterators
-    stream = tariterators.url_opener([{"url": url}])
-    for sample in tariterators.group_by_keys(tariterators.tar_file_expander(stream)):
+#: want(key, meta) -> True (read every member), False (skip the sample) or a set of
+#: member names to read.
+Want = Callable[[str, dict], "bool | set[str]"]
+
+
+def _skip(stream, n: int) -> None:
+    if n and getattr(stream, "seekable", lambda: False)():
+        stream.seek(n, 1)
+    elif n:
+        stream.read(n)
+
+
+def _ustar_samples(stream, want: Want):
+    """(key, meta, members) per wanted sample of a plain USTAR stream (what artgen
+    writes). Each sample's meta.json comes first, so `want` can look at it; members not
+    wanted are seeked over on seekable streams, so a sample costs the views it uses,
+    not all of them. Headers are parsed directly (Python's tarfile costs as much as
+    decoding the images). Raises NotUstar at the first header of another kind."""
+    key, meta, members, wanted = None, None, {}, False
+    while True:
+        header = stream.read(512)
+        if len(header) < 512 or header == b"\0" * 512:
+            break
+        if header[257:262] != b"ustar" or header[156:157] not in (b"0", b"\0"):
+            raise NotUstar(header[:100].rstrip(b"\0").decode(errors="replace"))
+        name = header[0:100].rstrip(b"\0").decode().rsplit("/", 1)[-1]
+        size = int(header[124:136].rstrip(b"\0 ") or b"0", 8)
+        pad = -size % 512
+        k, _, member = name.partition(".")
+        if k != key:
+            if wanted is not False:
+                yield key, meta, members
+            key, meta, members, wanted = k, None, {}, False
+        if member == "meta.json":
+            meta = json.loads(stream.read(size))
+            _skip(stream, pad)
+            wanted = want(k, meta)
+        elif wanted is True or (wanted is not False and member in wanted):
+            data = stream.read(size)
+            if len(data) < size:
+                raise EOFError(f"truncated member {name}")
+            members[member] = data
+            _skip(stream, pad)
+        else:
+            _skip(stream, size + pad)
+    if wanted is not False:
+        yield key, meta, members
+
+
+class NotUstar(ValueError):
+    """A tar member header artgen's direct reader does not handle."""
+
+
+def iter_shard(url: str, want: Want = lambda key, meta: True
+               ) -> Iterator[tuple[str, dict, dict[str, bytes]]]:
+    """(key, meta, members) of the wanted samples of a shard. The stream is opened by
+    webdataset (any URL it understands); artgen's USTAR shards are parsed directly,
+    other tars go through webdataset's reader (reading every member)."""
+    from webdataset import gopen, tariterators
+    started = False
+    try:
+        with gopen(url) as stream:
+            for item in _ustar_samples(stream, want):
+                started = True
+                yield item
+        return
+    except NotUstar:
+        if started:
+            raise
+    streams = tariterators.url_opener([{"url": url}])
+    for sample in tariterators.group_by_keys(tariterators.tar_file_expander(streams)):
         key = sample.pop("__key__")
-        yield key, {k: v for k, v in sample.items() if not k.startswith("__")}
+        members = {k: v for k, v in sample.items() if not k.startswith("__")}
+        meta = json.loads(members["meta.json"])
+        if want(key, meta) is not False:
+            yield key, meta, members
 
 
 class LarmShards(IterableDataset):
@@ -205,16 +285,22 @@ class LarmShards(IterableDataset):
         info = get_worker_info()
         workers, worker = (info.num_workers, info.id) if info is not None else (1, 0)
         to_skip = self.skip // workers + (1 if worker < self.skip % workers else 0)
-        n = 0
+        n, chosen = 0, {}
+
+        def want(key: str, meta: dict):
+            nonlocal n, to_skip
+            n += 1
+            if (n - 1) % stride != offset:
+                return False
+            if to_skip > 0:
+                to_skip -= 1
+                return False
+            views = choose_views([v["q"] for v in meta["views"]], self.inputs,
+                                 self.targets, self._rng("views", key))
+            chosen[key] = views
+            return {f"{i:03d}.{m}" for i in views for m in VIEW_FILES}
+
         for url in urls:
-            for key, members in iter_shard(url):
-                n += 1
-                if (n - 1) % stride != offset:
-                    continue
-                if to_skip > 0:
-                    to_skip -= 1
-                    continue
-                meta = json.loads(members["meta.json"])
-                views = choose_views([v["q"] for v in meta["views"]], self.inputs,
-                                     self.targets, self._rng("views", key))
-                yield decode_sample(members, views, self.size, self.with_plucker)
+            for key, meta, members in iter_shard(url, want):
+                yield decode_sample(members, chosen.pop(key), self.size, self.with_plucker,
+                                    meta)

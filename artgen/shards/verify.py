@@ -7,10 +7,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from artgen.render.viewset import SCHEMA_VERSION
+from artgen.render.viewset import SCHEMA_VERSION, VIEW_FILES
 from artgen.shards.tar import read_tar, sample_sha256
-
-VIEW_MEMBERS = ("rgb.png", "depth.exr", "fg.png", "part.png")
 
 
 def _jsonl(path: Path) -> list[dict]:
@@ -86,7 +84,7 @@ def _check_sample(shard: str, entry: dict, members: dict[str, bytes]) -> list[st
         problems.append(f"{where}: schema_version {meta.get('schema_version')} "
                         f"(expected {SCHEMA_VERSION})")
     for i in range(len(meta.get("views", []))):
-        missing = [m for m in VIEW_MEMBERS if f"{i:03d}.{m}" not in members]
+        missing = [m for m in VIEW_FILES if f"{i:03d}.{m}" not in members]
         if missing:
             problems.append(f"{where}: view {i} lacks {', '.join(missing)}")
     return problems
