@@ -102,3 +102,15 @@ def test_variants_for_a_spec_file(tmp_path, capsys):
     assert len(out.read_text().splitlines()) == 2
     assert main(["variants", str(builtin_spec_dir() / "table.toml"), "--joint", "joint_9"]) == 2
     assert "'joint_9' is not a movable joint" in capsys.readouterr().err
+
+
+def test_build_dry_run_plans_estimates_and_writes_nothing(tmp_path, capsys):
+    from artgen.cli import DEMO_RECIPE
+    out = tmp_path / "never"
+    assert main(["build", str(DEMO_RECIPE), "--dry-run", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "7 objects" in text and "44 variants" in text and "704 views" in text
+    assert "calibration:" in text and "s/view" in text and "oven-0" in text
+    assert not out.exists()
+    assert main(["build", str(DEMO_RECIPE)]) == 2
+    assert "--out" in capsys.readouterr().err
