@@ -182,7 +182,6 @@ def _calibrate(recipe, job, views: int = 4) -> float:
 def cmd_build(args) -> int:
     """Build a dataset from a recipe (or, with --dry-run, print what it would do)."""
     from artgen.build import Build, load_recipe, plan_build
-    from artgen.build.plan import views_per_variant
     recipe = load_recipe(args.recipe, data_root=args.data_root)
     if not args.dry_run and not args.out:
         raise ValueError("build needs --out DIR (or --dry-run)")

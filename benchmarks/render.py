@@ -17,7 +17,7 @@ import numpy as np
 from artgen.assets import load_object
 from artgen.augment import AugmentConfig, make_variant
 from artgen.cameras import CameraConfig, PlanConfig
-from artgen.render import get_renderer, plan_views
+from artgen.render import plan_views
 from artgen.render.cycles_backend import BlenderWorker, CyclesRenderer
 
 ROOT = Path(__file__).resolve().parents[1]

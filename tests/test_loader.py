@@ -1,7 +1,6 @@
 """The trainers' loader: tensors that match the stored views, splits across DDP ranks
 and DataLoader workers without repeats, seeded shuffling, resume; plain webdataset."""
 import json
-import os
 from pathlib import Path
 
 import numpy as np

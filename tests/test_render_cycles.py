@@ -7,7 +7,7 @@ import OpenEXR
 import pytest
 
 from artgen.assets import load_object
-from artgen.augment import AugmentConfig, make_variant
+from artgen.augment import make_variant
 from artgen.cameras import CameraConfig, Plan, PlanConfig, View
 from artgen.render import RenderError, get_renderer, plan_views
 from artgen.render.scene import LightingConfig

@@ -4,7 +4,7 @@ import pytest
 import trimesh
 
 from artgen.assets import load_object
-from artgen.augment import AugmentConfig, make_variant
+from artgen.augment import make_variant
 from artgen.cameras import CameraConfig, Plan, PlanConfig, View
 from artgen.render import RenderError, get_renderer, plan_views, read_viewset, write_viewset
 from artgen.render.raycast import raycast_labels

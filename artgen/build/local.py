@@ -21,7 +21,7 @@ from typing import Callable
 
 from artgen.build.plan import Job
 from artgen.build.recipe import Recipe
-from artgen.build.worker import partial_dir, record_failure
+from artgen.build.worker import count_lost_attempt
 
 Task = tuple[str, list[Job]]
 STARTUP_S = 300.0    # extra time a fresh worker gets before its first variant starts
@@ -86,23 +86,13 @@ class LocalExecutor:
             return ""
 
     def _lost(self, slot: _Slot, why: str, queue: deque) -> None:
-        """The worker hung or died on `slot.key`: count an attempt, requeue the shard."""
+        """The worker hung or died: kill it, count the attempt, requeue the shard."""
         shard, jobs = slot.task
-        staging = partial_dir(self.out, shard)
-        key = slot.key or next((j.key for j in jobs
-                                if not (staging / f"{j.key}.tar").exists()
-                                and not (staging / f"{j.key}.failed.json").exists()), None)
         if slot.proc.is_alive():
             slot.proc.kill()
         slot.proc.join()
-        if key is not None:
-            self.attempts[key] = self.attempts.get(key, 0) + 1
-            if self.attempts[key] > self.recipe.render.retries:
-                job = next(j for j in jobs if j.key == key)
-                staging.mkdir(parents=True, exist_ok=True)
-                record_failure(staging, job, "render",
-                               f"{why} ({self.attempts[key]} attempts)",
-                               stderr=self._log_tail(slot))
+        count_lost_attempt(self.out, shard, jobs, slot.key, self.attempts,
+                           self.recipe.render.retries, why, self._log_tail(slot))
         queue.appendleft(slot.task)
         self._start(slot)
 

@@ -19,7 +19,7 @@ from typing import Callable
 
 from artgen.build.local import STARTUP_S, Task
 from artgen.build.recipe import Recipe
-from artgen.build.worker import partial_dir, record_failure
+from artgen.build.worker import count_lost_attempt
 
 
 class _ShardActor:
@@ -91,18 +91,10 @@ class RayExecutor:
                 ray.kill(actor)
 
     def _replace(self, ray, actor_cls, actor, task, queue, why: str):
-        """Kill `actor`, count an attempt for the shard's next unfinished variant,
-        queue the shard again and return a fresh actor."""
+        """Kill `actor`, count the attempt, queue the shard again; a fresh actor."""
         ray.kill(actor)
         shard, jobs = task
-        staging = partial_dir(self.out, shard)
-        job = next((j for j in jobs if not (staging / f"{j.key}.tar").exists()
-                    and not (staging / f"{j.key}.failed.json").exists()), None)
-        if job is not None:
-            self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
-            if self.attempts[job.key] > self.recipe.render.retries:
-                staging.mkdir(parents=True, exist_ok=True)
-                record_failure(staging, job, "render",
-                               f"{why} ({self.attempts[job.key]} attempts)")
+        count_lost_attempt(self.out, shard, jobs, None, self.attempts,
+                           self.recipe.render.retries, why)
         queue.appendleft(task)
         return actor_cls.remote(self.recipe, str(self.out))

@@ -136,6 +136,26 @@ def record_failure(staging: Path, job: Job, stage: str, error: BaseException | s
     os.replace(tmp, staging / f"{job.key}.failed.json")
 
 
+def count_lost_attempt(out: Path, shard: str, jobs: list[Job], key: str | None,
+                       attempts: dict[str, int], retries: int, why: str,
+                       stderr: str = "") -> None:
+    """A worker hung or died on `key` (None: on the shard's next unfinished variant):
+    count the attempt and, past `retries`, record the variant as failed, so the
+    requeued shard skips it. Shared by the executors."""
+    staging = partial_dir(out, shard)
+    if key is None:
+        key = next((j.key for j in jobs if not (staging / f"{j.key}.tar").exists()
+                    and not (staging / f"{j.key}.failed.json").exists()), None)
+    if key is None:
+        return
+    attempts[key] = attempts.get(key, 0) + 1
+    if attempts[key] > retries:
+        staging.mkdir(parents=True, exist_ok=True)
+        job = next(j for j in jobs if j.key == key)
+        record_failure(staging, job, "render", f"{why} ({attempts[key]} attempts)",
+                       stderr=stderr)
+
+
 def finish_shard(out: Path, shard: str, jobs: list[Job]) -> dict:
     """Write the shard from its staged samples (all must be staged or failed)."""
     staging = partial_dir(out, shard)
