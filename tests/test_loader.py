@@ -140,3 +140,15 @@ def test_plain_webdataset_reads_the_shards(many_shards):
     s = samples[0]
     assert s["meta.json"]["key"] == s["__key__"]
     assert s["000.fg.png"].size == (40, 32) and isinstance(s["000.depth.exr"], bytes)
+
+
+def test_shard_urls_webdataset_opens_work_too(many_shards):
+    """A pipe: URL gives a stream that cannot seek: the reader must read through it."""
+    local = build_shards(many_shards)
+    urls = [f"pipe:cat {u}" for u in local]
+    a = [s["key"] for s in LarmShards(urls, inputs=2, shuffle=False)]
+    b = [s["key"] for s in LarmShards(local, inputs=2, shuffle=False)]
+    assert a == b and sorted(a) == all_keys(many_shards)
+    one = next(iter(LarmShards(urls[:1], inputs=2, shuffle=False)))
+    two = next(iter(LarmShards(local[:1], inputs=2, shuffle=False)))
+    assert torch.equal(one["rgb"], two["rgb"]) and torch.equal(one["depth"], two["depth"])
