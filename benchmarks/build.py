@@ -98,7 +98,7 @@ def bench_loader(workdir: Path, sizes) -> None:
         out = workdir / f"loader{size}"
         Build(load_recipe(recipe_path), out).run(2, progress=False)
         decode, inline = [], []
-        for _ in range(3):                       # interleaved, best of 3
+        for _ in range(5):                       # interleaved, best of 5
             decode.append(_decode_baseline(out, 10_000))
             inline.append(_loader_rate(out, 0)[0])
         decode, inline = min(decode), min(inline)

@@ -209,7 +209,7 @@ def iter_shard(url: str, want: Want = lambda key, meta: True
     from webdataset import gopen, tariterators
     started = False
     try:
-        with gopen(url) as stream:
+        with gopen(url, bufsize=1 << 18) as stream:
             for item in _ustar_samples(stream, want):
                 started = True
                 yield item
