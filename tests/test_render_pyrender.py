@@ -133,3 +133,17 @@ def test_view_folder_round_trip_and_atomic_writes(box_variant, pyrender_renderer
 def test_unknown_backend_is_named():
     with pytest.raises(RenderError, match="unknown backend 'povray'.*pyrender"):
         get_renderer("povray")
+
+
+def test_part_mask_covers_links_nested_below_the_target(procedural_dir, pyrender_renderer):
+    """The safe's dial hangs off its door: opening the door moves the dial, so the
+    dial's pixels are part pixels (the released pipeline masked the door alone)."""
+    obj = load_object(procedural_dir / "safe-0")
+    door = next(j for j in obj.movable_joints() if obj.links[j.child].label == "door")
+    dial = next(j.child for j in obj.joints.values() if j.parent == door.child)
+    variant = make_variant(obj, door.name, 0, seed=1)
+    views = pyrender_renderer.render(variant, plan_views(
+        variant, PlanConfig(views=4, camera=SMALL), pyrender_renderer))
+    dial_id = views.meta["links"].index(dial) + 1
+    on_dial = views.ids == dial_id
+    assert on_dial.sum() > 0 and np.all(views.part[on_dial] == 255)
