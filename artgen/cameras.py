@@ -136,6 +136,7 @@ class CameraConfig:
     fov_deg: tuple[float, float] = (30.0, 45.0)       # vertical field of view
     principal_jitter: float = 0.02                    # of the image size, each axis
     lookat_jitter: float = 0.05                       # normalized units, each axis
+    frame_margin: float = 0.01      # the object stays this share of the size off the border
     min_coverage: float = 0.05      # share of pixels the object covers, per view
     min_part_pixels: int = 12       # visible part pixels (at this resolution) that count
                                     # as "the part is visible" (knobs are small)
@@ -173,11 +174,15 @@ def sample_camera(rng: np.random.Generator, config: CameraConfig) -> Camera:
     return Camera(c2w, f, f, w * (0.5 + jx), h * (0.5 + jy), w, h)
 
 
-def in_frame(camera: Camera, points: np.ndarray, near: float = 1e-3) -> bool:
-    """Whether every point is in front of the camera and projects inside the image."""
+def in_frame(camera: Camera, points: np.ndarray, near: float = 1e-3,
+             margin: float = 0.0) -> bool:
+    """Whether every point is in front of the camera and projects inside the image,
+    `margin` (a share of the image size) away from its border."""
     uv, z = camera.project(points)
-    return bool(np.all(z > near) and np.all(uv >= 0) and np.all(uv[:, 0] <= camera.width)
-                and np.all(uv[:, 1] <= camera.height))
+    mx, my = margin * camera.width, margin * camera.height
+    return bool(np.all(z > near) and np.all(uv[:, 0] >= mx) and np.all(uv[:, 1] >= my)
+                and np.all(uv[:, 0] <= camera.width - mx)
+                and np.all(uv[:, 1] <= camera.height - my))
 
 
 @dataclass
@@ -296,7 +301,7 @@ def make_plan(variant, config: PlanConfig | None = None,
             while attempts[i] < cam_cfg.max_attempts:
                 attempts[i] += 1
                 cam = sample_camera(rngs[i], cam_cfg)
-                if in_frame(cam, swept):
+                if in_frame(cam, swept, margin=cam_cfg.frame_margin):
                     out.append((i, cam))
                     break
         return out

@@ -256,6 +256,25 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_qa(args) -> int:
+    """Check renders against labels and metadata; exit 1 when a check fails."""
+    from artgen.qa.run import run_qa
+    report = run_qa(args.folder, args.sample, args.seed, progress=not args.no_progress)
+    rows = [{"check": name, "passed": s["passed"], "failed": s["failed"],
+             "worst": f"{s['worst']:.4g}", "tolerance": f"{s['tolerance']:.4g}"}
+            for name, s in report["summary"].items()]
+    _print_table(rows, [("check", "check"), ("passed", "passed"), ("failed", "failed"),
+                        ("worst", "worst value"), ("tolerance", "tolerance")])
+    failing = report["failing_samples"]
+    for key in failing[:10]:
+        bad = [r for r in report["samples"][key] if not r["passed"]]
+        print(f"FAIL {key}: " + "; ".join(f"{r['check']} {r['value']:.4g} ({r['detail']})"
+                                           for r in bad))
+    print(f"{report['samples_checked']} samples checked, {len(failing)} failing; report in "
+          f"{Path(args.folder) / 'qa' / 'report.json'}")
+    return 1 if failing else 0
+
+
 def _setting(text: str) -> tuple[str, object]:
     """KEY=VALUE with VALUE parsed as JSON when it is JSON (numbers, true, lists)."""
     key, sep, value = text.partition("=")
@@ -387,6 +406,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("folder")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_shards_stats)
+
+    p = sub.add_parser("qa", help="check that renders, labels and metadata agree")
+    p.add_argument("folder", help="a build folder")
+    p.add_argument("--sample", type=int, help="check a seeded subset of this many samples")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_qa)
 
     p = sub.add_parser("export", help="write a build in the layout other code reads")
     p.add_argument("folder", help="a build folder")

@@ -1,0 +1,270 @@
+"""Checks that a sample's renders and labels agree with each other and with its metadata.
+
+Each check takes a decoded sample and returns Results (name, value, tolerance, passed,
+detail). The geometric checks need no mesh: they unproject stored depth with the
+stored cameras and compare it with other views' stored depth. A point seen in view a
+and projected into view b can be hidden behind b's visible surface (occlusion), but it
+can never lie in front of it: the share of points that land measurably in front
+(``FRONT_REL`` of the depth) is what the multi-view and articulation checks bound.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from artgen.cameras import Camera
+from artgen.imageio import decode_exr, decode_png
+from artgen.render.viewset import DEPTH_CHANNEL, SCHEMA_VERSION, VIEW_FILES
+
+FRONT_REL = 0.005          # "in front" means nearer than the surface by 0.5 % of depth
+FRONT_SHARE_TOL = 0.10     # share allowed in front: thin walls seen edge-on miss pixel
+                           # centres (up to 6.5 % on the demo build); faults give 15-97 %
+RIGID_TOL = 1e-6
+BORDER_TOL = 0.005         # share of border pixels that may be object (plans keep a margin)
+MIN_POINTS = 50            # fewer landing points: the pair says nothing
+SPHERE_TOL = 0.02          # unprojected points may exceed radius 0.5 by this share
+NEIGHBOURHOOD = 3          # pixels searched around a landing point for its surface
+
+
+@dataclass
+class Result:
+    check: str
+    value: float
+    tolerance: float
+    passed: bool
+    detail: str = ""
+
+    def record(self) -> dict:
+        return {"check": self.check, "value": float(self.value),
+                "tolerance": float(self.tolerance), "passed": bool(self.passed),
+                "detail": self.detail}
+
+
+@dataclass
+class Sample:
+    key: str
+    meta: dict
+    rgb: list
+    depth: list
+    fg: list
+    part: list
+
+    def camera(self, i: int) -> Camera:
+        return Camera.from_record(self.meta["views"][i])
+
+
+def decode(key: str, members: dict[str, bytes]) -> tuple[Sample | None, list[Result]]:
+    """Decode every member; the 'members' results say what is missing or broken."""
+    problems = []
+    try:
+        meta = json.loads(members["meta.json"])
+    except (KeyError, ValueError) as exc:
+        return None, [Result("members", 1, 0, False, f"meta.json: {exc}")]
+    out = Sample(key, meta, [], [], [], [])
+    decoders = {"rgb.png": decode_png, "fg.png": decode_png, "part.png": decode_png,
+                "depth.exr": lambda b: decode_exr(b)[DEPTH_CHANNEL]}
+    lists = {"rgb.png": out.rgb, "fg.png": out.fg, "part.png": out.part,
+             "depth.exr": out.depth}
+    for i, view in enumerate(meta.get("views", [])):
+        for name in VIEW_FILES:
+            member = f"{i:03d}.{name}"
+            try:
+                array = decoders[name](members[member])
+            except Exception as exc:
+                problems.append(f"{member}: {type(exc).__name__}: {exc}")
+                array = None
+            if array is not None and array.shape[:2] != (view["height"], view["width"]):
+                problems.append(f"{member}: {array.shape[:2]} is not the recorded "
+                                f"{view['height']}x{view['width']}")
+            lists[name].append(array)
+    results = [Result("members", len(problems), 0, not problems, "; ".join(problems[:5]))]
+    version = meta.get("schema_version")
+    results.append(Result("schema_version", version or 0, SCHEMA_VERSION,
+                          version == SCHEMA_VERSION, f"schema_version {version}"))
+    return (out if not problems else None), results
+
+
+def check_metadata(s: Sample) -> list[Result]:
+    bad = []
+    for i, v in enumerate(s.meta["views"]):
+        c2w = np.asarray(v["c2w"])
+        r = c2w[:3, :3]
+        if (np.abs(r.T @ r - np.eye(3)).max() > RIGID_TOL or abs(np.linalg.det(r) - 1) >
+                RIGID_TOL or not np.allclose(c2w[3], [0, 0, 0, 1])):
+            bad.append(f"view {i}: c2w is not rigid")
+        fx, fy, cx, cy = v["fxfycxcy"]
+        if not (fx > 0 and fy > 0 and 0 < cx < v["width"] and 0 < cy < v["height"]):
+            bad.append(f"view {i}: intrinsics {v['fxfycxcy']} outside the image")
+        if not 0.0 <= v["q"] <= 1.0:
+            bad.append(f"view {i}: q={v['q']} outside [0, 1]")
+    for j in s.meta["joints"]:
+        if j["type"] != "fixed" and abs(np.linalg.norm(j["axis"]) - 1) > RIGID_TOL:
+            bad.append(f"joint {j['name']}: axis is not unit")
+        if j["lower"] > j["upper"]:
+            bad.append(f"joint {j['name']}: lower > upper")
+    var = s.meta["variant"]
+    lo, hi = var["scale_range"]
+    if var["scale"] != [1.0, 1.0, 1.0] and not all(lo <= x <= hi for x in var["scale"]):
+        bad.append(f"scale {var['scale']} outside the recorded range {var['scale_range']}")
+    return [Result("metadata", len(bad), 0, not bad, "; ".join(bad[:5]))]
+
+
+def check_labels(s: Sample) -> list[Result]:
+    mismatch = part_out = nonbinary = 0
+    for depth, fg, part in zip(s.depth, s.fg, s.part):
+        mismatch += int(np.count_nonzero((fg > 0) != (depth > 0)))
+        part_out += int(np.count_nonzero((part > 0) & (fg == 0)))
+        nonbinary += int(np.count_nonzero((fg != 0) & (fg != 255)) +
+                         np.count_nonzero((part != 0) & (part != 255)))
+    return [Result("fg_is_depth", mismatch, 0, mismatch == 0, "pixels where fg != depth>0"),
+            Result("part_in_fg", part_out, 0, part_out == 0, "part pixels outside fg"),
+            Result("masks_binary", nonbinary, 0, nonbinary == 0, "mask values not 0/255")]
+
+
+def check_framing(s: Sample) -> list[Result]:
+    worst, seen = 0.0, 0
+    cam_cfg = s.meta["plan"]["camera"]
+    for fg, part in zip(s.fg, s.part):
+        border = np.concatenate([fg[0], fg[-1], fg[:, 0], fg[:, -1]])
+        worst = max(worst, float(np.mean(border > 0)))
+        seen += int(np.count_nonzero(part) >= cam_cfg["min_part_pixels"])
+    cameras = {v["camera_index"] for v in s.meta["views"]}
+    # a camera slot counts when the part is visible there (the plan's own rule)
+    seen_slots = {v["camera_index"] for v, part in zip(s.meta["views"], s.part)
+                  if np.count_nonzero(part) >= cam_cfg["min_part_pixels"]}
+    share = len(seen_slots) / len(cameras)
+    need = cam_cfg["part_visible_share"]
+    return [Result("framing", worst, BORDER_TOL, worst <= BORDER_TOL,
+                   "largest share of border pixels covered by the object"),
+            Result("part_visible", share, need, share >= need - 1e-9,
+                   f"part visible from {len(seen_slots)} of {len(cameras)} cameras")]
+
+
+def _near(depth: np.ndarray) -> np.ndarray:
+    """The nearest surface depth in each pixel's NEIGHBOURHOOD (inf: none): a point
+    between pixel centres, or on a silhouette, is compared with its nearest neighbour."""
+    from scipy.ndimage import minimum_filter
+    return minimum_filter(np.where(depth > 0, depth, np.inf), size=NEIGHBOURHOOD,
+                          mode="nearest")
+
+
+def _front_share(points: np.ndarray, cam: Camera, depth: np.ndarray,
+                 near: np.ndarray | None = None) -> tuple[float, int]:
+    """Share of `points` landing on a surface of `depth` that lie measurably in front
+    of every surface around where they land."""
+    uv, z = cam.project(points)
+    u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    inside = (z > 0) & (u >= 0) & (v >= 0) & (u < cam.width) & (v < cam.height)
+    u, v, z = u[inside], v[inside], z[inside]
+    on = depth[v, u] > 0
+    if on.sum() < MIN_POINTS:
+        return 0.0, int(on.sum())
+    near = _near(depth) if near is None else near
+    front = z[on] < near[v[on], u[on]] * (1 - FRONT_REL)
+    return float(front.mean()), int(on.sum())
+
+
+def _points(s: Sample, i: int, mask: np.ndarray | None = None, limit: int = 4000,
+            rng=None) -> np.ndarray:
+    depth = s.depth[i] if mask is None else np.where(mask, s.depth[i], 0)
+    pts = s.camera(i).unproject(depth)
+    if len(pts) > limit:
+        pts = pts[(rng or np.random.default_rng(0)).choice(len(pts), limit, replace=False)]
+    return pts
+
+
+def _pairs(groups: dict, limit: int) -> list[tuple[int, int]]:
+    out = []
+    for ids in groups.values():
+        out += [(a, b) for a in ids for b in ids if a != b]
+    return out[:limit]
+
+
+def check_bounds(s: Sample) -> list[Result]:
+    """Every view's depth, unprojected with its camera, lies in the normalized object's
+    sphere of radius 0.5 (catches flipped or misplaced cameras, scaled depth)."""
+    worst, where = 0.0, ""
+    for i in range(len(s.depth)):
+        pts = _points(s, i)
+        if len(pts):
+            r = float(np.linalg.norm(pts, axis=1).max())
+            if r > worst:
+                worst, where = r, f"view {i}"
+    tol = 0.5 * (1 + SPHERE_TOL)
+    return [Result("in_sphere", worst, tol, worst <= tol,
+                   f"farthest unprojected point at {worst:.3f} ({where})")]
+
+
+def check_multiview(s: Sample, pairs: int = 12) -> list[Result]:
+    """Depth of view a, unprojected and projected into view b at the same q, is never
+    in front of b's depth (camera conventions, intrinsics, depth scale)."""
+    groups: dict[float, list[int]] = {}
+    for i, v in enumerate(s.meta["views"]):
+        groups.setdefault(v["q"], []).append(i)
+    worst, detail, used = 0.0, "", 0
+    for a, b in _pairs(groups, pairs):
+        share, n = _front_share(_points(s, a), s.camera(b), s.depth[b])
+        if n >= MIN_POINTS:
+            used += 1
+            if share > worst:
+                worst, detail = share, f"views {a} -> {b}: {share:.1%} of {n} points in front"
+    return [Result("multiview", worst, FRONT_SHARE_TOL, worst <= FRONT_SHARE_TOL,
+                   detail or f"{used} view pairs")]
+
+
+def joint_motion(joint: dict, value: float) -> np.ndarray:
+    """4x4 world motion of the target joint's links for a change of physical value."""
+    import trimesh
+    m = np.eye(4)
+    if joint["type"] in ("revolute", "continuous"):
+        m = trimesh.transformations.rotation_matrix(value, joint["axis"], joint["origin"])
+    elif joint["type"] == "prismatic":
+        m[:3, 3] = value * np.asarray(joint["axis"])
+    return m
+
+
+def check_articulation(s: Sample, pairs: int = 12) -> list[Result]:
+    """Part points at q_a, moved by the stored joint to q_b, and static points left
+    where they are, are never in front of view b's depth."""
+    j = s.meta["target_joint"]
+    views = s.meta["views"]
+    order = sorted(range(len(views)), key=lambda i: views[i]["q"])
+    lo, hi = order[: len(order) // 2], order[len(order) // 2:]
+    candidates = [(a, b) for a in lo for b in hi if views[b]["q"] - views[a]["q"] > 0.25]
+    candidates += [(b, a) for a, b in candidates]
+    rng = np.random.default_rng(0)
+    picked = [candidates[k] for k in rng.permutation(len(candidates))[:pairs]]
+    worst_part = worst_static = 0.0
+    part_detail = static_detail = ""
+    for a, b in picked:
+        delta = (views[b]["q"] - views[a]["q"]) * (j["upper"] - j["lower"])
+        motion = joint_motion(j, delta)
+        part = _points(s, a, s.part[a] > 0, rng=rng)
+        if len(part):
+            moved = part @ motion[:3, :3].T + motion[:3, 3]
+            share, n = _front_share(moved, s.camera(b), s.depth[b])
+            if n >= MIN_POINTS and share > worst_part:
+                worst_part, part_detail = share, f"views {a}->{b}: {share:.1%} of {n}"
+        static = _points(s, a, (s.fg[a] > 0) & (s.part[a] == 0), rng=rng)
+        share, n = _front_share(static, s.camera(b), s.depth[b])
+        if n >= MIN_POINTS and share > worst_static:
+            worst_static, static_detail = share, f"views {a}->{b}: {share:.1%} of {n}"
+    return [Result("articulation_part", worst_part, FRONT_SHARE_TOL,
+                   worst_part <= FRONT_SHARE_TOL, part_detail or f"{len(picked)} pairs"),
+            Result("articulation_static", worst_static, FRONT_SHARE_TOL,
+                   worst_static <= FRONT_SHARE_TOL, static_detail or f"{len(picked)} pairs")]
+
+
+CHECKS = (check_metadata, check_labels, check_framing, check_bounds, check_multiview,
+          check_articulation)
+
+
+def check_sample(key: str, members: dict[str, bytes]) -> list[Result]:
+    sample, results = decode(key, members)
+    if sample is None:
+        return results
+    for check in CHECKS:
+        results += check(sample)
+    return results

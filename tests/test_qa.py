@@ -1,0 +1,121 @@
+"""QA: a good sample passes every check; each fault injected on purpose is caught by
+the check meant for it."""
+import json
+
+import numpy as np
+import pytest
+
+from artgen.assets import load_object
+from artgen.augment import make_variant
+from artgen.cameras import CameraConfig, PlanConfig
+from artgen.imageio import decode_exr, encode_exr
+from artgen.qa import check_sample
+from artgen.render import plan_views
+
+
+@pytest.fixture(scope="module")
+def good(procedural_dir, pyrender_renderer):
+    obj = load_object(procedural_dir / "storage_furniture-0")
+    variant = make_variant(obj, "joint_0", 0, seed=2)          # the door
+    plan = plan_views(variant, PlanConfig(views=12, camera=CameraConfig(128, 128)),
+                      pyrender_renderer)
+    views = pyrender_renderer.render(variant, plan)
+    return variant.key, views.all_members()
+
+
+def failed(key, members):
+    return {r.check for r in check_sample(key, members) if not r.passed}
+
+
+def with_meta(members, edit):
+    meta = json.loads(members["meta.json"])
+    edit(meta)
+    return dict(members, **{"meta.json": json.dumps(meta).encode()})
+
+
+def test_the_untouched_sample_passes_every_check(good):
+    key, members = good
+    results = check_sample(key, members)
+    assert {r.check for r in results} >= {"members", "metadata", "fg_is_depth", "multiview",
+                                          "articulation_part", "articulation_static"}
+    assert all(r.passed for r in results), [r for r in results if not r.passed]
+
+
+def test_a_camera_in_the_opengl_convention_is_caught(good):
+    key, members = good
+    def flip(meta):
+        meta["views"][1]["c2w"] = (np.array(meta["views"][1]["c2w"])
+                                   @ np.diag([1, -1, -1, 1])).tolist()
+    assert "in_sphere" in failed(key, with_meta(members, flip))
+
+
+def test_depth_scaled_by_one_percent_is_caught(good):
+    key, members = good
+    depth = decode_exr(members["000.depth.exr"])["Z"] * 1.01
+    bad = dict(members, **{"000.depth.exr": encode_exr({"Z": depth})})
+    assert "multiview" in failed(key, bad)
+
+
+def test_shifted_q_labels_are_caught(good):
+    key, members = good
+    def shift(meta):
+        qs = [v["q"] for v in meta["views"]]
+        for v, q in zip(meta["views"], qs[1:] + qs[:1]):   # each view gets the next's q
+            v["q"] = q
+    assert failed(key, with_meta(members, shift)) & {"articulation_part",
+                                                     "articulation_static", "multiview"}
+
+
+def test_a_moved_pivot_and_a_tilted_axis_are_caught(good):
+    key, members = good
+    def move(meta):
+        origin = np.array(meta["target_joint"]["origin"])
+        meta["target_joint"]["origin"] = (origin + [0.02, 0.0, 0.0]).tolist()  # 2 % of size
+    def tilt(meta):
+        axis = np.array(meta["target_joint"]["axis"])
+        side = np.cross(axis, [1.0, 0, 0])
+        side /= np.linalg.norm(side)
+        angle = np.radians(5)
+        meta["target_joint"]["axis"] = (np.cos(angle) * axis + np.sin(angle) * side).tolist()
+    assert "articulation_part" in failed(key, with_meta(members, move))
+    assert "articulation_part" in failed(key, with_meta(members, tilt))
+
+
+def test_a_part_mask_swapped_with_another_views_is_caught(good):
+    key, members = good
+    meta = json.loads(members["meta.json"])
+    a = next(i for i, v in enumerate(meta["views"]) if v["q"] == 0.0)
+    b = next(i for i, v in enumerate(meta["views"]) if v["q"] == 1.0)
+    bad = dict(members, **{f"{a:03d}.part.png": members[f"{b:03d}.part.png"],
+                           f"{b:03d}.part.png": members[f"{a:03d}.part.png"]})
+    assert failed(key, bad) & {"part_in_fg", "articulation_part", "articulation_static"}
+
+
+def test_a_truncated_member_is_caught(good):
+    key, members = good
+    bad = dict(members, **{"003.rgb.png": members["003.rgb.png"][:200]})
+    problems = failed(key, bad)
+    assert "members" in problems
+
+
+def test_qa_command_reports_and_exits_nonzero_on_a_fault(tmp_path, capsys):
+    from artgen.build import Build, load_recipe
+    from artgen.cli import main
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[objects]\nspecs = ["storage_furniture"]\n[variants]\nper_joint = 1\n'
+                      '[plan]\nviews = 8\n[plan.camera]\nwidth = 96\nheight = 96\n'
+                      '[split]\ntest_share = 0.0\n')
+    out = tmp_path / "out"
+    Build(load_recipe(recipe), out).run(progress=False)
+    assert main(["qa", str(out), "--no-progress"]) == 0
+    report = json.loads((out / "qa" / "report.json").read_text())
+    assert report["samples_checked"] == 2 and not report["failing_samples"]
+    assert {"in_sphere", "articulation_part"} <= set(report["summary"])
+    shard = next(out.glob("*.tar"))
+    data = bytearray(shard.read_bytes())
+    spot = data.find(b"IDAT")                      # inside the first PNG's pixel data
+    data[spot + 20: spot + 60] = bytes(40)
+    shard.write_bytes(bytes(data))
+    assert main(["qa", str(out), "--no-progress"]) == 1
+    text = capsys.readouterr().out
+    assert "FAIL" in text and "members" in text
