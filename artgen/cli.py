@@ -207,11 +207,11 @@ def cmd_build(args) -> int:
                   f"{total / 60:.1f} min with {args.workers} worker(s)")
         return 0
     summary = Build(recipe, args.out).run(args.workers, args.executor, args.ray_address,
-                                          progress=not args.no_progress)
+                                          progress=not args.no_progress, qa=args.qa)
     print(summary.line())
     if summary.failures:
         print(f"failures are listed in {Path(args.out) / 'failures.jsonl'}")
-    return 0
+    return 1 if summary.qa_failing else 0
 
 
 def cmd_shards_verify(args) -> int:
@@ -394,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true",
                    help="print objects, joints, variants and a time estimate; write nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--qa", action="store_true",
+                   help="check each shard as it completes (results in qa/shards/)")
     p.set_defaults(func=cmd_build)
 
     shards = sub.add_parser("shards", help="check and summarise a finished build")

@@ -106,11 +106,19 @@ def test_qa_command_reports_and_exits_nonzero_on_a_fault(tmp_path, capsys):
                       '[plan]\nviews = 8\n[plan.camera]\nwidth = 96\nheight = 96\n'
                       '[split]\ntest_share = 0.0\n')
     out = tmp_path / "out"
-    Build(load_recipe(recipe), out).run(progress=False)
+    summary = Build(load_recipe(recipe), out).run(progress=False, qa=True)
+    assert summary.qa_failing == 0
+    per_shard = [json.loads(p.read_text()) for p in (out / "qa" / "shards").glob("*.json")]
+    assert sum(len(x) for x in per_shard) == 2
     assert main(["qa", str(out), "--no-progress"]) == 0
     report = json.loads((out / "qa" / "report.json").read_text())
     assert report["samples_checked"] == 2 and not report["failing_samples"]
     assert {"in_sphere", "articulation_part"} <= set(report["summary"])
+    assert report["stats"]["joint_types"] == {"revolute": 1, "prismatic": 1}
+    assert sum(report["stats"]["views_per_q_bin"]) == 16
+    page = (out / "qa" / "index.html").read_text()
+    assert "samples/" in page and (out / "qa" / "plots" / "distributions.png").is_file()
+    assert len(list((out / "qa" / "samples").glob("*.png"))) == 2
     shard = next(out.glob("*.tar"))
     data = bytearray(shard.read_bytes())
     spot = data.find(b"IDAT")                      # inside the first PNG's pixel data
@@ -119,3 +127,21 @@ def test_qa_command_reports_and_exits_nonzero_on_a_fault(tmp_path, capsys):
     assert main(["qa", str(out), "--no-progress"]) == 1
     text = capsys.readouterr().out
     assert "FAIL" in text and "members" in text
+    report = json.loads((out / "qa" / "report.json").read_text())
+    assert report["failing_samples"] == list(report["samples"])[:1]     # failing first
+
+
+def test_axis_overlay_draws_through_the_projected_pivot():
+    from artgen.cameras import Camera, look_at
+    from artgen.qa.report import axis_overlay
+    cam = Camera(look_at([-2.0, -0.3, 0.4], [0, 0, 0]), 80.0, 80.0, 32.0, 32.0, 64, 64)
+    joint = {"type": "revolute", "axis": [0.0, 0.0, 1.0], "origin": [-0.3, 0.2, 0.0]}
+    blank = np.zeros((64, 64, 3), np.uint8)
+    drawn = np.asarray(axis_overlay(blank, np.zeros((64, 64), np.float32),
+                                    np.zeros((64, 64), np.uint8), cam, joint))
+    changed = np.argwhere(drawn.any(-1))
+    uv, _ = cam.project(np.array([[-0.3, 0.2, 0.0]]))
+    u, v = uv[0]
+    assert len(changed) > 20
+    assert (np.abs(changed[:, 1] - u) < 4).mean() > 0.8       # a vertical line at the pivot
+    assert drawn[int(v), int(u)].any()

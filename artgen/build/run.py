@@ -73,12 +73,15 @@ class BuildSummary:
     rendered_now: int
     seconds: float
     views: int
+    qa_failing: int | None = None     # samples failing QA (builds run with qa=True)
 
     def line(self) -> str:
         rate = self.rendered_now * self.views / self.seconds if self.seconds else 0.0
+        qa = ("" if self.qa_failing is None else
+              f"; QA of this run's shards: {self.qa_failing} failing samples (qa/shards/)")
         return (f"{self.samples} samples in {self.out} ({self.failures} failed); this run "
                 f"rendered {self.rendered_now} variants in {self.seconds:.1f}s "
-                f"({rate:.1f} views/s)")
+                f"({rate:.1f} views/s){qa}")
 
 
 class Build:
@@ -103,8 +106,20 @@ class Build:
     def plan(self) -> BuildPlan:
         return plan_build(self.recipe, self.out)
 
+    def qa_shard(self, shard: str) -> int:
+        """Check a finished shard's samples; writes qa/shards/<shard>.json; the number
+        of failing samples."""
+        from artgen.qa import check_sample
+        from artgen.shards.tar import read_tar
+        folder = self.out / "qa" / "shards"
+        folder.mkdir(parents=True, exist_ok=True)
+        results = {key: [r.record() for r in check_sample(key, members)]
+                   for key, members in read_tar(self.out / shard).items()}
+        write_json(folder / f"{shard}.json", results)
+        return sum(1 for rs in results.values() if not all(r["passed"] for r in rs))
+
     def run(self, workers: int = 1, executor: str = "local", ray_address: str | None = None,
-            progress: bool = True) -> BuildSummary:
+            progress: bool = True, qa: bool = False) -> BuildSummary:
         self._claim_folder()
         plan = self.plan()
         index = {r["key"]: r for r in read_jsonl(self.index_path)}
@@ -128,6 +143,7 @@ class Build:
                    desc=f"build {self.recipe.name}", disable=not progress, smoothing=0.1)
         started = time.perf_counter()
         rendered = 0            # variants this run actually rendered (staged ones are not)
+        qa_failing: dict[str, int] = {}
 
         def on_start(key: str) -> None:
             nonlocal rendered
@@ -141,8 +157,11 @@ class Build:
             failures.update({r["key"]: r for r in new_fail})
             index.update({r["key"]: r for r in new_index})
             shutil.rmtree(partial_dir(self.out, result["shard"]), ignore_errors=True)
+            if qa and result["index"]:
+                qa_failing[result["shard"]] = self.qa_shard(result["shard"])
             bar.update(len(new_fail) + len(new_index))
-            bar.set_postfix(failed=len(failures), refresh=False)
+            bar.set_postfix(failed=len(failures), qa_failing=sum(qa_failing.values()),
+                            refresh=False)
 
         try:
             if tasks:
@@ -156,7 +175,8 @@ class Build:
         if partial.exists() and not any(partial.iterdir()):
             partial.rmdir()
         return BuildSummary(self.out, len(index), len(failures), rendered, seconds,
-                            views_per_variant(self.recipe))
+                            views_per_variant(self.recipe),
+                            sum(qa_failing.values()) if qa else None)
 
     def write_manifest(self, plan: BuildPlan, index: dict, failures: dict) -> None:
         shards: dict[str, dict] = {}

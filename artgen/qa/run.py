@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from artgen.qa.checks import check_sample
+from collections import Counter
+
+from artgen.qa.checks import CHECKS, decode
 from artgen.shards.tar import read_tar
 
 
@@ -22,9 +24,21 @@ def _index(folder: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def _sample_stats(stats: dict, sample) -> None:
+    meta = sample.meta
+    stats["q"] += [v["q"] for v in meta["views"]]
+    for fg, part in zip(sample.fg, sample.part):
+        stats["fg_share"].append(float(np.mean(fg > 0)))
+        stats["part_share"].append(float(np.mean(part > 0)))
+    stats["categories"][meta["object"]["category"] or "?"] += 1
+    stats["joint_types"][meta["target_joint"]["type"]] += 1
+
+
 def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
-           progress: bool = False) -> dict:
-    """Check the samples of a build; writes ``qa/report.json`` and returns it."""
+           progress: bool = False, pictures: int = 24) -> dict:
+    """Check the samples of a build; writes ``qa/report.json``, ``qa/index.html`` with
+    a sheet per failing sample (and up to `pictures` passing ones) and plots."""
+    from artgen.qa.report import plots, sample_sheet, write_html
     from tqdm import tqdm
     folder = Path(folder)
     entries = _index(folder)
@@ -35,6 +49,11 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
     for e in entries:
         by_shard.setdefault(e["shard"], []).append(e["key"])
     per_sample: dict[str, list[dict]] = {}
+    stats = {"q": [], "fg_share": [], "part_share": [], "categories": Counter(),
+             "joint_types": Counter()}
+    out = folder / "qa"
+    (out / "samples").mkdir(parents=True, exist_ok=True)
+    sheets: dict[str, str] = {}
     bar = tqdm(total=len(entries), unit="sample", desc="qa", disable=not progress)
     for shard, keys in sorted(by_shard.items()):
         try:
@@ -50,7 +69,17 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
                 per_sample[key] = [{"check": "members", "value": 1, "tolerance": 0,
                                     "passed": False, "detail": f"{shard}: sample missing"}]
             else:
-                per_sample[key] = [r.record() for r in check_sample(key, samples[key])]
+                decoded, results = decode(key, samples[key])
+                if decoded is not None:
+                    for check in CHECKS:
+                        results += check(decoded)
+                    _sample_stats(stats, decoded)
+                per_sample[key] = [r.record() for r in results]
+                passed = all(r.passed for r in results)
+                if decoded is not None and (not passed or len(sheets) < pictures):
+                    name = f"samples/{key}.png"
+                    sample_sheet(decoded).save(out / name)
+                    sheets[key] = name
             bar.update(1)
     bar.close()
     summary: dict[str, dict] = {}
@@ -61,12 +90,23 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
             s["passed" if r["passed"] else "failed"] += 1
             s["worst"] = max(s["worst"], float(r["value"]))
     failing = sorted(k for k, rs in per_sample.items() if not all(r["passed"] for r in rs))
+    failures_log = folder / "failures.jsonl"
+    build_failures = Counter(json.loads(line)["stage"] for line in
+                             failures_log.read_text().splitlines() if line.strip()) \
+        if failures_log.exists() else Counter()
+    q_bins = np.histogram(stats["q"], bins=10, range=(0, 1))[0].tolist() if stats["q"] else []
     report = {"folder": str(folder), "samples_checked": len(per_sample),
               "failing_samples": failing, "summary": summary,
+              "stats": {"views_per_q_bin": q_bins,
+                        "categories": dict(stats["categories"]),
+                        "joint_types": dict(stats["joint_types"]),
+                        "fg_share_mean": float(np.mean(stats["fg_share"] or [0])),
+                        "part_share_mean": float(np.mean(stats["part_share"] or [0])),
+                        "build_failures": dict(build_failures)},
               "samples": {k: per_sample[k] for k in failing + sorted(set(per_sample) -
                                                                       set(failing))}}
-    out = folder / "qa"
-    out.mkdir(exist_ok=True)
+    plot_files = plots(stats, out / "plots") if stats["q"] else []
+    write_html(report, plot_files, sheets, out / "index.html")
     tmp = out / ".report.json.tmp"
     tmp.write_text(json.dumps(report, indent=1))
     os.replace(tmp, out / "report.json")
