@@ -124,12 +124,11 @@ def check_labels(s: Sample) -> list[Result]:
 
 
 def check_framing(s: Sample) -> list[Result]:
-    worst, seen = 0.0, 0
+    worst = 0.0
     cam_cfg = s.meta["plan"]["camera"]
-    for fg, part in zip(s.fg, s.part):
+    for fg in s.fg:
         border = np.concatenate([fg[0], fg[-1], fg[:, 0], fg[:, -1]])
         worst = max(worst, float(np.mean(border > 0)))
-        seen += int(np.count_nonzero(part) >= cam_cfg["min_part_pixels"])
     cameras = {v["camera_index"] for v in s.meta["views"]}
     # a camera slot counts when the part is visible there (the plan's own rule)
     seen_slots = {v["camera_index"] for v, part in zip(s.meta["views"], s.part)
