@@ -1,0 +1,62 @@
+"""Static meshes: the messy cases real collections contain, each loaded or refused
+with a clear error."""
+import numpy as np
+import pytest
+import trimesh
+
+from artgen.assets.static import load_static
+from artgen.errors import AssetError
+
+
+def test_a_gltf_scene_of_many_nodes_is_flattened_and_turned_z_up(tmp_path):
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.creation.box((1, 1, 1)), node_name="a",
+                       transform=trimesh.transformations.translation_matrix([0, 2, 0]))
+    scene.add_geometry(trimesh.creation.box((1, 1, 1)), node_name="b",
+                       transform=trimesh.transformations.translation_matrix([3, 0, 0]))
+    path = tmp_path / "two.glb"
+    scene.export(path)
+    obj = load_static(path)
+    assert obj.joints == {} and obj.root == "base" and len(obj.links["base"].parts) == 2
+    centres = sorted(tuple(np.round(p.mesh.bounds.mean(0), 6))
+                     for p in obj.links["base"].parts)
+    assert centres == [(0.0, 0.0, 2.0), (3.0, 0.0, 0.0)]     # glTF +Y is our +Z
+    assert obj.meta["kind"] == "static"
+
+
+def test_obj_with_a_missing_texture_keeps_its_colour(tmp_path):
+    (tmp_path / "m.mtl").write_text("newmtl red\nKd 0.8 0.1 0.1\nmap_Kd gone.png\n")
+    (tmp_path / "m.obj").write_text("mtllib m.mtl\nusemtl red\nv 0 0 0\nv 1 0 0\nv 0 1 0\n"
+                                    "vt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    obj = load_static(tmp_path / "m.obj")
+    mesh = obj.links["base"].parts[0].mesh
+    assert len(mesh.faces) == 1
+    colour = getattr(mesh.visual.material, "diffuse", None)
+    assert colour is not None and colour[0] > 150 and colour[1] < 60
+
+
+def test_non_manifold_soup_loads_and_empty_or_broken_files_are_refused(tmp_path):
+    soup = trimesh.Trimesh(np.random.default_rng(0).random((30, 3)),
+                           np.arange(30).reshape(10, 3), process=False)
+    soup.export(tmp_path / "soup.ply")
+    assert len(load_static(tmp_path / "soup.ply").links["base"].parts[0].mesh.faces) == 10
+    trimesh.PointCloud(np.random.default_rng(0).random((20, 3))).export(tmp_path / "pts.ply")
+    with pytest.raises(AssetError, match="pts.ply.*no triangle geometry"):
+        load_static(tmp_path / "pts.ply")
+    (tmp_path / "junk.glb").write_bytes(b"\x00garbage" * 40)
+    with pytest.raises(AssetError, match="junk.glb.*cannot be read"):
+        load_static(tmp_path / "junk.glb")
+    with pytest.raises(AssetError, match="no such mesh file"):
+        load_static(tmp_path / "absent.obj")
+
+
+def test_meshes_over_the_face_budget_are_decimated_or_refused(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=6)          # 81920 faces
+    sphere.export(tmp_path / "big.ply")
+    obj = load_static(tmp_path / "big.ply", face_budget=5000)
+    faces = len(obj.links["base"].parts[0].mesh.faces)
+    assert 2000 < faces <= 5000 and "decimated" in obj.warnings[0]
+    radius = np.linalg.norm(obj.links["base"].parts[0].mesh.vertices, axis=1)
+    assert np.allclose(radius, 1.0, atol=0.02)                   # still the sphere
+    with pytest.raises(AssetError, match="81920 faces exceed the face budget of 5000"):
+        load_static(tmp_path / "big.ply", face_budget=5000, decimate=False)
