@@ -24,6 +24,10 @@ from artgen.assets.textures import TextureBank, TextureEntry
 from artgen.seeding import seed_sequence
 
 
+#: The "joint" of a static object's variants (no joint moves; keys read object_static_i).
+STATIC = "static"
+
+
 @dataclass
 class AugmentConfig:
     scale_range: tuple[float, float] = (0.5, 2.0)   # per axis, uniform
@@ -45,6 +49,10 @@ class Variant:
     centre: np.ndarray
     norm_scale: float
     config: AugmentConfig = field(default_factory=AugmentConfig)
+
+    @property
+    def is_static(self) -> bool:
+        return self.joint == STATIC
 
     @property
     def key(self) -> str:
@@ -123,7 +131,8 @@ def make_variant(obj: ArticulatedObject, joint: str, index: int, seed: int,
     """Variant `index` of `obj` for target `joint`, drawn from the run `seed`."""
     config = config or AugmentConfig()
     target = obj.joints.get(joint)
-    if target is None or not target.movable:
+    static = joint == STATIC and target is None
+    if not static and (target is None or not target.movable):
         movable = ", ".join(j.name for j in obj.movable_joints()) or "none"
         raise ValueError(f"{obj.name}: '{joint}' is not a movable joint (movable: {movable})")
     rng = np.random.default_rng(seed_sequence(seed, obj.name, joint, index))
@@ -139,6 +148,6 @@ def make_variant(obj: ArticulatedObject, joint: str, index: int, seed: int,
             augmented, textures = swap_textures(obj, bank, rng, config.texture_swap_prob,
                                                 config.texture_size)
         augmented = augmented.transformed(np.diag(scale))
-    centre, s = augmented.normalization(joint)
+    centre, s = augmented.normalization(None if static else joint)
     normalized = augmented.transformed(np.eye(3) * s, -s * centre)
     return Variant(normalized, joint, index, seed, scale, textures, centre, s, config)

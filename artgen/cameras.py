@@ -268,8 +268,11 @@ def make_plan(variant, config: PlanConfig | None = None,
     cam_cfg = config.camera
     obj = variant.object
     seed_path = (variant.seed, obj.name, variant.joint, variant.index)
-    swept = obj.sweep_points(variant.joint)
-    if config.mode == "mixed":
+    static = getattr(variant, "is_static", False)
+    swept = obj.sweep_points(None if static else variant.joint)
+    if static:                                   # no joint state: every view at q = 0
+        slot_states = [[0.0]] * config.views
+    elif config.mode == "mixed":
         slot_states = [[q] for q in _states(config, np.random.default_rng(
             seed_sequence(*seed_path, "states")))]
     else:
@@ -324,7 +327,7 @@ def make_plan(variant, config: PlanConfig | None = None,
                 cameras[i], part_seen[i] = cam, p >= part_min
             else:
                 pending.append(i)
-    need_part = int(np.ceil(cam_cfg.part_visible_share * config.views))
+    need_part = 0 if static else int(np.ceil(cam_cfg.part_visible_share * config.views))
     while part_seen.sum() < need_part:           # 2) enough slots see the part
         drawn = draw([i for i in range(config.views) if not part_seen[i]])
         if not drawn:

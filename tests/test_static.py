@@ -60,3 +60,38 @@ def test_meshes_over_the_face_budget_are_decimated_or_refused(tmp_path):
     assert np.allclose(radius, 1.0, atol=0.02)                   # still the sphere
     with pytest.raises(AssetError, match="81920 faces exceed the face budget of 5000"):
         load_static(tmp_path / "big.ply", face_budget=5000, decimate=False)
+
+
+def test_a_static_mesh_renders_as_a_static_sample_and_passes_qa(tmp_path, pyrender_renderer):
+    import json
+    from artgen.augment import STATIC, make_variant
+    from artgen.cameras import CameraConfig, PlanConfig
+    from artgen.qa import check_sample
+    from artgen.render import plan_views
+    from artgen.shards.loader import choose_views, decode_sample
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.creation.box((1.0, 0.6, 0.4)))
+    scene.add_geometry(trimesh.creation.icosphere(radius=0.3), transform=(
+        trimesh.transformations.translation_matrix([0.0, 0.5, 0.0])))
+    scene.export(tmp_path / "thing.glb")
+    obj = load_static(tmp_path / "thing.glb")
+    variant = make_variant(obj, STATIC, 0, seed=3)
+    assert variant.key == "thing_static_000" and variant.is_static
+    r = np.linalg.norm(variant.object.link_vertices("base"), axis=1)
+    assert abs(r.max() - 0.5) < 1e-9                       # normalized to radius 0.5
+    views = pyrender_renderer.render(variant, plan_views(
+        variant, PlanConfig(views=6, camera=CameraConfig(64, 64)), pyrender_renderer))
+    assert views.meta["kind"] == "static" and views.meta["target_joint"] is None
+    assert all(views.q(i) == 0.0 for i in range(6)) and not views.part.any()
+    assert (views.fg > 0).mean() > 0.05
+    np.testing.assert_array_equal(views.fg > 0, views.depth > 0)
+    members = views.all_members()
+    results = check_sample(views.meta["key"], members)
+    assert all(x.passed for x in results), [x for x in results if not x.passed]
+    meta = json.loads(members["meta.json"])
+    chosen = choose_views([v["q"] for v in meta["views"]], 3, 2,
+                          np.random.default_rng(0), pretrain=True)
+    sample = decode_sample(members, chosen, meta=meta)
+    assert sample["rgb"].shape == (5, 3, 64, 64) and "joint" not in sample
+    with pytest.raises(ValueError, match="views at q=0"):
+        choose_views([v["q"] for v in meta["views"]], 3, 2, np.random.default_rng(0))

@@ -186,14 +186,19 @@ class ArticulatedObject:
         mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
         return mesh, np.concatenate(face_link), names
 
-    def sweep_points(self, joint: str, steps: int | None = None,
+    def sweep_points(self, joint: str | None, steps: int | None = None,
                      q_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
-        """Hull vertices of every link at states sampled over `joint`'s range of q.
+        """Hull vertices of every link at states sampled over `joint`'s range of q
+        (joint None: at rest, for static objects).
 
         Other joints are at rest. Revolute sweeps are sampled at <= 2 degree steps;
         prismatic motion is linear, so its two ends bound it. Hull vertices suffice:
         bounds and farthest-point distances are attained on them.
         """
+        if joint is None:
+            rest = self.link_transforms()
+            return np.concatenate([trimesh.transform_points(_hull_points(
+                self.link_vertices(n)), rest[n]) for n in self.links])
         j = self._movable(joint)
         moved = set(self.moved_links(joint))
         if steps is None:
@@ -217,7 +222,7 @@ class ArticulatedObject:
             return _aabb(np.concatenate(pts))
         return _aabb(self.sweep_points(joint, q_range=q_range))
 
-    def normalization(self, joint: str) -> tuple[np.ndarray, float]:
+    def normalization(self, joint: str | None) -> tuple[np.ndarray, float]:
         """(centre, scale) of the design contract: world = (p - centre) * scale.
 
         centre is the centre of the box swept over `joint`'s range; scale puts the

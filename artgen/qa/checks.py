@@ -134,7 +134,7 @@ def check_framing(s: Sample) -> list[Result]:
     seen_slots = {v["camera_index"] for v, part in zip(s.meta["views"], s.part)
                   if np.count_nonzero(part) >= cam_cfg["min_part_pixels"]}
     share = len(seen_slots) / len(cameras)
-    need = cam_cfg["part_visible_share"]
+    need = 0.0 if s.meta.get("kind") == "static" else cam_cfg["part_visible_share"]
     return [Result("framing", worst, BORDER_TOL, worst <= BORDER_TOL,
                    "largest share of border pixels covered by the object"),
             Result("part_visible", share, need, share >= need - 1e-9,
@@ -228,6 +228,8 @@ def check_articulation(s: Sample, pairs: int = 12) -> list[Result]:
     """Part points at q_a, moved by the stored joint to q_b, and static points left
     where they are, are never in front of view b's depth."""
     j = s.meta["target_joint"]
+    if j is None:                      # a static sample: nothing moves
+        return []
     views = s.meta["views"]
     order = sorted(range(len(views)), key=lambda i: views[i]["q"])
     lo, hi = order[: len(order) // 2], order[len(order) // 2:]

@@ -130,7 +130,8 @@ class Scene:
 
     def poses(self, q: float) -> np.ndarray:
         """(L, 4, 4) world displacement of each link with the target joint at q."""
-        transforms = self.object.link_transforms(q={self.joint: float(q)})
+        transforms = self.object.link_transforms(
+            q=None if self.joint not in self.object.joints else {self.joint: float(q)})
         return np.stack([transforms[name] for name in self.link_names])
 
 
@@ -144,7 +145,7 @@ def build_scene(variant, lighting: LightingConfig | None = None,
             uv, image, colour = _material(p.mesh)
             parts.append(ScenePart(k, np.asarray(p.mesh.vertices, dtype=np.float32),
                                    np.asarray(p.mesh.faces, dtype=np.int32), uv, image, colour))
-    moved = set(obj.moved_links(variant.joint))
+    moved = set() if variant.is_static else set(obj.moved_links(variant.joint))
     path = (variant.seed, obj.name, variant.joint, variant.index)
     rng = np.random.default_rng(seed_sequence(*path, "lighting"))
     render_seed = int(seed_sequence(*path, "render").generate_state(1)[0] % 2**31)

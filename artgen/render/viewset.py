@@ -124,7 +124,9 @@ def sample_meta(variant, scene, plan, renderer: dict) -> dict:
         "object": {"id": obj.name, "category": obj.category, "source": obj.source},
         "seed": variant.seed,
         "variant": variant.record(),
-        "target_joint": joint_record(obj, obj.joints[variant.joint]),
+        "kind": "static" if variant.is_static else "articulated",
+        "target_joint": None if variant.is_static else joint_record(
+            obj, obj.joints[variant.joint]),
         "joints": [joint_record(obj, j) for j in obj.joint_order()],
         "links": scene.link_names,
         "part_links": scene.part_links,

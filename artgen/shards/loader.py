@@ -11,8 +11,11 @@ chosen), resized and stacked as tensors::
     fxfycxcy  (V, 4)       float32, pixels of the output size
     q         (V,)         float32
     plucker   (V, 6, H, W) float32 (d, o x d), when asked for
-    joint     dict: type (str), axis (3,), origin (3,), lower, upper (float32 tensors)
+    joint     dict: type (str), axis (3,), origin (3,), lower, upper (absent when static)
     key       str
+
+``mode="pretrain"`` (static objects, the paper's first stage) takes `inputs` + `targets`
+views of any state instead.
 
 Shards stream through webdataset (local paths or any URL it opens). Per epoch the
 shard list is shuffled from `seed` and `epoch`, then shared out among DDP ranks and
@@ -68,9 +71,15 @@ def _reader_identity(rank: int, world: int) -> tuple[int, int]:
 
 
 def choose_views(qs: Sequence[float], inputs: int, targets: int,
-                 rng: np.random.Generator) -> list[int]:
-    """`inputs` views at q=0, `inputs` at q=1, then `targets` from the rest."""
+                 rng: np.random.Generator, pretrain: bool = False) -> list[int]:
+    """`inputs` views at q=0, `inputs` at q=1, then `targets` from the rest; with
+    `pretrain` (static objects, the paper's first stage) `inputs` views then `targets`,
+    any state."""
     qs = np.asarray(qs)
+    if pretrain:
+        if len(qs) < inputs + targets:
+            raise ValueError(f"a sample has {len(qs)} views; {inputs + targets} are needed")
+        return [int(i) for i in rng.choice(len(qs), inputs + targets, replace=False)]
     zero, one = np.flatnonzero(qs == 0.0), np.flatnonzero(qs == 1.0)
     if len(zero) < inputs or len(one) < inputs:
         raise ValueError(f"a sample has {len(zero)} views at q=0 and {len(one)} at q=1; "
@@ -137,12 +146,13 @@ def decode_sample(members: dict[str, bytes], views: list[int],
         "c2w": torch.tensor(np.stack(c2w), dtype=torch.float32),
         "fxfycxcy": torch.tensor(intr, dtype=torch.float32),
         "q": torch.tensor(q, dtype=torch.float32),
-        "joint": {"type": joint["type"],
-                  "axis": torch.tensor(joint["axis"], dtype=torch.float32),
-                  "origin": torch.tensor(joint["origin"], dtype=torch.float32),
-                  "lower": torch.tensor(joint["lower"], dtype=torch.float32),
-                  "upper": torch.tensor(joint["upper"], dtype=torch.float32)},
     }
+    if joint is not None:                      # static samples carry no joint
+        out["joint"] = {"type": joint["type"],
+                        "axis": torch.tensor(joint["axis"], dtype=torch.float32),
+                        "origin": torch.tensor(joint["origin"], dtype=torch.float32),
+                        "lower": torch.tensor(joint["lower"], dtype=torch.float32),
+                        "upper": torch.tensor(joint["upper"], dtype=torch.float32)}
     if with_plucker:
         out["plucker"] = torch.from_numpy(np.stack(rays)).permute(0, 3, 1, 2).contiguous()
     return out
@@ -241,7 +251,8 @@ class LarmShards(IterableDataset):
     def __init__(self, source: str | Path | Sequence[str], split: str = "train",
                  inputs: int = 3, targets: int = 1, size: int | tuple[int, int] | None = None,
                  with_plucker: bool = False, shuffle: bool = True, seed: int = 0,
-                 epoch: int = 0, rank: int | None = None, world_size: int | None = None):
+                 epoch: int = 0, rank: int | None = None, world_size: int | None = None,
+                 mode: str = "larm"):
         if isinstance(source, (str, Path)) and Path(source).is_dir():
             self.urls = build_shards(source, split)
         else:
@@ -249,6 +260,9 @@ class LarmShards(IterableDataset):
                                           else source)]
         if not self.urls:
             raise ValueError("no shards to read")
+        if mode not in ("larm", "pretrain"):
+            raise ValueError(f"mode '{mode}': expected 'larm' or 'pretrain'")
+        self.mode = mode
         self.inputs, self.targets = inputs, targets
         self.size = (size, size) if isinstance(size, int) else size
         self.with_plucker = with_plucker
@@ -296,7 +310,8 @@ class LarmShards(IterableDataset):
                 to_skip -= 1
                 return False
             views = choose_views([v["q"] for v in meta["views"]], self.inputs,
-                                 self.targets, self._rng("views", key))
+                                 self.targets, self._rng("views", key),
+                                 pretrain=self.mode == "pretrain")
             chosen[key] = views
             return {f"{i:03d}.{m}" for i in views for m in VIEW_FILES}
 
