@@ -95,3 +95,37 @@ def test_a_static_mesh_renders_as_a_static_sample_and_passes_qa(tmp_path, pyrend
     assert sample["rgb"].shape == (5, 3, 64, 64) and "joint" not in sample
     with pytest.raises(ValueError, match="views at q=0"):
         choose_views([v["q"] for v in meta["views"]], 3, 2, np.random.default_rng(0))
+
+
+def test_static_builds_from_the_demo_recipe_and_from_a_mesh_folder(tmp_path):
+    from artgen.build import Build, load_recipe
+    from artgen.cli import DEMO_RECIPE
+    from artgen.qa.run import run_qa
+    from artgen.shards.loader import LarmShards
+    text = (DEMO_RECIPE.parent / "static_demo.toml").read_text()
+    text = text.replace("views = 16", "views = 4").replace("width = 128", "width = 48") \
+        .replace("height = 128", "height = 48").replace("per_joint = 2", "per_joint = 1")
+    (tmp_path / "s.toml").write_text(text)
+    out = tmp_path / "demo"
+    summary = Build(load_recipe(tmp_path / "s.toml"), out).run(progress=False)
+    assert summary.samples == 7 and summary.failures == 0
+    assert not run_qa(out)["failing_samples"]
+    sample = next(iter(LarmShards(out, mode="pretrain", inputs=2, targets=1)))
+    assert sample["rgb"].shape[0] == 3 and "_static_" in sample["key"]
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box().export(meshes / "cube.glb")
+    trimesh.creation.icosphere().export(meshes / "ball.ply")
+    (meshes / "broken.obj").write_text("this is not an obj\n")
+    recipe = tmp_path / "m.toml"
+    lines = [line for line in text.splitlines() if not line.startswith(("specs", "   "))]
+    recipe.write_text("\n".join(lines).replace('source = "static"', 'source = "static"\n'
+                                                f'data_root = "{meshes}"'))
+    summary = Build(load_recipe(recipe), tmp_path / "m").run(progress=False)
+    assert summary.samples == 2 and summary.failures == 1
+    fail = (tmp_path / "m" / "failures.jsonl").read_text()
+    assert "broken" in fail and '"stage": "load"' in fail
+    (tmp_path / "p.toml").write_text((DEMO_RECIPE.parent / "static_pretrain.toml").read_text())
+    with pytest.raises(Exception, match="mesh folder"):
+        load_recipe(tmp_path / "p.toml")
+    assert load_recipe(tmp_path / "p.toml", data_root=str(meshes)).plan.views == 32

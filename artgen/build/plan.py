@@ -90,6 +90,30 @@ def _procedural_objects(recipe: Recipe, out: Path) -> list[tuple[str, Path]]:
     return folders
 
 
+def _static_objects(recipe: Recipe, out: Path) -> list[tuple[str, Path]]:
+    """Mesh files under the data root, or the listed procedural specs' objects, frozen."""
+    from artgen.assets.static import MESH_SUFFIXES
+    if recipe.objects.specs:
+        return _procedural_objects(recipe, out)
+    root = Path(recipe.objects.data_root)
+    if not root.is_dir():
+        raise SpecError(recipe.path, "objects.data_root", f"{root} is not a folder")
+    files = [root / i for i in recipe.objects.ids] if recipe.objects.ids else sorted(
+        p for p in root.rglob("*") if p.suffix.lower() in MESH_SUFFIXES)
+    return [(p.stem.replace(".", "_"), p) for p in files]
+
+
+def load_entry(folder: str | Path, recipe: Recipe):
+    """The object of a plan entry: a PartNet-format folder or a static mesh file."""
+    from artgen.assets import load_object
+    from artgen.assets.static import load_static
+    path = Path(folder)
+    if path.is_file() or recipe.objects.source == "static" and not path.is_dir():
+        return load_static(path, face_budget=recipe.objects.face_budget)
+    return load_object(path, continuous_range=tuple(
+        np.radians(recipe.joints.continuous_range_deg)))
+
+
 def _partnet_objects(recipe: Recipe) -> list[tuple[str, Path]]:
     root = Path(recipe.objects.data_root)
     if not root.is_dir():
@@ -125,13 +149,15 @@ def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:
 def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
     """Find the objects, their target joints and the jobs; procedural objects are
     generated into ``out/objects`` (deterministically, so a rerun finds the same)."""
-    from artgen.assets import load_object
+    from artgen.augment import STATIC
     out = Path(out)
+    static = recipe.objects.source == "static"
     if recipe.objects.source == "procedural":
         found = _procedural_objects(recipe, out)
+    elif static:
+        found = _static_objects(recipe, out)
     else:
         found = _partnet_objects(recipe)
-    continuous = tuple(np.radians(recipe.joints.continuous_range_deg))
     entries = []
     for name, folder in found:
         if "." in name:
@@ -139,7 +165,7 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
                                        "contain '.' (webdataset splits keys at dots)"))
             continue
         try:
-            obj = load_object(folder, continuous_range=continuous)
+            obj = load_entry(folder, recipe)
         except Exception as exc:            # a broken object is recorded, the build goes on
             entries.append(ObjectEntry(name, str(folder), "", error=str(exc)))
             continue
@@ -148,10 +174,11 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
                 recipe.objects.exclude_categories:
             continue
         entries.append(ObjectEntry(name, str(folder), obj.category,
-                                   joints=_targets(obj, recipe)))
+                                   joints=[STATIC] if static else _targets(obj, recipe)))
     _split([e for e in entries if not e.error], recipe)
-    kind = ("procedural:objects/" if recipe.objects.source == "procedural"
-            else "partnet-mobility:")
+    kind = {"procedural": "procedural:objects/", "partnet": "partnet-mobility:",
+            "static": "static:objects/" if recipe.objects.specs else "static:"}[
+        recipe.objects.source]
     jobs = [Job(f"{e.name}_{joint}_{i:03d}", e.name, e.folder, joint, i, e.split,
                 source=kind + e.name)
             for e in entries if not e.error for joint in e.joints

@@ -19,17 +19,19 @@ from artgen.augment import AugmentConfig
 from artgen.cameras import CameraConfig, PlanConfig, PlanError
 from artgen.errors import SpecError
 
-SOURCES = ("procedural", "partnet")
+SOURCES = ("procedural", "partnet", "static")
 JOINT_TYPES = ("revolute", "prismatic", "continuous")
 
 
 @dataclass
 class ObjectsConfig:
-    source: str = "procedural"        # procedural | partnet
+    source: str = "procedural"        # procedural | partnet | static (meshes, no joints)
     specs: list = field(default_factory=list)      # procedural: names or .toml paths; [] = all
+                                      # static: these procedural objects, frozen at rest
     per_spec: int = 1                 # procedural: objects per spec (seeds 0..per_spec-1)
-    data_root: str = ""               # partnet: the dataset root (or --data-root)
-    ids: list = field(default_factory=list)        # partnet: object ids; [] = every folder
+    data_root: str = ""               # partnet: the dataset root; static: a mesh folder
+    ids: list = field(default_factory=list)        # partnet: ids; static: file names
+    face_budget: int = 500_000        # static: meshes above it are decimated
     categories: list = field(default_factory=list)  # keep only these ([] = all)
     exclude_categories: list = field(default_factory=list)
 
@@ -202,7 +204,11 @@ def load_recipe(path: str | Path, data_root: str | None = None) -> Recipe:
     recipe = parse_recipe(table, str(path))
     if data_root:
         recipe.objects.data_root = str(data_root)
-    if recipe.objects.source == "partnet" and not recipe.objects.data_root:
+    o = recipe.objects
+    if o.source == "partnet" and not o.data_root:
         raise SpecError(path, "objects.data_root", "a partnet recipe needs a dataset root "
                         "(set it here or pass --data-root)")
+    if o.source == "static" and not (o.data_root or o.specs):
+        raise SpecError(path, "objects.data_root", "a static recipe needs a mesh folder "
+                        "(set it here or pass --data-root) or objects.specs")
     return recipe

@@ -19,8 +19,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
 from artgen.build.plan import Job
 from artgen.build.recipe import Recipe
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
@@ -45,12 +43,11 @@ class ShardWorker:
 
     # -- cached parts -------------------------------------------------------------------
     def obj(self, folder: str):
-        from artgen.assets import load_object
+        from artgen.build.plan import load_entry
         if folder not in self._objects:
             if len(self._objects) >= 4:
                 self._objects.pop(next(iter(self._objects)))
-            rng = tuple(np.radians(self.recipe.joints.continuous_range_deg))
-            self._objects[folder] = load_object(folder, continuous_range=rng)
+            self._objects[folder] = load_entry(folder, self.recipe)
         return self._objects[folder]
 
     def bank(self):

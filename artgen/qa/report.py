@@ -52,6 +52,8 @@ def sample_sheet(sample, max_views: int = 8) -> Image.Image:
     views = ViewSet(np.stack([r[..., :3] for r in sample.rgb[:n]]),
                     np.stack(sample.depth[:n]), ids, meta)
     sheet = contact_sheet(views, max_views=n)
+    if sample.meta["target_joint"] is None:        # static: no axis to draw
+        return sheet
     h, w = views.rgb.shape[1:3]
     out = Image.new("RGB", (sheet.width, sheet.height + h), (40, 40, 40))
     out.paste(sheet, (0, 0))

@@ -31,7 +31,8 @@ def _sample_stats(stats: dict, sample) -> None:
         stats["fg_share"].append(float(np.mean(fg > 0)))
         stats["part_share"].append(float(np.mean(part > 0)))
     stats["categories"][meta["object"]["category"] or "?"] += 1
-    stats["joint_types"][meta["target_joint"]["type"]] += 1
+    joint = meta["target_joint"]
+    stats["joint_types"][joint["type"] if joint else "static"] += 1
 
 
 def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
