@@ -308,12 +308,15 @@ def cmd_render(args) -> int:
     plan_cfg = PlanConfig(mode=args.mode, views=args.views, states=tuple(args.states),
                           camera=CameraConfig(width=args.size, height=args.size, **ranges))
     t0 = time.perf_counter()
-    plan = plan_views(variant, plan_cfg)
-    t1 = time.perf_counter()
     settings = dict(args.set)
     if args.hdri:
         settings.setdefault("lighting", {})["hdri_dir"] = args.hdri
     with get_renderer(args.backend, **settings) as renderer:
+        # pyrender measures the plan with the scene it then draws (one upload, not two)
+        own = renderer.name == "pyrender"
+        plan = plan_views(variant, plan_cfg, renderer if own else None,
+                          renderer.scene(variant) if own else None)
+        t1 = time.perf_counter()
         views = renderer.render(variant, plan)
     t2 = time.perf_counter()
     write_viewset(views, out, links=args.links, overwrite=args.overwrite)

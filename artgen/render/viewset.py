@@ -40,13 +40,21 @@ class ViewSet:
     def part_ids(self) -> np.ndarray:
         return np.asarray(self.meta["part_links"], dtype=np.int64) + 1
 
+    def fg_of(self, ids: np.ndarray) -> np.ndarray:
+        """The 0/255 foreground mask of an id map (or a stack of them)."""
+        return np.where(ids > 0, 255, 0).astype(np.uint8)
+
+    def part_of(self, ids: np.ndarray) -> np.ndarray:
+        """The 0/255 part mask: pixels of every link the target joint moves."""
+        return np.where(np.isin(ids, self.part_ids), 255, 0).astype(np.uint8)
+
     @property
     def fg(self) -> np.ndarray:
-        return np.where(self.ids > 0, 255, 0).astype(np.uint8)
+        return self.fg_of(self.ids)
 
     @property
     def part(self) -> np.ndarray:
-        return np.where(np.isin(self.ids, self.part_ids), 255, 0).astype(np.uint8)
+        return self.part_of(self.ids)
 
     def camera(self, i: int) -> Camera:
         return Camera.from_record(self.meta["views"][i])
@@ -60,9 +68,8 @@ class ViewSet:
         out = {
             f"{i:03d}.rgb.png": encode_png(self.rgb[i]),
             f"{i:03d}.depth.exr": encode_exr({DEPTH_CHANNEL: self.depth[i]}),
-            f"{i:03d}.fg.png": encode_png(np.where(ids > 0, 255, 0).astype(np.uint8)),
-            f"{i:03d}.part.png": encode_png(
-                np.where(np.isin(ids, self.part_ids), 255, 0).astype(np.uint8)),
+            f"{i:03d}.fg.png": encode_png(self.fg_of(ids)),
+            f"{i:03d}.part.png": encode_png(self.part_of(ids)),
         }
         if links:
             out[f"{i:03d}.links.png"] = encode_png(
