@@ -13,11 +13,12 @@ import trimesh
 from artgen.assets import builtin_specs, generate, load_object
 from artgen.larm.evaluate import (EvalConfig, evaluate, evaluate_parts, reconstruction_variant,
                                   shared_variants, variants_of)
-from artgen.larm.joints import (correspondences, estimate_joint, fit_prismatic,
-                                fit_revolute, kabsch, ransac_rigid)
+from artgen.larm.joints import (Pairs, correspondences, estimate_joint, fit_prismatic,
+                                fit_revolute, kabsch, normals, ransac_rigid, rigid_fit,
+                                texture)
 from artgen.larm.metrics import (axis_angle_error, chamfer_fscore, joint_errors, line_distance,
                                  psnr, successes)
-from artgen.larm.sources import OracleSource
+from artgen.larm.sources import Observation, OracleSource
 
 
 @pytest.fixture(scope="module")
@@ -98,8 +99,84 @@ def test_kabsch_ransac_and_joint_fits_recover_known_motions():
     np.testing.assert_allclose(a * k, [0.4, 0, 0], atol=1e-9)
 
 
+def test_weighted_fits_take_only_the_normal_motion_of_untextured_points():
+    """A flat untextured face seen head-on: depth fixes the motion along its normal,
+    the image says nothing across it (flow there is any consistent shift). The
+    weighted fits recover the true motion where the plain ones follow the shift."""
+    rng = np.random.default_rng(2)
+    face = np.c_[np.zeros(300), rng.uniform(-0.05, 0.05, (300, 2))]
+    normal = np.tile([-1.0, 0, 0], (300, 1))
+    dq = np.full(300, 0.25)
+    shift = np.array([0, 0.003, -0.002])          # the flow's error: along the face
+    pushed = face + dq[:, None] * [0.004, 0, 0] + shift
+    # normals from depth are a little off: that alone must not let the shift in
+    tilt = normal + rng.normal(0, 0.01, normal.shape)
+    blind = Pairs(face, pushed, tilt / np.linalg.norm(tilt, axis=1, keepdims=True),
+                  np.zeros(300))
+    assert axis_angle_error(fit_prismatic(face, pushed, dq)[0], [1, 0, 0]) > 1.0
+    a, k, _ = fit_prismatic(face, pushed, dq, blind.sqrt_w)
+    assert axis_angle_error(a, [1, 0, 0]) < math.radians(0.5)
+    assert k == pytest.approx(0.004, rel=0.01)
+    # sliding along the face: textured points carry the motion, untextured ones only
+    # say that it has no normal part
+    slide = face + dq[:, None] * [0, 0.3, 0]
+    slide[100:] += shift                               # the untextured ones drift
+    along = np.r_[np.ones(100), np.zeros(200)]
+    a, k, _ = fit_prismatic(face, slide, dq, Pairs(face, slide, normal, along).sqrt_w)
+    np.testing.assert_allclose(a * k, [0, 0.3, 0], atol=1e-9)
+    # a box corner (three faces) under a small rigid motion, tangential errors on every
+    # point: the weighted rigid fit still finds the motion
+    corner = np.concatenate([np.c_[np.zeros(200), rng.uniform(0, 0.1, (200, 2))],
+                             np.c_[rng.uniform(0, 0.1, 200), np.zeros(200),
+                                   rng.uniform(0, 0.1, 200)],
+                             np.c_[rng.uniform(0, 0.1, (200, 2)), np.zeros(200)]])
+    normal = np.repeat(np.eye(3), 200, axis=0)
+    rot = trimesh.transformations.rotation_matrix(0.05, [0.3, 0.2, 1.0])[:3, :3]
+    t = np.array([0.004, -0.002, 0.003])
+    moved = corner @ rot.T + t
+    drift = np.repeat(rng.uniform(-0.01, 0.01, (3, 3)), 200, axis=0)    # one per face
+    drift -= (drift * (normal @ rot.T)).sum(1, keepdims=True) * (normal @ rot.T)
+    pairs = Pairs(corner, moved + drift, normal @ rot.T, np.zeros(600))
+    r, t_fit = rigid_fit(pairs.p, pairs.q, pairs.sqrt_w, iterations=10)
+    np.testing.assert_allclose(r, rot, atol=1e-6)
+    np.testing.assert_allclose(t_fit, t, atol=1e-6)
+    assert np.abs(kabsch(pairs.p, pairs.q)[1] - t).max() > 1e-3    # unweighted is off
+
+
+def plane_observation(texture_image: bool) -> Observation:
+    """A camera 2 units in front of the plane x = 0.2 z (tilted), analytic planar depth;
+    the part is a centred 40 x 40 square, grey or a checkerboard."""
+    from artgen.cameras import orbit_camera
+    cam = orbit_camera(0, 0, 2.0, 40, 64, 64)
+    v, u = np.mgrid[:64, :64]
+    rays = np.stack([(u + 0.5 - cam.cx) / cam.fx, (v + 0.5 - cam.cy) / cam.fy,
+                     np.ones_like(u, float)], -1) @ cam.c2w[:3, :3].T
+    n = np.array([1.0, 0, -0.2])
+    depth = (-(cam.c2w[:3, 3] @ n) / (rays @ n)).astype(np.float32)
+    part = np.zeros((64, 64), bool)
+    part[12:52, 12:52] = True
+    rgb = np.full((64, 64, 3), 128, np.uint8)
+    if texture_image:
+        rgb[((u // 3 + v // 3) % 2 == 0)] = 230
+    return Observation(cam, 0.0, rgb, np.where(part, depth, 0), part, part)
+
+
+def test_normals_and_texture_of_an_analytic_plane():
+    grey, checker = plane_observation(False), plane_observation(True)
+    n = normals(grey)
+    expected = -np.array([1.0, 0, -0.2]) / np.linalg.norm([1.0, 0, -0.2])  # camera side
+    inner = n[14:50, 14:50].reshape(-1, 3)
+    np.testing.assert_allclose(inner, np.tile(expected, (len(inner), 1)), atol=1e-4)
+    assert not n[12, 30].any() and not n[30, 51].any()     # the outline has no normal
+    assert not texture(grey).any()                          # flat colour
+    tex = texture(checker)
+    assert tex[20:44, 20:44].min() > 4                      # beyond twice the scale
+    assert not tex[12:15, :].any() and not tex[:, 49:].any()   # outline band left out
+    assert not tex[~checker.part].any()
+
+
 # -- joint estimation from the oracle --------------------------------------------------
-CASES = [("7128", "joint_0"), ("40147", "joint_0"), ("40147", "joint_1"),
+CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("40147", "joint_0"), ("40147", "joint_1"),
          ("microwave", "joint_0"), ("oven", "joint_0"), ("refrigerator", "joint_1"),
          ("safe", "joint_0"), ("storage_furniture", "joint_1"), ("table", "joint_0"),
          ("trash_can", "joint_0")]
@@ -139,8 +216,8 @@ def test_loftr_matcher_runs_through_kornia_with_a_weights_file(objects, pyrender
     torch.manual_seed(0)
     weights = tmp_path / "loftr.ckpt"          # random weights: the plumbing, not quality
     torch.save({"state_dict": kornia.feature.LoFTR(pretrained=None).state_dict()}, weights)
-    p, q = correspondences(a, b, "loftr", weights=str(weights))
-    assert p.shape == q.shape and p.shape[1] == 3
+    pairs = correspondences(a, b, "loftr", weights=str(weights))
+    assert pairs.p.shape == pairs.q.shape == pairs.normal.shape and pairs.p.shape[1] == 3
 
 
 # -- meshes, asset, evaluation ---------------------------------------------------------

@@ -114,26 +114,97 @@ def match_loftr(a: Observation, b: Observation, weights: str, min_confidence: fl
     ua, ub = out["keypoints0"].numpy(), out["keypoints1"].numpy()
     ok = out["confidence"].numpy() >= min_confidence
     for o, uv in ((a, ua), (b, ub)):
-        ui = np.clip(np.rint(uv[:, 0]).astype(int), 0, o.part.shape[1] - 1)
-        vi = np.clip(np.rint(uv[:, 1]).astype(int), 0, o.part.shape[0] - 1)
+        ui, vi = _pixels(o, uv)
         ok &= o.part[vi, ui]
     return ua[ok].astype(float), ub[ok].astype(float)
 
 
+def texture(o: Observation, window: int = 7) -> np.ndarray:
+    """Smaller eigenvalue of the grey image's structure tensor over `window` pixels, in
+    (grey levels per pixel)^2, inside the part and 0 within `window` pixels of its
+    outline. Where it is small (flat colour, a straight edge) the image does not fix
+    where on the surface a match lies (the aperture problem); the outline is left out
+    because an occluder may draw it (a button's rim stays put while the button moves)."""
+    g = _grey(o).astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8
+    xx, yy, xy = (cv2.blur(t, (window, window)) for t in (gx * gx, gy * gy, gx * gy))
+    inside = cv2.erode(o.part.astype(np.uint8), np.ones((window, window), np.uint8)) > 0
+    return (0.5 * (xx + yy) - np.sqrt(0.25 * (xx - yy) ** 2 + xy ** 2)) * inside
+
+
+def normals(o: Observation, max_jump: float = 0.05) -> np.ndarray:
+    """(H, W, 3) unit surface normals of the part from its depth map, facing the camera;
+    zero where a neighbour is off the part or across a depth step (relative > max_jump)."""
+    h, w = o.depth.shape
+    v, u = np.mgrid[:h, :w]
+    x = o.camera.unproject_pixels(u.ravel(), v.ravel(), o.depth.ravel()).reshape(h, w, 3)
+    z = np.where(o.part, o.depth, 0.0)
+    n = np.zeros((h, w, 3))
+    du, dv = x[1:-1, 2:] - x[1:-1, :-2], x[2:] - x[:-2]
+    n[1:-1, 1:-1] = np.cross(du, dv[:, 1:-1])
+    c = z[1:-1, 1:-1]
+    ok = c > 0
+    for nb in (z[1:-1, 2:], z[1:-1, :-2], z[2:, 1:-1], z[:-2, 1:-1]):
+        ok &= (nb > 0) & (np.abs(nb - c) < max_jump * c)
+    n[1:-1, 1:-1][~ok] = 0
+    length = np.linalg.norm(n, axis=2, keepdims=True)
+    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    towards = o.camera.c2w[:3, 3] - x
+    return n * np.where((n * towards).sum(2, keepdims=True) < 0, -1.0, 1.0)
+
+
+def _pixels(o: Observation, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Integer pixel indices of positions (matchers put pixel centres at integers, as
+    our pixel indices do)."""
+    return (np.clip(np.rint(uv[:, 0]).astype(int), 0, o.depth.shape[1] - 1),
+            np.clip(np.rint(uv[:, 1]).astype(int), 0, o.depth.shape[0] - 1))
+
+
 def _lift(o: Observation, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points of pixel positions (matchers put pixel centres at integers, as our
-    pixel indices do) and which of them have depth on the part."""
-    ui = np.clip(np.rint(uv[:, 0]).astype(int), 0, o.depth.shape[1] - 1)
-    vi = np.clip(np.rint(uv[:, 1]).astype(int), 0, o.depth.shape[0] - 1)
+    """World points of pixel positions and which of them have depth on the part."""
+    ui, vi = _pixels(o, uv)
     z = o.depth[vi, ui]
-    ok = (z > 0) & o.part[vi, ui]
-    return o.camera.unproject_pixels(ui, vi, z), ok
+    return o.camera.unproject_pixels(ui, vi, z), (z > 0) & o.part[vi, ui]
+
+
+@dataclass
+class Pairs:
+    """3D correspondences P (state a) -> Q (state b) with a weight for each residual
+    Q - motion(P): full along the surface normal at Q, which depth alone determines,
+    and `along` (0..1, from the image texture at P's pixel) across it, which only the
+    2D match determines. ``sqrt_w`` is the (N, 3, 3) square root of those weights."""
+    p: np.ndarray
+    q: np.ndarray
+    normal: np.ndarray
+    along: np.ndarray
+
+    @property
+    def sqrt_w(self) -> np.ndarray:
+        nn = self.normal[:, :, None] * self.normal[:, None, :]
+        return nn + np.sqrt(self.along)[:, None, None] * (np.eye(3) - nn)
+
+    def __len__(self) -> int:
+        return len(self.p)
+
+    def __getitem__(self, keep) -> "Pairs":
+        return Pairs(self.p[keep], self.q[keep], self.normal[keep], self.along[keep])
+
+
+def weighted_norm(sqrt_w: np.ndarray | None, r: np.ndarray) -> np.ndarray:
+    """|W^1/2 r| per row (plain |r| without weights)."""
+    if sqrt_w is None:
+        return np.linalg.norm(r, axis=1)
+    return np.linalg.norm(np.einsum("nij,nj->ni", sqrt_w, r), axis=1)
 
 
 def correspondences(a: Observation, b: Observation, matcher: str = "flow",
-                    min_motion_px: float = 1.0, weights: str = ""
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """3D pairs (P in a, Q in b) from 2D matches inside the part masks."""
+                    min_motion_px: float = 1.0, weights: str = "", texture_scale: float = 2.0
+                    ) -> Pairs:
+    """3D pairs from 2D matches inside the part masks. A match is kept when it moves at
+    least `min_motion_px` in the image or along the surface normal (a push toward the
+    camera barely moves in the image but changes depth). The weight across the normal
+    grows from 0 at texture `texture_scale` to 1 at twice that."""
     if matcher == "flow":
         ua, ub = match_flow(a, b)
     elif matcher == "sift":
@@ -142,12 +213,17 @@ def correspondences(a: Observation, b: Observation, matcher: str = "flow",
         ua, ub = match_loftr(a, b, weights)
     else:
         raise ValueError(f"matcher '{matcher}': expected one of {', '.join(MATCHERS)}")
-    moving = np.linalg.norm(ub - ua, axis=1) >= min_motion_px
-    ua, ub = ua[moving], ub[moving]
     p, ok_a = _lift(a, ua)
     q, ok_b = _lift(b, ub)
-    ok = ok_a & ok_b
-    return p[ok], q[ok]
+    ub_i, vb_i = _pixels(b, ub)
+    normal = normals(b)[vb_i, ub_i]
+    ua_i, va_i = _pixels(a, ua)
+    lam = texture(a)[va_i, ua_i]
+    footprint = a.depth[va_i, ua_i] / a.camera.fx
+    moved = ((np.linalg.norm(ub - ua, axis=1) >= min_motion_px)
+             | (np.abs(((q - p) * normal).sum(1)) >= min_motion_px * footprint))
+    keep = ok_a & ok_b & moved
+    return Pairs(p, q, normal, np.clip(lam / texture_scale - 1, 0, 1))[keep]
 
 
 # -- 3D fitting ------------------------------------------------------------------------
@@ -160,21 +236,55 @@ def kabsch(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return r, cq - r @ cp
 
 
+def _solve_constrained(a: np.ndarray, b: np.ndarray, rcond: float = 1e-2) -> np.ndarray:
+    """x with a x = b in the directions a constrains at least `rcond` as strongly as
+    its best one, and 0 in the others (a pseudo-inverse): the weights leave motion
+    across an untextured surface free, and free directions get no motion."""
+    return np.linalg.lstsq(a, b, rcond=rcond)[0]
+
+
+def rigid_fit(p: np.ndarray, q: np.ndarray, sqrt_w: np.ndarray | None = None,
+              iterations: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) minimising sum |W^1/2 (R p + t - q)|^2: Kabsch, then Gauss-Newton steps on
+    the weighted residuals (directions the weights leave free stay put)."""
+    r, t = kabsch(p, q)
+    if sqrt_w is None:
+        return r, t
+    for _ in range(iterations):
+        moved = p @ r.T + t
+        m = moved.mean(0)
+        scale = np.sqrt(((moved - m) ** 2).sum(1).mean()) + 1e-12
+        x = (moved - m) / scale             # rotation columns in translation units
+        skew = np.zeros((len(p), 3, 3))     # d(w x x)/dw = -[x]_x
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = x[:, 2], -x[:, 1], x[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -x[:, 2], x[:, 1], -x[:, 0]
+        jac = np.einsum("nij,njk->nik", sqrt_w, np.concatenate(
+            [skew, np.broadcast_to(np.eye(3), skew.shape)], 2))
+        res = np.einsum("nij,nj->ni", sqrt_w, q - moved)
+        step = _solve_constrained(np.einsum("nji,njk->ik", jac, jac),
+                                  np.einsum("nji,nj->i", jac, res))
+        e = Rotation.from_rotvec(step[:3] / scale).as_matrix()
+        r, t = e @ r, e @ (t - m) + m + step[3:]
+    return r, t
+
+
 def ransac_rigid(p: np.ndarray, q: np.ndarray, rng: np.random.Generator,
-                 threshold: float, iterations: int = 200) -> np.ndarray:
-    """Inlier mask of the best rigid motion of 3-point samples (refit on inliers)."""
+                 threshold: float, iterations: int = 200,
+                 sqrt_w: np.ndarray | None = None) -> np.ndarray:
+    """Inlier mask of the best rigid motion of 3-point samples (refit on inliers); with
+    `sqrt_w` residuals are measured with the pairs' weights."""
     best = np.zeros(len(p), bool)
     if len(p) < 3:
         return best
     for _ in range(iterations):
         idx = rng.choice(len(p), 3, replace=False)
         r, t = kabsch(p[idx], q[idx])
-        inl = np.linalg.norm(p @ r.T + t - q, axis=1) < threshold
+        inl = weighted_norm(sqrt_w, p @ r.T + t - q) < threshold
         if inl.sum() > best.sum():
             best = inl
     if best.sum() >= 3:
-        r, t = kabsch(p[best], q[best])
-        best = np.linalg.norm(p @ r.T + t - q, axis=1) < threshold
+        r, t = rigid_fit(p[best], q[best], None if sqrt_w is None else sqrt_w[best])
+        best = weighted_norm(sqrt_w, p @ r.T + t - q) < threshold
     return best
 
 
@@ -187,13 +297,13 @@ def _angles(a: np.ndarray) -> tuple[float, float]:
     return float(np.arccos(np.clip(a[2], -1, 1))), float(np.arctan2(a[1], a[0]))
 
 
-def fit_revolute(p, q, dq, scale: float = 0.005
+def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """(axis, origin, angle per unit q, residuals) by robust least squares (soft L1
-    beyond `scale`), initialised from the Kabsch motion of the pairs with the
-    largest |dq|."""
+    beyond `scale`) on the (weighted) residuals, initialised from the rigid motion of
+    the pairs with the largest |dq|."""
     big = np.abs(dq) == np.abs(dq).max()
-    r, t = kabsch(p[big], q[big])
+    r, t = rigid_fit(p[big], q[big], None if sqrt_w is None else sqrt_w[big])
     rotvec = Rotation.from_matrix(r).as_rotvec()
     angle = np.linalg.norm(rotvec)
     axis0 = rotvec / max(angle, 1e-12)
@@ -204,16 +314,26 @@ def fit_revolute(p, q, dq, scale: float = 0.005
         a = _unit(x[0], x[1])
         c = x[2:5]
         rot = Rotation.from_rotvec((x[5] * dq)[:, None] * a).as_matrix()
-        return (np.einsum("nij,nj->ni", rot, p - c) + c - q).ravel()
-    x0 = np.r_[_angles(axis0), c0, k0]
-    x = least_squares(residual, x0, loss="soft_l1", f_scale=scale).x
-    axis, origin, k = _unit(x[0], x[1]), x[2:5], x[5]
-    return axis, origin, k, residual(x).reshape(-1, 3)
+        return np.einsum("nij,nj->ni", rot, p - c) + c - q
+
+    def weighted(x):
+        res = residual(x)
+        return (res if sqrt_w is None else np.einsum("nij,nj->ni", sqrt_w, res)).ravel()
+    x = least_squares(weighted, np.r_[_angles(axis0), c0, k0], loss="soft_l1",
+                      f_scale=scale).x
+    return _unit(x[0], x[1]), x[2:5], x[5], residual(x)
 
 
-def fit_prismatic(p, q, dq) -> tuple[np.ndarray, float, np.ndarray]:
-    """(axis, distance per unit q, residuals): Q - P = dq * v, v = k a."""
-    v = (dq[:, None] * (q - p)).sum(0) / (dq ** 2).sum()
+def fit_prismatic(p, q, dq, sqrt_w: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, float, np.ndarray]:
+    """(axis, distance per unit q, residuals): least squares of W^1/2 (Q - P - dq v) with
+    v = k a; directions the weights barely constrain get no motion."""
+    if sqrt_w is None:
+        v = (dq[:, None] * (q - p)).sum(0) / (dq ** 2).sum()
+    else:
+        w = np.einsum("nji,njk->nik", sqrt_w, sqrt_w)
+        v = _solve_constrained(np.einsum("n,nij->ij", dq ** 2, w),
+                               np.einsum("n,nij,nj->i", dq, w, q - p))
     k = np.linalg.norm(v)
     return v / max(k, 1e-12), k, q - p - dq[:, None] * v
 
@@ -227,16 +347,15 @@ def _footprint(camera: Camera, points: np.ndarray) -> float:
 def _pair(a: Observation, b: Observation, camera: Camera, matcher: str,
           rng: np.random.Generator, px_tol: float, found: dict, weights: str) -> bool:
     """Add the RANSAC inliers of one pair of states to `found`; whether it had any."""
-    p, q = correspondences(a, b, matcher, weights=weights)
-    inl = np.zeros(len(p), bool)
-    if len(p) >= 6:
-        tol = px_tol * _footprint(camera, p)
-        inl = ransac_rigid(p, q, rng, tol)
+    pairs = correspondences(a, b, matcher, weights=weights)
+    inl = np.zeros(len(pairs), bool)
+    if len(pairs) >= 6:
+        tol = px_tol * _footprint(camera, pairs.p)
+        inl = ransac_rigid(pairs.p, pairs.q, rng, tol, sqrt_w=pairs.sqrt_w)
     found["pairs"].append(int(inl.sum()))
     if inl.sum() < 6:
         return False
-    found["p"].append(p[inl])
-    found["q"].append(q[inl])
+    found["sets"].append(pairs[inl])
     found["dq"].append(np.full(inl.sum(), b.q - a.q))
     found["tol"].append(np.full(inl.sum(), tol))
     return True
@@ -295,25 +414,28 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
     rng = np.random.default_rng(seed)
     cameras = cameras or default_cameras(size)
     qs = np.linspace(0.0, 1.0, states)
-    found = {"p": [], "q": [], "dq": [], "tol": [], "pairs": []}
+    found = {"sets": [], "dq": [], "tol": [], "pairs": []}
     obs = _pairs(source, cameras, qs, matcher, rng, px_tol, found, weights)
     close = part_cameras([o for o in obs if o.q == 0.0]) if zoom else []
     if close:
         _pairs(source, close, qs, matcher, rng, px_tol, found, weights)
-    if not found["p"]:
+    if not found["sets"]:
         raise ValueError("no camera and state pair gave enough part correspondences "
                          "(is the part visible and moving?)")
-    p, q, dq, tol = (np.concatenate(found[k]) for k in ("p", "q", "dq", "tol"))
+    pairs = Pairs(*(np.concatenate([getattr(s, f) for s in found["sets"]])
+                    for f in ("p", "q", "normal", "along")))
+    p, sqrt_w = pairs.p, pairs.sqrt_w
+    dq, tol = np.concatenate(found["dq"]), np.concatenate(found["tol"])
     if kind == "revolute":
-        axis, origin, k, res = fit_revolute(p, q, dq, float(np.median(tol)) / 2)
+        axis, origin, k, res = fit_revolute(p, pairs.q, dq, float(np.median(tol)) / 2, sqrt_w)
     else:
-        axis, k, res = fit_prismatic(p, q, dq)
+        axis, k, res = fit_prismatic(p, pairs.q, dq, sqrt_w)
         origin = p.mean(0)
     if k < 0:
         axis, k = -axis, -k
     # the point of the axis line closest to the object centre (the origin)
     origin = origin - (origin @ axis) * axis
-    dist = np.linalg.norm(res, axis=1)
+    dist = weighted_norm(sqrt_w, res)
     kept = dist < tol
     est = JointEstimate(kind, axis, origin, float(k), len(p), int(kept.sum()),
                         float(np.sqrt((dist[kept] ** 2).mean())) if kept.any() else 0.0,
