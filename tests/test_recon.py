@@ -53,6 +53,17 @@ def test_axis_errors_for_tilted_parallel_and_skew_axes():
     # parallel lines 0.3 apart; skew lines: x axis at z=0, y direction at z=0.25
     assert line_distance([0, 0, 0], [0, 0, 1], [0.3, 0, 5], [0, 0, -1]) == pytest.approx(0.3)
     assert line_distance([0, 0, 0], [1, 0, 0], [2, 7, 0.25], [0, 1, 0]) == pytest.approx(0.25)
+    # nearly parallel axes 0.16 apart at the object, tilted 0.2 degrees: they meet 46
+    # units away, which is no help to a door hinged 0.16 off
+    tilt = math.radians(0.2)
+    off = ([0.16, 0, 0], [math.sin(tilt), 0, math.cos(tilt)], [0, 0, 0], [0, 0, 1])
+    assert line_distance(*off) == pytest.approx(0.0, abs=1e-9)
+    assert line_distance(*off, within=0.5) == pytest.approx(0.16, abs=0.002)
+    assert line_distance([0, 0, 0], [1, 0, 0], [0.1, 7, 0.25], [0, 1, 0],
+                         within=0.5) == pytest.approx(0.25)      # they cross inside
+    assert joint_errors({"type": "revolute", "axis": off[1], "origin": off[0], "range": 1},
+                        {"type": "revolute", "axis": off[3], "origin": off[2], "range": 1},
+                        np.zeros((1, 3)) + [0.3, 0, 0])["axis_origin"] > 0.15
 
 
 def test_joint_errors_motion_range_and_direction():
@@ -85,7 +96,7 @@ def test_kabsch_ransac_and_joint_fits_recover_known_motions():
     q_noisy = q + rng.normal(0, 0.001, q.shape)
     a, c, k, _ = fit_revolute(p, q_noisy, dq)
     assert axis_angle_error(a, axis) < math.radians(0.5)
-    assert line_distance(c, a, pivot, axis) < 0.005 and abs(abs(k) - 1.3) < 0.01
+    assert line_distance(c, a, pivot, axis, within=0.5) < 0.005 and abs(abs(k) - 1.3) < 0.01
     r, t = kabsch(p, (p - pivot) @ rot[0][:3, :3].T + pivot)
     np.testing.assert_allclose(r, rot[0][:3, :3], atol=1e-9)
     outliers = q.copy()
@@ -190,7 +201,7 @@ def test_oracle_joints_within_2_degrees_and_0_02(objects, pyrender_renderer, nam
     assert axis_angle_error(est.axis, j.axis) < math.radians(2)
     assert est.axis @ j.axis > 0                                   # signed like the URDF
     if j.type == "revolute":
-        assert line_distance(est.origin, est.axis, j.pivot, j.axis) < 0.02
+        assert line_distance(est.origin, est.axis, j.pivot, j.axis, within=0.5) < 0.02
     assert est.range == pytest.approx(j.upper - j.lower, rel=0.05)
     assert est.details["motion_px"] > 3
 

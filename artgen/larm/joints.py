@@ -307,7 +307,7 @@ def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = Non
     rotvec = Rotation.from_matrix(r).as_rotvec()
     angle = np.linalg.norm(rotvec)
     axis0 = rotvec / max(angle, 1e-12)
-    c0 = np.linalg.lstsq(np.eye(3) - r, t, rcond=None)[0]
+    c0 = np.linalg.lstsq(np.eye(3) - r, t, rcond=1e-6)[0]  # the axis point nearest 0
     k0 = angle / np.abs(dq[big]).mean() * np.sign(dq[big].mean())
 
     def residual(x):

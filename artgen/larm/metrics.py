@@ -8,8 +8,10 @@ tau of the truth) and recall (true points within tau of the prediction).
 
 Joints: the axis angle error is the angle between the two axis lines (direction sign
 does not matter), in radians; the origin error the distance between the two axis
-lines (revolute joints; skew lines by their common perpendicular, parallel lines by
-their separation). The motion range error M_r is the relative error of the motion's
+lines (revolute joints) where the object is: their common perpendicular when it
+falls inside the object's sphere (radius 0.5 around the origin), else their distance
+at the edge of that sphere, so two nearly parallel axes far apart do not score as
+close because they meet far away. The motion range error M_r is the relative error of the motion's
 extent |r_est - r_true| / |r_true| (radians or length); the motion direction error
 M_d compares the motion itself: the mean distance, over the part's points, between
 where the estimated and the true joint move them at the end of the range, relative
@@ -18,12 +20,15 @@ to the true motion's mean displacement. The paper's success thresholds are 0.25 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
 SUCCESS = {"axis_angle": 0.25, "axis_origin": 0.15, "motion_range": 0.3,
            "motion_direction": 0.3}
+OBJECT_RADIUS = 0.5        # every normalized object lies within this of the origin
 
 
 def psnr(pred: np.ndarray, truth: np.ndarray) -> float:
@@ -61,14 +66,20 @@ def axis_angle_error(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arccos(np.clip(abs(a @ b), 0.0, 1.0)))
 
 
-def line_distance(p: np.ndarray, a: np.ndarray, q: np.ndarray, b: np.ndarray) -> float:
-    """Distance between the lines p + s a and q + t b."""
+def line_distance(p, a, q, b, within: float = math.inf) -> float:
+    """Distance between the lines p + s a and q + t b, taken over the stretch of the
+    second line within `within` of the origin: their closest approach when it lies
+    there, else their distance at the end of the stretch nearest to it. Scoring an
+    axis, `within` is the object's sphere (radius 0.5, normalized): two nearly parallel
+    axes a hand apart otherwise 'meet' far outside the object and score almost 0."""
     a, b = (np.asarray(x, float) / np.linalg.norm(x) for x in (a, b))
-    n = np.cross(a, b)
-    d = np.asarray(q, float) - np.asarray(p, float)
-    if np.linalg.norm(n) < 1e-8:                     # parallel: separation
-        return float(np.linalg.norm(d - (d @ a) * a))
-    return float(abs(d @ n) / np.linalg.norm(n))
+    p, q = np.asarray(p, float), np.asarray(q, float)
+    q0 = q - (q @ b) * b                              # the second line's point nearest 0
+    half = math.sqrt(max(within ** 2 - q0 @ q0, 0.0)) if math.isfinite(within) else math.inf
+    c, w = a @ b, q0 - p
+    t = 0.0 if 1 - c * c < 1e-12 else (c * (a @ w) - b @ w) / (1 - c * c)
+    x = w + float(np.clip(t, -half, half)) * b         # from p to the chosen point
+    return float(np.linalg.norm(x - (x @ a) * a))
 
 
 def joint_motion(kind: str, axis, origin, amount: float) -> np.ndarray:
@@ -86,8 +97,8 @@ def joint_errors(est: dict, truth: dict, part_points: np.ndarray) -> dict[str, f
     (N, 3) are the part's points at q=0 (for M_d)."""
     out = {"axis_angle": axis_angle_error(est["axis"], truth["axis"])}
     if truth["type"] in ("revolute", "continuous"):
-        out["axis_origin"] = line_distance(est["origin"], est["axis"],
-                                           truth["origin"], truth["axis"])
+        out["axis_origin"] = line_distance(est["origin"], est["axis"], truth["origin"],
+                                           truth["axis"], within=OBJECT_RADIUS)
     out["motion_range"] = abs(abs(est["range"]) - abs(truth["range"])) / abs(truth["range"])
     homo = np.c_[part_points, np.ones(len(part_points))]
     moved_est = homo @ joint_motion(est["type"], est["axis"], est["origin"], est["range"]).T
