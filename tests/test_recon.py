@@ -188,7 +188,8 @@ def test_normals_and_texture_of_an_analytic_plane():
 
 # -- joint estimation from the oracle --------------------------------------------------
 CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("40147", "joint_0"), ("40147", "joint_1"),
-         ("microwave", "joint_0"), ("oven", "joint_0"), ("refrigerator", "joint_1"),
+         ("microwave", "joint_0"), ("oven", "joint_0"), ("oven", "joint_2"),
+         ("refrigerator", "joint_1"),
          ("safe", "joint_0"), ("storage_furniture", "joint_1"), ("table", "joint_0"),
          ("trash_can", "joint_0")]
 

@@ -248,6 +248,11 @@ class _Builder:
             centre = face.point(su / 2, sv / 2)
             link.pieces.append(Piece(cylinder(centre, face.n, r, length), None,
                                      part.material, part.name))
+            # a grip bar across the face, as real knobs have: a plain cylinder looks
+            # the same at every state, so its images would not show the joint
+            grip, _ = panel(face, su / 2 - 0.85 * r, su / 2 + 0.85 * r, sv / 2 - 0.2 * r,
+                            sv / 2 + 0.2 * r, length, 1.6 * length)
+            link.pieces.append(Piece(grip, None, part.material, f"{part.name}_grip"))
             link.frame = centre
             if part.continuous:
                 link.joint = {"type": "continuous", "parent": parent_link, "axis": face.n}

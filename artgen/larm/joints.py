@@ -379,6 +379,50 @@ def _pairs(source: ViewSource, cameras: list[Camera], qs: np.ndarray, matcher: s
     return obs
 
 
+def agreement(a: Observation, b: Observation, points: np.ndarray, motions: np.ndarray,
+              tol: float) -> np.ndarray:
+    """For each 4x4 motion (M, 4, 4): the share of `points` (the part seen in `a`) that,
+    moved, land on the part in `b` at their own depth (within `tol`): render and
+    compare with the part's own surface."""
+    moved = np.einsum("mij,nj->mni", motions[:, :3, :3], points) + motions[:, None, :3, 3]
+    uv, z = b.camera.project(moved.reshape(-1, 3))
+    h, w = b.depth.shape
+    u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    inside = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+    ok = np.zeros(len(z), bool)
+    i = np.flatnonzero(inside)
+    ok[i] = b.part[v[i], u[i]] & (np.abs(b.depth[v[i], u[i]] - z[i]) < tol)
+    return ok.reshape(len(motions), len(points)).mean(1)
+
+
+def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.ndarray,
+                 k: float, rng: np.random.Generator, px_tol: float, samples: int = 1000,
+                 margin: float = 0.05) -> tuple[float, dict]:
+    """Check a revolute fit's angle per unit q by render and compare: over a grid of k
+    in [-2 pi, 2 pi], how well each camera's part at one state, turned by k dq about the
+    fitted axis, matches its depth at the next state. Matches track small turns well
+    but lose large ones of small parts (a knob turning 60 degrees between states); the
+    grid's best k replaces the fitted one where it agrees `margin` better."""
+    grid = np.linspace(-2 * np.pi, 2 * np.pi, 1441)
+    ks = np.r_[k, grid]
+    score = np.zeros(len(ks))
+    for row in rows:
+        for a, b in zip(row, row[1:]):
+            points = a.camera.unproject(np.where(a.part, a.depth, 0))
+            if len(points) < 10:
+                continue
+            points = points[rng.choice(len(points), min(samples, len(points)), replace=False)]
+            motions = np.array([joint_motion("revolute", axis, origin, x * (b.q - a.q))
+                                for x in ks])
+            score += agreement(a, b, points, motions, px_tol * _footprint(a.camera, points))
+    best = int(np.argmax(score[1:])) + 1
+    replaced = bool(score[best] > (1 + margin) * score[0])
+    return (float(ks[best]) if replaced else k), {
+        "angle_check": {"fitted": float(k), "fitted_score": float(score[0]),
+                        "grid_best": float(ks[best]), "grid_score": float(score[best]),
+                        "replaced": replaced}}
+
+
 def part_cameras(obs: list[Observation], count: int = 8, fill: float = 0.6
                  ) -> list[Camera]:
     """Cameras aimed at the part seen in `obs` (its centre and extent over all views),
@@ -417,8 +461,8 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
     found = {"sets": [], "dq": [], "tol": [], "pairs": []}
     obs = _pairs(source, cameras, qs, matcher, rng, px_tol, found, weights)
     close = part_cameras([o for o in obs if o.q == 0.0]) if zoom else []
-    if close:
-        _pairs(source, close, qs, matcher, rng, px_tol, found, weights)
+    if close:       # the part-aimed views also check a revolute fit's angle
+        obs = _pairs(source, close, qs, matcher, rng, px_tol, found, weights)
     if not found["sets"]:
         raise ValueError("no camera and state pair gave enough part correspondences "
                          "(is the part visible and moving?)")
@@ -431,6 +475,11 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
     else:
         axis, k, res = fit_prismatic(p, pairs.q, dq, sqrt_w)
         origin = p.mean(0)
+    checked = {}
+    if kind == "revolute":
+        rows = [obs[i:i + states] for i in range(0, len(obs), states)]
+        # twice the match tolerance: the axis and origin it turns about are fitted too
+        k, checked = refine_angle(rows, axis, origin, k, rng, 2 * px_tol)
     if k < 0:
         axis, k = -axis, -k
     # the point of the axis line closest to the object centre (the origin)
@@ -440,7 +489,7 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
     est = JointEstimate(kind, axis, origin, float(k), len(p), int(kept.sum()),
                         float(np.sqrt((dist[kept] ** 2).mean())) if kept.any() else 0.0,
                         {"pairs": found["pairs"], "matcher": matcher, "states": states,
-                         "cameras": len(cameras) + len(close)})
+                         "cameras": len(cameras) + len(close), **checked})
     # how far the fitted motion from q=0 to q=1 carries the matched points, in pixels
     m = joint_motion(kind, axis, origin, k)
     travel = np.linalg.norm(p @ m[:3, :3].T + m[:3, 3] - p, axis=1).mean()
