@@ -412,8 +412,10 @@ def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.nda
             if len(points) < 10:
                 continue
             points = points[rng.choice(len(points), min(samples, len(points)), replace=False)]
-            motions = np.array([joint_motion("revolute", axis, origin, x * (b.q - a.q))
-                                for x in ks])
+            motions = np.tile(np.eye(4), (len(ks), 1, 1))
+            motions[:, :3, :3] = Rotation.from_rotvec(np.outer(ks * (b.q - a.q), axis)
+                                                      ).as_matrix()
+            motions[:, :3, 3] = origin - motions[:, :3, :3] @ origin
             score += agreement(a, b, points, motions, px_tol * _footprint(a.camera, points))
     best = int(np.argmax(score[1:])) + 1
     replaced = bool(score[best] > (1 + margin) * score[0])
