@@ -2,17 +2,20 @@
 
 The joint type is given. The source is queried at `states` joint states with the same
 cameras; for each camera and each pair of consecutive states, 2D correspondences are
-found inside the part masks, matches with little motion or without depth are dropped,
+found inside the part masks, matches with no motion or without depth are dropped,
 and the rest are unprojected with depth and camera into 3D pairs (P at q_a, Q at q_b).
-Each pair of states gets a rigid motion by RANSAC around Kabsch; the inliers of all
-cameras and pairs are then pooled into one least-squares fit of the joint:
+Each residual is weighted by what the evidence fixes (`Pairs`): the motion along the
+surface normal by depth, across it only where the image is textured. Each pair of
+states gets a rigid motion by RANSAC around Kabsch; the inliers of all cameras and
+pairs are then pooled into one weighted least-squares fit of the joint:
 
   * revolute: axis direction a, a point c on the axis and the angle per unit q, k:
     Q = R(a, k (q_b - q_a)) (P - c) + c;
   * prismatic: direction a and distance per unit q, k: Q = P + k (q_b - q_a) a.
 
-`range` is the motion from q=0 to q=1 (k), reported positive with the axis signed to
-match. Matchers: ``flow`` (OpenCV DIS optical flow with a forward-backward check; needs
+A revolute fit's k is then checked by render and compare (`refine_angle`), for turns
+too large between states for the matcher. `range` is the motion from q=0 to q=1 (k),
+reported positive with the axis signed to match. Matchers: ``flow`` (OpenCV DIS optical flow with a forward-backward check; needs
 no weights), ``sift`` (OpenCV SIFT with Lowe's ratio test), ``loftr`` (kornia's LoFTR,
 when a weights file is given).
 """
@@ -472,16 +475,15 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
                     for f in ("p", "q", "normal", "along")))
     p, sqrt_w = pairs.p, pairs.sqrt_w
     dq, tol = np.concatenate(found["dq"]), np.concatenate(found["tol"])
-    if kind == "revolute":
-        axis, origin, k, res = fit_revolute(p, pairs.q, dq, float(np.median(tol)) / 2, sqrt_w)
-    else:
-        axis, k, res = fit_prismatic(p, pairs.q, dq, sqrt_w)
-        origin = p.mean(0)
     checked = {}
     if kind == "revolute":
+        axis, origin, k, res = fit_revolute(p, pairs.q, dq, float(np.median(tol)) / 2, sqrt_w)
         rows = [obs[i:i + states] for i in range(0, len(obs), states)]
         # twice the match tolerance: the axis and origin it turns about are fitted too
         k, checked = refine_angle(rows, axis, origin, k, rng, 2 * px_tol)
+    else:
+        axis, k, res = fit_prismatic(p, pairs.q, dq, sqrt_w)
+        origin = p.mean(0)
     if k < 0:
         axis, k = -axis, -k
     # the point of the axis line closest to the object centre (the origin)
