@@ -39,6 +39,17 @@ class Link:
     parts: list[MeshPart] = field(default_factory=list)
 
 
+def joint_motion(kind: str, axis, pivot, value: float) -> np.ndarray:
+    """4x4 rigid motion of a joint of type `kind` about/along `axis` (through `pivot`)
+    for a physical value (radians or length); identity for fixed joints."""
+    m = np.eye(4)
+    if kind in ("revolute", "continuous"):
+        m = trimesh.transformations.rotation_matrix(value, axis, pivot)
+    elif kind == "prismatic":
+        m[:3, 3] = value * np.asarray(axis, float) / np.linalg.norm(axis)
+    return m
+
+
 @dataclass
 class Joint:
     """A joint, with its axis and pivot in world coordinates at zero configuration.
@@ -78,12 +89,7 @@ class Joint:
 
     def motion(self, value: float) -> np.ndarray:
         """4x4 world-frame rigid motion of the child for a physical value."""
-        m = np.eye(4)
-        if self.type in ("revolute", "continuous"):
-            m = trimesh.transformations.rotation_matrix(value, self.axis, self.pivot)
-        elif self.type == "prismatic":
-            m[:3, 3] = value * self.axis
-        return m
+        return joint_motion(self.type, self.axis, self.pivot, value)
 
 
 @dataclass

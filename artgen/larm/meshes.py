@@ -18,9 +18,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from artgen.assets.articulated import joint_motion
 from artgen.cameras import Camera, orbit_camera
 from artgen.larm.joints import JointEstimate
-from artgen.larm.metrics import joint_motion
 from artgen.larm.sources import Observation, ViewSource
 
 

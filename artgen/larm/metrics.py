@@ -26,6 +26,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from artgen.assets.articulated import joint_motion
+
 SUCCESS = {"axis_angle": 0.25, "axis_origin": 0.15, "motion_range": 0.3,
            "motion_direction": 0.3}
 OBJECT_RADIUS = 0.5        # every normalized object lies within this of the origin
@@ -80,15 +82,6 @@ def line_distance(p, a, q, b, within: float = math.inf) -> float:
     t = 0.0 if 1 - c * c < 1e-12 else (c * (a @ w) - b @ w) / (1 - c * c)
     x = w + float(np.clip(t, -half, half)) * b         # from p to the chosen point
     return float(np.linalg.norm(x - (x @ a) * a))
-
-
-def joint_motion(kind: str, axis, origin, amount: float) -> np.ndarray:
-    """4x4 motion of a revolute (angle) or prismatic (distance) joint."""
-    if kind in ("revolute", "continuous"):
-        return trimesh.transformations.rotation_matrix(amount, axis, origin)
-    m = np.eye(4)
-    m[:3, 3] = amount * np.asarray(axis, float) / np.linalg.norm(axis)
-    return m
 
 
 def joint_errors(est: dict, truth: dict, part_points: np.ndarray) -> dict[str, float]:

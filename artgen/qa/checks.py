@@ -213,20 +213,10 @@ def check_multiview(s: Sample, pairs: int = 12) -> list[Result]:
                    detail or f"{used} view pairs")]
 
 
-def joint_motion(joint: dict, value: float) -> np.ndarray:
-    """4x4 world motion of the target joint's links for a change of physical value."""
-    import trimesh
-    m = np.eye(4)
-    if joint["type"] in ("revolute", "continuous"):
-        m = trimesh.transformations.rotation_matrix(value, joint["axis"], joint["origin"])
-    elif joint["type"] == "prismatic":
-        m[:3, 3] = value * np.asarray(joint["axis"])
-    return m
-
-
 def check_articulation(s: Sample, pairs: int = 12) -> list[Result]:
     """Part points at q_a, moved by the stored joint to q_b, and static points left
     where they are, are never in front of view b's depth."""
+    from artgen.assets.articulated import joint_motion    # trimesh: only when needed
     j = s.meta["target_joint"]
     if j is None:                      # a static sample: nothing moves
         return []
@@ -241,7 +231,7 @@ def check_articulation(s: Sample, pairs: int = 12) -> list[Result]:
     part_detail = static_detail = ""
     for a, b in picked:
         delta = (views[b]["q"] - views[a]["q"]) * (j["upper"] - j["lower"])
-        motion = joint_motion(j, delta)
+        motion = joint_motion(j["type"], j["axis"], j["origin"], delta)
         part = _points(s, a, s.part[a] > 0, rng=rng)
         if len(part):
             moved = part @ motion[:3, :3].T + motion[:3, 3]
