@@ -28,8 +28,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from artgen.assets.articulated import joint_motion
 from artgen.cameras import Camera, orbit_camera
-from artgen.larm.metrics import joint_motion
 from artgen.larm.sources import Observation, ViewSource
 
 MATCHERS = ("flow", "sift", "loftr")
@@ -164,11 +164,15 @@ def _pixels(o: Observation, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             np.clip(np.rint(uv[:, 1]).astype(int), 0, o.depth.shape[0] - 1))
 
 
-def _lift(o: Observation, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points of pixel positions and which of them have depth on the part."""
-    ui, vi = _pixels(o, uv)
+def _lift(o: Observation, ui: np.ndarray, vi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points of pixels and which of them have depth on the part."""
     z = o.depth[vi, ui]
     return o.camera.unproject_pixels(ui, vi, z), (z > 0) & o.part[vi, ui]
+
+
+def _part_points(o: Observation) -> np.ndarray:
+    """World points of the part pixels with depth."""
+    return o.camera.unproject(np.where(o.part, o.depth, 0))
 
 
 @dataclass
@@ -194,11 +198,14 @@ class Pairs:
         return Pairs(self.p[keep], self.q[keep], self.normal[keep], self.along[keep])
 
 
+def _weigh(sqrt_w: np.ndarray | None, r: np.ndarray) -> np.ndarray:
+    """W^1/2 r per row (r itself without weights)."""
+    return r if sqrt_w is None else np.einsum("nij,nj->ni", sqrt_w, r)
+
+
 def weighted_norm(sqrt_w: np.ndarray | None, r: np.ndarray) -> np.ndarray:
     """|W^1/2 r| per row (plain |r| without weights)."""
-    if sqrt_w is None:
-        return np.linalg.norm(r, axis=1)
-    return np.linalg.norm(np.einsum("nij,nj->ni", sqrt_w, r), axis=1)
+    return np.linalg.norm(_weigh(sqrt_w, r), axis=1)
 
 
 def correspondences(a: Observation, b: Observation, matcher: str = "flow",
@@ -216,11 +223,11 @@ def correspondences(a: Observation, b: Observation, matcher: str = "flow",
         ua, ub = match_loftr(a, b, weights)
     else:
         raise ValueError(f"matcher '{matcher}': expected one of {', '.join(MATCHERS)}")
-    p, ok_a = _lift(a, ua)
-    q, ok_b = _lift(b, ub)
-    ub_i, vb_i = _pixels(b, ub)
-    normal = normals(b)[vb_i, ub_i]
     ua_i, va_i = _pixels(a, ua)
+    ub_i, vb_i = _pixels(b, ub)
+    p, ok_a = _lift(a, ua_i, va_i)
+    q, ok_b = _lift(b, ub_i, vb_i)
+    normal = normals(b)[vb_i, ub_i]
     lam = texture(a)[va_i, ua_i]
     footprint = a.depth[va_i, ua_i] / a.camera.fx
     moved = ((np.linalg.norm(ub - ua, axis=1) >= min_motion_px)
@@ -263,7 +270,7 @@ def rigid_fit(p: np.ndarray, q: np.ndarray, sqrt_w: np.ndarray | None = None,
         skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -x[:, 2], x[:, 1], -x[:, 0]
         jac = np.einsum("nij,njk->nik", sqrt_w, np.concatenate(
             [skew, np.broadcast_to(np.eye(3), skew.shape)], 2))
-        res = np.einsum("nij,nj->ni", sqrt_w, q - moved)
+        res = _weigh(sqrt_w, q - moved)
         step = _solve_constrained(np.einsum("nji,njk->ik", jac, jac),
                                   np.einsum("nji,nj->i", jac, res))
         e = Rotation.from_rotvec(step[:3] / scale).as_matrix()
@@ -319,10 +326,7 @@ def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = Non
         rot = Rotation.from_rotvec((x[5] * dq)[:, None] * a).as_matrix()
         return np.einsum("nij,nj->ni", rot, p - c) + c - q
 
-    def weighted(x):
-        res = residual(x)
-        return (res if sqrt_w is None else np.einsum("nij,nj->ni", sqrt_w, res)).ravel()
-    x = least_squares(weighted, np.r_[_angles(axis0), c0, k0], loss="soft_l1",
+    x = least_squares(lambda x: _weigh(sqrt_w, residual(x)).ravel(), np.r_[_angles(axis0), c0, k0], loss="soft_l1",
                       f_scale=scale).x
     return _unit(x[0], x[1]), x[2:5], x[5], residual(x)
 
@@ -347,13 +351,13 @@ def _footprint(camera: Camera, points: np.ndarray) -> float:
     return float(np.median(z) / camera.fx)
 
 
-def _pair(a: Observation, b: Observation, camera: Camera, matcher: str,
-          rng: np.random.Generator, px_tol: float, found: dict, weights: str) -> bool:
+def _pair(a: Observation, b: Observation, matcher: str, rng: np.random.Generator,
+          px_tol: float, found: dict, weights: str) -> bool:
     """Add the RANSAC inliers of one pair of states to `found`; whether it had any."""
     pairs = correspondences(a, b, matcher, weights=weights)
     inl = np.zeros(len(pairs), bool)
     if len(pairs) >= 6:
-        tol = px_tol * _footprint(camera, pairs.p)
+        tol = px_tol * _footprint(a.camera, pairs.p)
         inl = ransac_rigid(pairs.p, pairs.q, rng, tol, sqrt_w=pairs.sqrt_w)
     found["pairs"].append(int(inl.sum()))
     if inl.sum() < 6:
@@ -375,10 +379,10 @@ def _pairs(source: ViewSource, cameras: list[Camera], qs: np.ndarray, matcher: s
     obs = source.observe([c for c in cameras for _ in qs], [q for _ in cameras for q in qs])
     for i in range(len(cameras)):
         row = obs[i * n:(i + 1) * n]
-        used = sum(_pair(row[ia], row[ia + 1], cameras[i], matcher, rng, px_tol, found,
-                         weights) for ia in range(n - 1))
+        used = sum(_pair(a, b, matcher, rng, px_tol, found, weights)
+                   for a, b in zip(row, row[1:]))
         if not used and n > 2:          # motion too small between neighbours: 0 -> 1
-            _pair(row[0], row[-1], cameras[i], matcher, rng, px_tol, found, weights)
+            _pair(row[0], row[-1], matcher, rng, px_tol, found, weights)
     return obs
 
 
@@ -411,7 +415,7 @@ def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.nda
     score = np.zeros(len(ks))
     for row in rows:
         for a, b in zip(row, row[1:]):
-            points = a.camera.unproject(np.where(a.part, a.depth, 0))
+            points = _part_points(a)
             if len(points) < 10:
                 continue
             points = points[rng.choice(len(points), min(samples, len(points)), replace=False)]
@@ -433,7 +437,7 @@ def part_cameras(obs: list[Observation], count: int = 8, fill: float = 0.6
     """Cameras aimed at the part seen in `obs` (its centre and extent over all views),
     close enough that it spans `fill` of the image: small parts (knobs, buttons) move
     by whole pixels there."""
-    points = [o.camera.unproject(np.where(o.part, o.depth, 0)) for o in obs]
+    points = [_part_points(o) for o in obs]
     points = np.concatenate([p for p in points if len(p)] or [np.zeros((0, 3))])
     if len(points) < 10:
         return []
