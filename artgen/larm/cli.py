@@ -88,17 +88,16 @@ ground-truth renders at q=0 and q=1. Prints the table (per category, then the
 average) and writes OUT/results.json and OUT/<object>_<joint>/asset/."""
 
 
-def model_source(checkpoint: str, variant, renderer, seed: int = 0, device=None,
+def model_source(predictor, variant, renderer, seed: int = 0,
                  open_seed: int | None = None):
-    """A checkpoint's view source for `variant`: 3 ground-truth views at q=0 (cameras
-    from `seed`: shared by the parts of a multi-part object) and 3 at q=1 (cameras
-    from `open_seed`, default `seed`)."""
+    """A checkpoint's (`predictor`'s) view source for `variant`: 3 ground-truth views at
+    q=0 (cameras from `seed`: shared by the parts of a multi-part object) and 3 at q=1
+    (cameras from `open_seed`, default `seed`)."""
     import torch
 
     from artgen.larm.evaluate import random_cameras
-    from artgen.larm.infer import Inputs, Predictor
+    from artgen.larm.infer import Inputs
     from artgen.larm.sources import ModelSource, OracleSource
-    predictor = Predictor(checkpoint, device)
     size = predictor.state["config"]["data"]["size"]
     cams = (random_cameras(np.random.default_rng(seed), 3, size)
             + random_cameras(np.random.default_rng(seed if open_seed is None else open_seed),
@@ -138,6 +137,10 @@ def cmd_eval(args) -> int:
     if args.clip:
         from artgen.larm.clip import CLIPSimilarity
         clip = CLIPSimilarity(args.clip)
+    predictor = None
+    if args.checkpoint:              # loaded once for every object and part
+        from artgen.larm.infer import Predictor
+        predictor = Predictor(args.checkpoint)
     renderer = PyrenderRenderer()
     rows = []
     for path in args.objects:
@@ -149,9 +152,9 @@ def cmd_eval(args) -> int:
         for variants in groups:
             size, sources = args.size, []
             for k, variant in enumerate(variants):
-                if args.checkpoint:      # 3 shared closed views + 3 of this part open
-                    source, size = model_source(args.checkpoint, variant, renderer,
-                                                args.seed, open_seed=args.seed + 1 + k)
+                if predictor:            # 3 shared closed views + 3 of this part open
+                    source, size = model_source(predictor, variant, renderer, args.seed,
+                                                open_seed=args.seed + 1 + k)
                 else:
                     source = OracleSource(variant, renderer)
                 sources.append(source)
