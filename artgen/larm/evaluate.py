@@ -151,37 +151,39 @@ def evaluate_parts(variants: list[Variant], sources: list[ViewSource], out: str 
         row["parts"].append({"joint": v.joint, "estimate": est.record(),
                              "joint_errors": errors, "joint_success": successes(errors)})
     # body and parts on their own, in their rest pose, against the ground truth that
-    # the fusion views see at some state (a drawer's sides show only when it is open)
+    # the fusion views see at some state (a drawer's sides show only when it is open);
+    # the whole object with each part moving in turn, whole and visible ground truth.
+    # One oracle render of the fusion views per part and state serves both.
     g_body = sample_points(gt_body0, c.points, c.seed)
     seen_body = np.zeros(len(g_body), bool)
-    values = []
-    for v, oracle, part, gt_part in zip(variants, oracles, parts, gt_parts0):
+    values, scores = [], {"all": [], "visible": []}
+    metric_qs = [float(q) for q in np.linspace(0, 1, c.metric_states)]
+    for k, (v, est, oracle, part, gt_part) in enumerate(
+            zip(variants, estimates, oracles, parts, gt_parts0)):
         g = sample_points(gt_part, c.points, c.seed)
         seen = np.zeros(len(g), bool)
-        for q in c.fusion.states:
+        for q in sorted(set(c.fusion.states) | set(metric_qs)):
             observed = oracle.observe(cams, [q] * len(cams))
-            seen_body |= visible(g_body, observed)
-            m = gt_motion(obj, v.joint, q)
-            seen |= visible(g @ m[:3, :3].T + m[:3, 3], observed)
+            if q in c.fusion.states:
+                seen_body |= visible(g_body, observed)
+                m = gt_motion(obj, v.joint, q)
+                seen |= visible(g @ m[:3, :3].T + m[:3, 3], observed)
+            if q in metric_qs:
+                gt_body, gt_parts = _split_mesh(obj, joints, {v.joint: q})
+                gt = sample_points(trimesh.util.concatenate([gt_body, *gt_parts]),
+                                   c.points, c.seed)
+                moved = [p.copy() for p in parts]
+                moved[k].apply_transform(motion(est, q))
+                pred = sample_points(trimesh.util.concatenate([body, *moved]), c.points,
+                                     c.seed)
+                scores["all"].append(chamfer_fscore(pred, gt))
+                scores["visible"].append(chamfer_fscore(pred, gt[visible(gt, observed)]))
         values.append(chamfer_fscore(sample_points(part, c.points, c.seed), g[seen]))
     row["chamfer_part"], row["fscore_part"] = (float(x) for x in np.mean(values, 0))
     row["chamfer_body"], row["fscore_body"] = chamfer_fscore(
         sample_points(body, c.points, c.seed), g_body[seen_body])
-    # the whole object with each part moving in turn, whole and visible ground truth
-    scores = {"all": [], "visible": []}
-    for k, (v, est, oracle) in enumerate(zip(variants, estimates, oracles)):
-        for q in np.linspace(0, 1, c.metric_states):
-            gt_body, gt_parts = _split_mesh(obj, joints, {v.joint: float(q)})
-            gt = sample_points(trimesh.util.concatenate([gt_body, *gt_parts]), c.points,
-                               c.seed)
-            moved = [p.copy() for p in parts]
-            moved[k].apply_transform(motion(est, float(q)))
-            pred = sample_points(trimesh.util.concatenate([body, *moved]), c.points, c.seed)
-            seen = visible(gt, oracle.observe(cams, [float(q)] * len(cams)))
-            scores["all"].append(chamfer_fscore(pred, gt))
-            scores["visible"].append(chamfer_fscore(pred, gt[seen]))
-    for name, values in scores.items():
-        cd, f = np.mean(values, 0)
+    for name, got in scores.items():
+        cd, f = np.mean(got, 0)
         row[f"chamfer_{name}"], row[f"fscore_{name}"] = float(cd), float(f)
     # appearance: renders of the reconstructed asset against the ground truth
     values, similar = [], []
