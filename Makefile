@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.artgen-installed
 EGL_DEBS := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test test-fast bench clean
 
 setup: $(STAMP)
 
@@ -32,6 +32,9 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q
+
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow"
 
 bench: setup
 	for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -1,4 +1,4 @@
-"""Variants: one (object, target joint, augmentation draw), normalized for rendering.
+"""Augmentation: drawing a :class:`~artgen.variant.Variant` of an object's joint.
 
 Augmentation is per-axis scaling in the object frame (default U(0.5, 2) per axis, the
 paper's practice) and texture swaps per material group (pieces that share a texture
@@ -12,7 +12,7 @@ index)`` and is recorded.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -22,10 +22,7 @@ from artgen.assets.articulated import ArticulatedObject, Link, MeshPart
 from artgen.assets.meshes import material_key
 from artgen.assets.textures import TextureBank, TextureEntry
 from artgen.seeding import seed_sequence
-
-
-#: The "joint" of a static object's variants (no joint moves; keys read object_static_i).
-STATIC = "static"
+from artgen.variant import STATIC, Variant
 
 
 @dataclass
@@ -34,39 +31,6 @@ class AugmentConfig:
     texture_swap_prob: float = 0.5                   # per material group
     texture_size: int = 256                          # procedural textures, pixels
     augment: bool = True                             # False: identity (normalized only)
-
-
-@dataclass
-class Variant:
-    """An augmented object in normalized world units, with everything drawn recorded."""
-
-    object: ArticulatedObject
-    joint: str
-    index: int
-    seed: int
-    scale: np.ndarray
-    textures: dict[str, dict | None]
-    centre: np.ndarray
-    norm_scale: float
-    config: AugmentConfig = field(default_factory=AugmentConfig)
-
-    @property
-    def is_static(self) -> bool:
-        return self.joint == STATIC
-
-    @property
-    def key(self) -> str:
-        return f"{self.object.name}_{self.joint}_{self.index:03d}"
-
-    def record(self) -> dict:
-        """JSON-ready metadata of the variant (the augmentation part of meta.json)."""
-        return {
-            "object": self.object.name, "joint": self.joint, "index": self.index,
-            "seed": self.seed, "seed_path": [self.object.name, self.joint, self.index],
-            "scale": self.scale.tolist(), "scale_range": list(self.config.scale_range),
-            "textures": self.textures,
-            "normalization": {"centre": self.centre.tolist(), "scale": self.norm_scale},
-        }
 
 
 _ATLAS_CACHE: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -150,4 +114,5 @@ def make_variant(obj: ArticulatedObject, joint: str, index: int, seed: int,
         augmented = augmented.transformed(np.diag(scale))
     centre, s = augmented.normalization(None if static else joint)
     normalized = augmented.transformed(np.eye(3) * s, -s * centre)
-    return Variant(normalized, joint, index, seed, scale, textures, centre, s, config)
+    return Variant(normalized, joint, index, seed, scale=scale, textures=textures,
+                   centre=centre, norm_scale=s, scale_range=tuple(config.scale_range))

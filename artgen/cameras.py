@@ -1,33 +1,21 @@
-"""Cameras and view plans: where each view looks from and at which joint state.
+"""Cameras: the contract's pinhole camera, look-at and orbit placement, Plücker rays.
 
 Cameras follow the contract: OpenCV axes (x right, y down, z forward), ``c2w`` rigid
 4x4, intrinsics ``fx, fy, cx, cy`` in pixels with pixel centres at ``(u+0.5, v+0.5)``.
 Objects are normalized (inside the sphere of radius 0.5 about the origin, Z up, front
-towards -X), so camera ranges are absolute: distance, elevation above the XY plane and
-azimuth measured from the front (-X) towards -Y.
-
-A plan is a list of (camera, q) views drawn from the variant's seed, child ``"view", i``
-per view, so any view re-draws from the metadata alone. Validity has two layers:
-geometric (the whole swept object projects inside the image, checked here) and
-visual (coverage and part visibility, which need occlusion, measured by a renderer's
-label pass through the `measure` callback; see :func:`artgen.render.plan_views`).
+towards -X), so placements are absolute: distance, elevation above the XY plane and
+azimuth measured from the front (-X) towards -Y. Where views are drawn from (view
+plans) is :mod:`artgen.render.plan`.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
-from typing import Callable, Sequence
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-from artgen.errors import ArtgenError
-from artgen.seeding import seed_sequence
-
 #: Flips the y and z axes: OpenCV camera axes <-> OpenGL/Blender camera axes.
 CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
-
-
-class PlanError(ArtgenError):
-    """A plan that cannot be made: bad settings, or cameras that never see the object."""
 
 
 @dataclass(frozen=True)
@@ -128,40 +116,6 @@ def plucker(camera: Camera) -> np.ndarray:
     return np.concatenate([d, np.cross(o, d)], -1).astype(np.float32)
 
 
-@dataclass
-class CameraConfig:
-    """Ranges cameras are drawn from (uniform unless said otherwise)."""
-
-    width: int = 256
-    height: int = 256
-    distance: tuple[float, float] = (1.2, 2.0)       # eye to look-at point, normalized units
-    elevation_deg: tuple[float, float] = (-5.0, 60.0)
-    azimuth_deg: tuple[float, float] = (-90.0, 90.0)  # 0 = in front (-X), + towards -Y
-    fov_deg: tuple[float, float] = (30.0, 45.0)       # vertical field of view
-    principal_jitter: float = 0.02                    # of the image size, each axis
-    lookat_jitter: float = 0.05                       # normalized units, each axis
-    frame_margin: float = 0.01      # the object stays this share of the size off the border
-    min_coverage: float = 0.05      # share of pixels the object covers, per view
-    min_part_pixels: int = 12       # visible part pixels (at this resolution) that count
-                                    # as "the part is visible" (knobs are small)
-    part_visible_share: float = 0.5 # share of views in which the part must be visible
-    max_attempts: int = 50          # per view, camera draws before giving up
-
-    def validate(self) -> None:
-        for name in ("distance", "elevation_deg", "azimuth_deg", "fov_deg"):
-            lo, hi = getattr(self, name)
-            if lo > hi:
-                raise PlanError(f"camera.{name}: lower {lo} > upper {hi}")
-        if self.width < 1 or self.height < 1:
-            raise PlanError(f"camera resolution {self.width}x{self.height} is empty")
-        if not (0 < self.fov_deg[0] and self.fov_deg[1] < 180):
-            raise PlanError(f"camera.fov_deg {self.fov_deg} must lie in (0, 180)")
-        if self.distance[0] <= 0:
-            raise PlanError(f"camera.distance {self.distance} must be positive")
-        if self.max_attempts < 1:
-            raise PlanError("camera.max_attempts must be at least 1")
-
-
 def orbit_camera(azimuth_deg: float, elevation_deg: float, distance: float,
                  fov_deg: float, width: int, height: int,
                  target: Sequence[float] = (0.0, 0.0, 0.0)) -> Camera:
@@ -174,184 +128,3 @@ def orbit_camera(azimuth_deg: float, elevation_deg: float, distance: float,
     f = 0.5 * height / np.tan(0.5 * np.radians(fov_deg))
     return Camera(look_at(target + distance * direction, target), f, f,
                   0.5 * width, 0.5 * height, width, height)
-
-
-def sample_camera(rng: np.random.Generator, config: CameraConfig) -> Camera:
-    """One camera from the configured ranges."""
-    dist = rng.uniform(*config.distance)
-    elev = rng.uniform(*config.elevation_deg)
-    azim = rng.uniform(*config.azimuth_deg)
-    fov = rng.uniform(*config.fov_deg)
-    target = rng.uniform(-1, 1, 3) * config.lookat_jitter
-    cam = orbit_camera(azim, elev, dist, fov, config.width, config.height, target)
-    jx, jy = rng.uniform(-1, 1, 2) * config.principal_jitter
-    return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
-
-
-def in_frame(camera: Camera, points: np.ndarray, near: float = 1e-3,
-             margin: float = 0.0) -> bool:
-    """Whether every point is in front of the camera and projects inside the image,
-    `margin` (a share of the image size) away from its border."""
-    uv, z = camera.project(points)
-    mx, my = margin * camera.width, margin * camera.height
-    return bool(np.all(z > near) and np.all(uv[:, 0] >= mx) and np.all(uv[:, 1] >= my)
-                and np.all(uv[:, 0] <= camera.width - mx)
-                and np.all(uv[:, 1] <= camera.height - my))
-
-
-@dataclass
-class PlanConfig:
-    """How a variant's views are spread over cameras and joint states.
-
-    ``mixed``: `views` views, `endpoint_share` of them at q=0 and as many at q=1, the
-    rest at q ~ U(0, 1), each with its own camera. ``paired``: `views` cameras, each
-    rendered at every state in `states` (views x len(states) views in all).
-    """
-
-    mode: str = "mixed"
-    views: int = 32
-    endpoint_share: float = 0.25
-    states: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
-    camera: CameraConfig = field(default_factory=CameraConfig)
-
-    def validate(self) -> None:
-        if self.mode not in ("mixed", "paired"):
-            raise PlanError(f"plan.mode '{self.mode}': expected 'mixed' or 'paired'")
-        if self.views < 1:
-            raise PlanError(f"plan.views must be at least 1 (got {self.views})")
-        if not 0 <= self.endpoint_share <= 0.5:
-            raise PlanError(f"plan.endpoint_share {self.endpoint_share} must lie in [0, 0.5]")
-        if self.mode == "paired":
-            if not self.states:
-                raise PlanError("plan.states is empty: a paired plan needs states")
-            bad = [q for q in self.states if not 0.0 <= q <= 1.0]
-            if bad:
-                raise PlanError(f"plan.states {bad} outside [0, 1]")
-        self.camera.validate()
-
-    def record(self) -> dict:
-        return asdict(self)
-
-
-@dataclass
-class View:
-    camera: Camera
-    q: float
-    camera_index: int           # views sharing a camera (paired plans) share this
-
-    def record(self) -> dict:
-        return {"q": self.q, "camera_index": self.camera_index, **self.camera.record()}
-
-
-@dataclass
-class Plan:
-    views: list[View]
-    config: PlanConfig
-
-    def __len__(self) -> int:
-        return len(self.views)
-
-    def record(self) -> dict:
-        return {"config": self.config.record(), "views": [v.record() for v in self.views]}
-
-
-#: measure(cameras, states) -> (fg_share, part_share), arrays of the views' pixel
-#: shares covered by the object and by the moving part.
-Measure = Callable[[Sequence[Camera], Sequence[float]], tuple[np.ndarray, np.ndarray]]
-
-
-def _states(config: PlanConfig, rng: np.random.Generator) -> list[float]:
-    """The q of each camera (mixed) drawn from the plan's own stream."""
-    n = config.views
-    k = int(round(config.endpoint_share * n))
-    qs = [0.0] * k + [1.0] * k + list(rng.uniform(0.0, 1.0, n - 2 * k))
-    return [float(q) for q in qs]
-
-
-def make_plan(variant, config: PlanConfig | None = None,
-              measure: Measure | None = None) -> Plan:
-    """Draw a valid plan for `variant` (see the module docstring for validity).
-
-    Each camera slot i draws from ``seed_sequence(seed, object, joint, index, "view",
-    i)`` until it passes (at most `max_attempts` draws); if fewer than
-    `part_visible_share` of the slots see the part, slots that do not are drawn again
-    (bounded) before giving up with a PlanError.
-    """
-    config = config or PlanConfig()
-    config.validate()
-    cam_cfg = config.camera
-    obj = variant.object
-    seed_path = (variant.seed, obj.name, variant.joint, variant.index)
-    static = getattr(variant, "is_static", False)
-    swept = obj.sweep_points(None if static else variant.joint)
-    if static:                                   # no joint state: every view at q = 0
-        slot_states = [[0.0]] * config.views
-    elif config.mode == "mixed":
-        slot_states = [[q] for q in _states(config, np.random.default_rng(
-            seed_sequence(*seed_path, "states")))]
-    else:
-        slot_states = [list(map(float, config.states))] * config.views
-    rngs = [np.random.default_rng(seed_sequence(*seed_path, "view", i))
-            for i in range(config.views)]
-
-    def measured(cams: list[Camera], states: list[list[float]]):
-        if measure is None:
-            ones = np.ones(len(cams))
-            return ones, ones
-        flat_c = [c for c, qs in zip(cams, states) for _ in qs]
-        flat_q = [q for qs in states for q in qs]
-        fg, part = measure(flat_c, flat_q)
-        splits = np.cumsum([len(qs) for qs in states])[:-1]
-        return (np.array([x.min() for x in np.split(np.asarray(fg), splits)]),
-                np.array([x.min() for x in np.split(np.asarray(part), splits)]))
-
-    cameras: list[Camera | None] = [None] * config.views
-    part_seen = np.zeros(config.views, dtype=bool)
-    attempts = np.zeros(config.views, dtype=int)
-    best = np.full(config.views, -1.0)         # best coverage measured; -1: none in frame
-    part_min = cam_cfg.min_part_pixels / (cam_cfg.width * cam_cfg.height)   # as a share
-
-    def draw(slots: list[int]) -> list[tuple[int, Camera]]:
-        """The next in-frame camera of each slot that has draws left."""
-        out = []
-        for i in slots:
-            while attempts[i] < cam_cfg.max_attempts:
-                attempts[i] += 1
-                cam = sample_camera(rngs[i], cam_cfg)
-                if in_frame(cam, swept, margin=cam_cfg.frame_margin):
-                    out.append((i, cam))
-                    break
-        return out
-
-    pending = list(range(config.views))          # 1) every slot gets a covering camera
-    while pending:
-        drawn = draw(pending)
-        lost = sorted(set(pending) - {i for i, _ in drawn})
-        if lost:
-            what = (f"covers {cam_cfg.min_coverage:.1%} of the image (best "
-                    f"{best[lost[0]]:.2%})" if best[lost[0]] >= 0 else "keeps the object in frame")
-            raise PlanError(f"{variant.key}: no camera in the configured ranges {what} after "
-                            f"{cam_cfg.max_attempts} draws (view slots {lost[:5]}); widen the "
-                            "camera ranges or relax the thresholds")
-        fg, part = measured([c for _, c in drawn], [slot_states[i] for i, _ in drawn])
-        pending = []
-        for (i, cam), f, p in zip(drawn, fg, part):
-            best[i] = max(best[i], f)
-            if f >= cam_cfg.min_coverage:
-                cameras[i], part_seen[i] = cam, p >= part_min
-            else:
-                pending.append(i)
-    need_part = 0 if static else int(np.ceil(cam_cfg.part_visible_share * config.views))
-    while part_seen.sum() < need_part:           # 2) enough slots see the part
-        drawn = draw([i for i in range(config.views) if not part_seen[i]])
-        if not drawn:
-            raise PlanError(
-                f"{variant.key}: the moving part is visible in {int(part_seen.sum())} of "
-                f"{config.views} camera slots after {cam_cfg.max_attempts} draws each; "
-                f"{need_part} are required (part_visible_share={cam_cfg.part_visible_share})")
-        fg, part = measured([c for _, c in drawn], [slot_states[i] for i, _ in drawn])
-        for (i, cam), f, p in zip(drawn, fg, part):
-            if f >= cam_cfg.min_coverage and p >= part_min:
-                cameras[i], part_seen[i] = cam, True
-    views = [View(cameras[i], q, i) for i in range(config.views) for q in slot_states[i]]
-    return Plan(views, config)

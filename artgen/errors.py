@@ -34,3 +34,7 @@ class SpecError(ArtgenError):
         self.field = field
         self.problem = problem
         super().__init__(f"{path}: field '{field}': {problem}")
+
+
+class DataError(ArtgenError):
+    """A build folder, shard or sample that cannot be used; names the file and why."""

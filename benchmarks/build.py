@@ -16,7 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from artgen.build import Build, load_recipe
+from artgen.builder import Build, load_recipe
+from artgen.contract import member
 
 ROOT = Path(__file__).resolve().parents[1]
 LOADER_RECIPE = """
@@ -60,10 +61,11 @@ def bench_build(workdir: Path) -> None:
 def _decode_baseline(folder: Path, samples: int) -> float:
     """Seconds per sample to decode the 7 chosen views' files in a plain loop."""
     import numpy as np
+
+    from artgen.buildfolder import BuildFolder
     from artgen.imageio import decode_exr, decode_png
-    from artgen.shards import read_tar
-    from artgen.shards.loader import build_shards, choose_views
-    loaded = [(k, m) for url in build_shards(folder) for k, m in read_tar(url).items()]
+    from artgen.shards.loader import choose_views
+    loaded = list(BuildFolder(folder).samples("train"))
     loaded = loaded[:samples]
     chosen = []
     for key, members in loaded:
@@ -72,15 +74,16 @@ def _decode_baseline(folder: Path, samples: int) -> float:
     t0 = time.perf_counter()
     for (key, members), views in zip(loaded, chosen):
         for i in views:
-            decode_png(members[f"{i:03d}.rgb.png"])
-            decode_exr(members[f"{i:03d}.depth.exr"])
-            decode_png(members[f"{i:03d}.fg.png"])
-            decode_png(members[f"{i:03d}.part.png"])
+            decode_png(members[member(i, "rgb")])
+            decode_exr(members[member(i, "depth")])
+            decode_png(members[member(i, "fg")])
+            decode_png(members[member(i, "part")])
     return (time.perf_counter() - t0) / len(loaded)
 
 
 def _loader_rate(folder: Path, workers: int, epochs: int = 1) -> tuple[float, int]:
     from torch.utils.data import DataLoader
+
     from artgen.shards.loader import LarmShards
     ds = LarmShards(folder, inputs=3, targets=1, seed=0)
     n, t0 = 0, time.perf_counter()

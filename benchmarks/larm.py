@@ -24,8 +24,8 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from artgen.build import Build  # noqa: E402
-from artgen.build.recipe import parse_recipe  # noqa: E402
+from artgen.builder import Build  # noqa: E402
+from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.larm.config import parse_config  # noqa: E402
 from artgen.larm.train import Trainer  # noqa: E402
 

@@ -7,7 +7,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from artgen.build import Build, load_recipe
+from artgen.builder import Build, load_recipe
 from artgen.qa import check_sample
 from artgen.shards import read_tar
 

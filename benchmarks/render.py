@@ -16,9 +16,9 @@ import numpy as np
 
 from artgen.assets import load_object
 from artgen.augment import AugmentConfig, make_variant
-from artgen.cameras import CameraConfig, PlanConfig
 from artgen.render import plan_views
 from artgen.render.cycles_backend import BlenderWorker, CyclesRenderer
+from artgen.render.plan import CameraConfig, PlanConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 MICROWAVE = ROOT.parent / "shared" / "partnet_mobility" / "7128"
@@ -31,9 +31,8 @@ def variant_of(obj, index=0):
 def bench_pyrender(variant, size: int, views: int) -> None:
     from artgen.render.pyrender_backend import PyrenderRenderer
     r = PyrenderRenderer()
-    scene = r.scene(variant)
-    plan = plan_views(variant, PlanConfig(views=views, camera=CameraConfig(size, size)), r,
-                      scene)
+    plan = plan_views(variant, PlanConfig(views=views, camera=CameraConfig(size, size)), r)
+    scene = r.scene(variant)                             # the one the plan was measured on
     r.render(variant, plan, scene)                       # warm up: upload, shaders
     prs, nodes, _ = r._upload(scene)
     target = r._target(size, size)

@@ -89,20 +89,20 @@ def bench_load(folder: Path, kinds: dict[str, str]) -> None:
 def bench_kinds(folder: Path, kinds: dict[str, str]) -> None:
     """Plan (pyrender's coverage pass) and render seconds per view, per mesh, in this
     process (one worker's view of it)."""
-    from artgen.augment import STATIC, AugmentConfig, make_variant
-    from artgen.build import load_recipe
+    from artgen.assets.static import load_static
+    from artgen.augment import AugmentConfig, make_variant
+    from artgen.builder import load_recipe
     from artgen.render import plan_views
     from artgen.render.pyrender_backend import PyrenderRenderer
-    from artgen.assets.static import load_static
+    from artgen.variant import STATIC
     recipe = load_recipe(ROOT / "asset_specs" / "static_pretrain.toml", data_root=str(folder))
     renderer = PyrenderRenderer()
     for name in kinds:
         variant = make_variant(load_static(folder / name), STATIC, 0, 0, AugmentConfig())
         t0 = time.perf_counter()
-        scene = renderer.scene(variant)
-        plan = plan_views(variant, recipe.plan, renderer, scene)
+        plan = plan_views(variant, recipe.plan, renderer)
         t1 = time.perf_counter()
-        views = renderer.render(variant, plan, scene)
+        views = renderer.render(variant, plan)
         views.all_members()
         t2 = time.perf_counter()
         n = len(plan.views)
@@ -112,7 +112,7 @@ def bench_kinds(folder: Path, kinds: dict[str, str]) -> None:
 
 
 def bench_build(folder: Path, work: Path, runs) -> dict:
-    from artgen.build import Build, load_recipe
+    from artgen.builder import Build, load_recipe
     recipe = load_recipe(ROOT / "asset_specs" / "static_pretrain.toml", data_root=str(folder))
     recipe.shards.samples_per_shard = 1      # balanced over workers: meshes differ 1000x
     # one rasterizer thread per worker (llvmpipe would use every core in each worker),

@@ -9,6 +9,7 @@ def box_object():
     """
     import numpy as np
     import trimesh
+
     from artgen.assets.articulated import ArticulatedObject, Joint, Link, MeshPart
     body = trimesh.creation.box((1.0, 1.0, 1.0))
     lid = trimesh.creation.box((1.0, 1.0, 0.05),
@@ -54,8 +55,8 @@ def lpips_files(tmp_path):
     """Random LPIPS weight files in the layouts of torchvision's vgg16 and lpips'."""
     import torch
 
-    from artgen.larm.lpips import CHANNELS
     from artgen.larm.perceptual import VGG16, vgg_features
+    from artgen.recon.lpips import CHANNELS
     g = torch.Generator().manual_seed(5)
     features = vgg_features(VGG16, 30)
     state = {f"features.{k}": v.normal_(0, 0.05, generator=g) if v.ndim > 1 else v

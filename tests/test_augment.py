@@ -31,7 +31,7 @@ def test_revolute_part_is_rigid_and_stays_on_its_hinge(tilted):
     obj, j = v.object, v.object.joints["joint_0"]
     assert abs(np.linalg.norm(j.axis) - 1) < 1e-12
     rest = posed(obj, j.child, {})
-    on_hinge = line_distance(rest, j.pivot, j.axis) < 1e-9
+    on_hinge = line_distance(rest, j.origin, j.axis) < 1e-9
     assert on_hinge.sum() >= 2                            # the door's hinge edge
     for q in (0.3, 1.0):
         moved = posed(obj, j.child, {"joint_0": q})
@@ -50,9 +50,9 @@ def test_hinge_edge_of_the_original_maps_onto_the_scaled_axis(tilted):
     original = tilted.link_vertices(j0.child)
     mapped = (original * v.scale - v.centre) * v.norm_scale
     np.testing.assert_allclose(v.object.link_vertices(j.child), mapped, atol=1e-9)
-    edge = line_distance(original, j0.pivot, j0.axis) < 1e-9
+    edge = line_distance(original, j0.origin, j0.axis) < 1e-9
     assert edge.sum() >= 2
-    assert line_distance(mapped[edge], j.pivot, j.axis).max() < 1e-9
+    assert line_distance(mapped[edge], j.origin, j.axis).max() < 1e-9
 
 
 def test_prismatic_travel_scales_with_the_stretch_along_the_axis(tilted):

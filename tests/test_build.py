@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from artgen.build import Build, load_recipe, parse_recipe
+from artgen.builder import Build, load_recipe, parse_recipe
 from artgen.errors import SpecError
 from artgen.shards import read_tar, sample_sha256
 
@@ -70,7 +70,8 @@ def test_partnet_recipe_needs_a_root_and_shipped_recipes_parse(tmp_path):
     with pytest.raises(SpecError, match="data_root"):
         load_recipe(path)
     assert load_recipe(path, data_root=str(tmp_path)).objects.data_root == str(tmp_path)
-    from artgen.cli import DEMO_RECIPE
+    from artgen import resources
+    DEMO_RECIPE = resources.folder("asset_specs") / "demo.toml"
     paper = load_recipe(DEMO_RECIPE.parent / "larm_paper.toml", data_root=str(tmp_path))
     assert paper.plan.views == 32 and paper.plan.camera.width == 512
     assert paper.variants.per_joint == 8 and "Oven" in paper.split.held_out_categories
@@ -183,8 +184,9 @@ def test_ray_executor_writes_the_same_shards_as_local(tmp_path):
 
 
 def test_verify_finds_truncation_corruption_and_strays(tmp_path, capsys):
-    from artgen.cli import main
-    from artgen.shards.verify import stats, verify
+    from artgen.cli.main import main
+    from artgen.shards.stats import stats
+    from artgen.shards.verify import verify
     out = tmp_path / "out"
     Build(tiny(tmp_path), out).run(progress=False)
     assert verify(out).ok and verify(out).samples == 6

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from artgen.cli import main
+from artgen.cli.main import main
 
 
 def run(*args):
@@ -39,7 +39,8 @@ def test_inspect_bad_urdf_exits_2_naming_the_file(tmp_path):
 
 
 def test_demo_builds_the_demo_recipe(tmp_path, capsys):
-    from artgen.cli import DEMO_RECIPE
+    from artgen import resources
+    DEMO_RECIPE = resources.folder("asset_specs") / "demo.toml"
     text = DEMO_RECIPE.read_text()
     for old, new in (("per_joint = 4", "per_joint = 1"), ("views = 16", "views = 2"),
                      ("width = 192", "width = 64"), ("height = 192", "height = 64")):
@@ -105,7 +106,8 @@ def test_variants_for_a_spec_file(tmp_path, capsys):
 
 
 def test_build_dry_run_plans_estimates_and_writes_nothing(tmp_path, capsys):
-    from artgen.cli import DEMO_RECIPE
+    from artgen import resources
+    DEMO_RECIPE = resources.folder("asset_specs") / "demo.toml"
     out = tmp_path / "never"
     assert main(["build", str(DEMO_RECIPE), "--dry-run", "--out", str(out)]) == 0
     text = capsys.readouterr().out

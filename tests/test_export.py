@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from artgen.build import Build, load_recipe
-from artgen.cli import main
+from artgen.builder import Build, load_recipe
+from artgen.cli.main import main
+from artgen.contract import member
 from artgen.imageio import decode_png, read_exr
 from artgen.shards import read_tar
 from artgen.shards.export import ExportError, export
@@ -75,12 +76,12 @@ def test_larm_export_meets_the_readers_facts(paired512, tmp_path):
     assert rgba.shape == (512, 384, 4)
     index = next(i for i, v in enumerate(src["views"]) if v["camera_index"] == 5
                  and v["q"] == 1.0)
-    fg = decode_png(members[f"{index:03d}.fg.png"])
+    fg = decode_png(members[member(index, "fg")])
     np.testing.assert_array_equal(rgba[..., 3], fg)                  # alpha = foreground
     mask = Path(str(colour).replace("color", "mask"))
     assert mask.exists()
     np.testing.assert_array_equal(decode_png(mask.read_bytes()),
-                                  decode_png(members[f"{index:03d}.part.png"]))
+                                  decode_png(members[member(index, "part")]))
     depth = read_exr(folder / "depth_1.00_in_05.exr")
     assert depth["B"].dtype == np.float32
     assert np.all(depth["B"][fg > 0] < 5) and np.all(depth["B"][fg == 0] == 1e10)

@@ -14,9 +14,9 @@ import pytest
 torch = pytest.importorskip("torch")
 import torch.nn.functional as F  # noqa: E402
 
-from artgen.build import Build  # noqa: E402
-from artgen.build.recipe import parse_recipe  # noqa: E402
-from artgen.cameras import look_at, plucker, Camera  # noqa: E402
+from artgen.builder import Build  # noqa: E402
+from artgen.builder.recipe import parse_recipe  # noqa: E402
+from artgen.cameras import Camera, look_at, plucker  # noqa: E402
 from artgen.errors import SpecError  # noqa: E402
 from artgen.larm import checkpoint  # noqa: E402
 from artgen.larm.batch import plucker_rays  # noqa: E402
@@ -285,6 +285,7 @@ def test_config_errors_name_the_field():
 
 
 # -- training --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_tiny_model_raises_target_psnr_by_8_db(build, tmp_path):
     from artgen.larm.train import Trainer
     # the perceptual term costs 5x the tiny model's step on a CPU; it is covered by the
@@ -343,6 +344,7 @@ def _ddp_rank(rank, config, out, init, result):
     torch.distributed.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_ddp_ranks_read_different_samples_and_stay_in_step(build, tmp_path):
     import torch.multiprocessing as mp
     config = train_config(build, data={"keys": []}, loss={"perceptual": 0.0})
@@ -354,10 +356,11 @@ def test_ddp_ranks_read_different_samples_and_stay_in_step(build, tmp_path):
 
 
 # -- CLI and inference -----------------------------------------------------------------
+@pytest.mark.slow
 def test_cli_trains_then_infers_from_a_build_and_from_posed_images(build, tmp_path):
     from PIL import Image
 
-    from artgen.cli import main
+    from artgen.cli.main import main
     from artgen.larm.infer import Predictor, inputs_from_build, inputs_from_folder
     config = tmp_path / "tiny.toml"
     config.write_text((REPO / "configs" / "larm_tiny.toml").read_text())
@@ -392,6 +395,7 @@ def test_cli_trains_then_infers_from_a_build_and_from_posed_images(build, tmp_pa
         inputs_from_folder(folder)
 
 
+@pytest.mark.slow
 def test_static_pretraining_then_articulated_finetuning_from_its_checkpoint(build, tmp_path):
     """The paper's two stages: RGB-only on static samples, then grown into the full model."""
     from artgen.larm.batch import prepare
@@ -422,9 +426,10 @@ def test_static_pretraining_then_articulated_finetuning_from_its_checkpoint(buil
 
 
 def test_lpips_from_weight_files_matches_the_formula(tmp_path):
-    from artgen.larm.lpips import LPIPS
-    from artgen.larm.perceptual import VGG16
     from helpers import lpips_files
+
+    from artgen.larm.perceptual import VGG16
+    from artgen.recon.lpips import LPIPS
     state, backbone, linear = lpips_files(tmp_path)
     metric = LPIPS(backbone, linear)
     g = torch.Generator().manual_seed(0)

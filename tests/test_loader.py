@@ -9,10 +9,18 @@ import pytest
 torch = pytest.importorskip("torch")
 from torch.utils.data import DataLoader  # noqa: E402
 
-from artgen.build import Build, load_recipe  # noqa: E402
+from artgen.builder import Build, load_recipe  # noqa: E402
+from artgen.buildfolder import BuildFolder  # noqa: E402
+from artgen.contract import member  # noqa: E402
 from artgen.imageio import decode_exr, decode_png  # noqa: E402
 from artgen.shards import read_tar  # noqa: E402
-from artgen.shards.loader import LarmShards, build_shards  # noqa: E402
+from artgen.shards.loader import LarmShards  # noqa: E402
+
+
+def build_shards(folder, split="train"):
+    build = BuildFolder(folder)
+    return [str(build.shard_path(n)) for n in build.shards(split)]
+
 
 RECIPE = """
 name = "loader"
@@ -69,9 +77,9 @@ def test_sample_tensors_match_the_stored_views(many_shards):
     for v in range(6):
         i = next(i for i, r in enumerate(meta["views"])
                  if np.allclose(r["c2w"], sample["c2w"][v].numpy(), atol=1e-6))
-        depth = decode_exr(members[f"{i:03d}.depth.exr"])["Z"]
+        depth = decode_exr(members[member(i, "depth")])["Z"]
         np.testing.assert_array_equal(sample["depth"][v, 0].numpy(), depth)
-        rgb = decode_png(members[f"{i:03d}.rgb.png"])
+        rgb = decode_png(members[member(i, "rgb")])
         np.testing.assert_array_equal(sample["rgb"][v].permute(1, 2, 0).numpy(), rgb)
         assert sample["q"][v] == meta["views"][i]["q"]
     assert not torch.any(sample["part"] & ~sample["fg"])

@@ -47,7 +47,7 @@ def test_joint_table_matches_urdf(real):
         if ref.type != "fixed":
             child_pose = urdf.get_transform(ref.child, urdf.base_link)
             np.testing.assert_allclose(j.axis, child_pose[:3, :3] @ ref.axis, atol=1e-9)
-            np.testing.assert_allclose(j.pivot, child_pose[:3, 3], atol=1e-9)
+            np.testing.assert_allclose(j.origin, child_pose[:3, 3], atol=1e-9)
 
 
 def test_moved_links_are_child_and_descendants(partnet_root):

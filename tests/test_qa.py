@@ -7,10 +7,11 @@ import pytest
 
 from artgen.assets import load_object
 from artgen.augment import make_variant
-from artgen.cameras import CameraConfig, PlanConfig
+from artgen.contract import member
 from artgen.imageio import decode_exr, encode_exr
 from artgen.qa import check_sample
 from artgen.render import plan_views
+from artgen.render.plan import CameraConfig, PlanConfig
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +87,8 @@ def test_a_part_mask_swapped_with_another_views_is_caught(good):
     meta = json.loads(members["meta.json"])
     a = next(i for i, v in enumerate(meta["views"]) if v["q"] == 0.0)
     b = next(i for i, v in enumerate(meta["views"]) if v["q"] == 1.0)
-    bad = dict(members, **{f"{a:03d}.part.png": members[f"{b:03d}.part.png"],
-                           f"{b:03d}.part.png": members[f"{a:03d}.part.png"]})
+    bad = dict(members, **{member(a, "part"): members[member(b, "part")],
+                           member(b, "part"): members[member(a, "part")]})
     assert failed(key, bad) & {"part_in_fg", "articulation_part", "articulation_static"}
 
 
@@ -99,8 +100,8 @@ def test_a_truncated_member_is_caught(good):
 
 
 def test_qa_command_reports_and_exits_nonzero_on_a_fault(tmp_path, capsys):
-    from artgen.build import Build, load_recipe
-    from artgen.cli import main
+    from artgen.builder import Build, load_recipe
+    from artgen.cli.main import main
     recipe = tmp_path / "r.toml"
     recipe.write_text('[objects]\nspecs = ["storage_furniture"]\n[variants]\nper_joint = 1\n'
                       '[plan]\nviews = 8\n[plan.camera]\nwidth = 96\nheight = 96\n'

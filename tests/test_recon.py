@@ -5,20 +5,43 @@ PhysX, and `artgen eval` with the oracle and with a LARM checkpoint."""
 import json
 import math
 import tempfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import trimesh
 
 from artgen.assets import builtin_specs, generate, load_object
-from artgen.larm.evaluate import (EvalConfig, evaluate, evaluate_parts, reconstruction_variant,
-                                  shared_variants, variants_of)
-from artgen.larm.joints import (Pairs, correspondences, estimate_joint, fit_prismatic,
-                                fit_revolute, kabsch, normals, ransac_rigid, rigid_fit,
-                                texture)
-from artgen.larm.metrics import (axis_angle_error, chamfer_fscore, joint_errors, line_distance,
-                                 psnr, successes)
-from artgen.larm.sources import Observation, OracleSource
+from artgen.recon.evaluate import (
+    EvalConfig,
+    evaluate,
+    evaluate_parts,
+    reconstruction_variant,
+    shared_variants,
+    variants_of,
+)
+from artgen.recon.joints import (
+    JointEstimate,
+    Pairs,
+    correspondences,
+    estimate_joint,
+    fit_prismatic,
+    fit_revolute,
+    kabsch,
+    normals,
+    ransac_rigid,
+    rigid_fit,
+    texture,
+)
+from artgen.recon.metrics import (
+    axis_angle_error,
+    chamfer_fscore,
+    joint_errors,
+    line_distance,
+    psnr,
+    successes,
+)
+from artgen.recon.sources import Observation, OracleSource
 
 
 @pytest.fixture(scope="module")
@@ -61,21 +84,20 @@ def test_axis_errors_for_tilted_parallel_and_skew_axes():
     assert line_distance(*off, within=0.5) == pytest.approx(0.16, abs=0.002)
     assert line_distance([0, 0, 0], [1, 0, 0], [0.1, 7, 0.25], [0, 1, 0],
                          within=0.5) == pytest.approx(0.25)      # they cross inside
-    assert joint_errors({"type": "revolute", "axis": off[1], "origin": off[0], "range": 1},
-                        {"type": "revolute", "axis": off[3], "origin": off[2], "range": 1},
+    assert joint_errors(JointEstimate("revolute", off[1], off[0], 1),
+                        JointEstimate("revolute", off[3], off[2], 1),
                         np.zeros((1, 3)) + [0.3, 0, 0])["axis_origin"] > 0.15
 
 
 def test_joint_errors_motion_range_and_direction():
     points = np.random.default_rng(0).uniform(-0.2, 0.2, (500, 3)) + [0.3, 0, 0]
-    truth = {"type": "revolute", "axis": np.array([0, 0, 1.0]), "origin": np.zeros(3),
-             "range": 1.0}
+    truth = JointEstimate("revolute", np.array([0, 0, 1.0]), np.zeros(3), 1.0)
     same = joint_errors(truth, truth, points)
     assert all(v == pytest.approx(0, abs=1e-9) for v in same.values())
-    wrong_way = joint_errors({**truth, "axis": -truth["axis"]}, truth, points)
+    wrong_way = joint_errors(replace(truth, axis=-truth.axis), truth, points)
     assert wrong_way["axis_angle"] == pytest.approx(0, abs=1e-7)    # the line is right
     assert wrong_way["motion_direction"] > 1.5                      # the motion is not
-    short = joint_errors({**truth, "range": 0.8}, truth, points)
+    short = joint_errors(replace(truth, range=0.8), truth, points)
     assert short["motion_range"] == pytest.approx(0.2)
     assert successes(short) == {"axis_angle": True, "axis_origin": True,
                                 "motion_range": True, "motion_direction": True}
@@ -194,6 +216,7 @@ CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("40147", "joint_0"), ("40147
          ("trash_can", "joint_0")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,joint", CASES)
 def test_oracle_joints_within_2_degrees_and_0_02(objects, pyrender_renderer, name, joint):
     v = variant(objects, name, joint)
@@ -202,7 +225,7 @@ def test_oracle_joints_within_2_degrees_and_0_02(objects, pyrender_renderer, nam
     assert axis_angle_error(est.axis, j.axis) < math.radians(2)
     assert est.axis @ j.axis > 0                                   # signed like the URDF
     if j.type == "revolute":
-        assert line_distance(est.origin, est.axis, j.pivot, j.axis, within=0.5) < 0.02
+        assert line_distance(est.origin, est.axis, j.origin, j.axis, within=0.5) < 0.02
     assert est.range == pytest.approx(j.upper - j.lower, rel=0.05)
     assert est.details["motion_px"] > 3
 
@@ -215,6 +238,7 @@ def test_bad_estimation_input_is_refused(objects, pyrender_renderer):
         estimate_joint(src, "revolute", matcher="orb")
 
 
+@pytest.mark.slow
 def test_loftr_matcher_runs_through_kornia_with_a_weights_file(objects, pyrender_renderer,
                                                                tmp_path):
     kornia = pytest.importorskip("kornia")
@@ -233,6 +257,7 @@ def test_loftr_matcher_runs_through_kornia_with_a_weights_file(objects, pyrender
 
 
 # -- meshes, asset, evaluation ---------------------------------------------------------
+@pytest.mark.slow
 def test_reconstructed_drawer_meshes_urdf_and_metrics(objects, pyrender_renderer, tmp_path):
     import yourdfpy
     v = variant(objects, "40147", "joint_1")
@@ -275,6 +300,7 @@ def test_reconstructed_drawer_meshes_urdf_and_metrics(objects, pyrender_renderer
     np.testing.assert_allclose(now["body"], zero["body"], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_multi_part_object_door_and_drawer_together(objects, pyrender_renderer, tmp_path):
     """Paper section 4.6: each part from its own source, the body without either."""
     import yourdfpy
@@ -293,12 +319,13 @@ def test_multi_part_object_door_and_drawer_together(objects, pyrender_renderer, 
     assert types == ["revolute", "prismatic"]
 
 
+@pytest.mark.slow
 def test_eval_cli_with_the_oracle_and_with_a_tiny_checkpoint(tmp_path, capsys):
     torch = pytest.importorskip("torch")
-    from artgen.cli import main
+    from artgen.cli.main import main
+    from artgen.larm import checkpoint
     from artgen.larm.config import ModelConfig, parse_config
     from artgen.larm.model import LARM
-    from artgen.larm import checkpoint
     spec = next(s for s in builtin_specs() if s.name == "trash_can").path
     transformers = pytest.importorskip("transformers")
     clip_dir = tmp_path / "clip"          # a tiny random CLIP vision model: the plumbing

@@ -5,13 +5,13 @@ import importlib.util
 import numpy as np
 import OpenEXR
 import pytest
+from helpers import front_face_depth, oblique_camera
 
 from artgen.assets import load_object
 from artgen.augment import make_variant
-from artgen.cameras import CameraConfig, Plan, PlanConfig, View
 from artgen.render import RenderError, get_renderer, plan_views
+from artgen.render.plan import CameraConfig, Plan, PlanConfig, View
 from artgen.render.scene import LightingConfig
-from helpers import front_face_depth, oblique_camera
 
 if importlib.util.find_spec("bpy") is None:   # never import bpy here: it lives in the worker
     pytest.skip("bpy is not installed (pip install artgen[blender])", allow_module_level=True)

@@ -2,13 +2,13 @@
 import numpy as np
 import pytest
 import trimesh
+from helpers import front_face_depth, oblique_camera
 
 from artgen.assets import load_object
 from artgen.augment import make_variant
-from artgen.cameras import CameraConfig, Plan, PlanConfig, View
 from artgen.render import RenderError, get_renderer, plan_views, read_viewset, write_viewset
+from artgen.render.plan import CameraConfig, Plan, PlanConfig, View
 from artgen.render.raycast import raycast_labels
-from helpers import front_face_depth, oblique_camera
 
 SMALL = CameraConfig(width=128, height=128)
 
@@ -17,9 +17,8 @@ SMALL = CameraConfig(width=128, height=128)
 def real_render(request, partnet_root, pyrender_renderer):
     obj = load_object(partnet_root / request.param)
     variant = make_variant(obj, "joint_0", 0, seed=5)
-    scene = pyrender_renderer.scene(variant)
-    plan = plan_views(variant, PlanConfig(views=6, camera=SMALL), pyrender_renderer, scene)
-    return variant, pyrender_renderer.render(variant, plan, scene)
+    plan = plan_views(variant, PlanConfig(views=6, camera=SMALL), pyrender_renderer)
+    return variant, pyrender_renderer.render(variant, plan)
 
 
 def test_planar_depth_of_a_face_equals_the_analytic_value(box_variant, pyrender_renderer):
@@ -147,3 +146,71 @@ def test_part_mask_covers_links_nested_below_the_target(procedural_dir, pyrender
     dial_id = views.meta["links"].index(dial) + 1
     on_dial = views.ids == dial_id
     assert on_dial.sum() > 0 and np.all(views.part[on_dial] == 255)
+
+
+def _textured_quad_variant(width: int, height: int):
+    """A static object: one quad facing the cameras (-X), textured left half red and
+    right half blue by an RGB image of `width` x `height` pixels."""
+    from PIL import Image
+
+    from artgen.assets.articulated import ArticulatedObject, Link, MeshPart
+    from artgen.augment import AugmentConfig
+    from artgen.variant import STATIC
+    image = np.zeros((height, width, 3), np.uint8)
+    image[:, : width // 2] = (255, 0, 0)
+    image[:, width // 2 + 1:] = (0, 0, 255)
+    vertices = np.array([[0.0, 0.4, -0.4], [0.0, -0.4, -0.4], [0.0, -0.4, 0.4],
+                         [0.0, 0.4, 0.4]])
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    material = trimesh.visual.material.SimpleMaterial(image=Image.fromarray(image),
+                                                      diffuse=[255] * 4)
+    quad = trimesh.Trimesh(vertices, [[0, 1, 2], [0, 2, 3]], process=False,
+                           visual=trimesh.visual.TextureVisuals(uv=uv, material=material))
+    obj = ArticulatedObject("quad", {"base": Link("base", "", [MeshPart("quad", quad)])}, {})
+    return make_variant(obj, STATIC, 0, 0, AugmentConfig(augment=False))
+
+
+@pytest.mark.parametrize("width", [64, 101])
+def test_textures_of_any_width_are_drawn_unsheared(width, pyrender_renderer):
+    """RGB rows of a width that is not a multiple of 4 are not 4-byte aligned: uploaded
+    as they are under GL's default unpack alignment, the texture shears a byte per row
+    (red turns green and blue row by row) and reads past its buffer."""
+    from artgen.cameras import orbit_camera
+    variant = _textured_quad_variant(width, 63)
+    cam = orbit_camera(0.0, 0.0, 1.6, 40.0, 96, 96)
+    rgb = pyrender_renderer.render(variant, Plan([View(cam, 0.0, 0)], PlanConfig())).rgb[0]
+    on = rgb.astype(int).sum(-1) < 600                   # the quad, not the white backdrop
+    dominant = rgb.astype(int).argmax(-1)[on]
+    assert on.sum() > 2000
+    assert np.mean(dominant == 1) == 0                   # no green anywhere
+    red_cols = [np.flatnonzero(on[r] & (rgb[r].argmax(-1) == 0)) for r in range(96)]
+    edges = {int(c.max()) if c[0] < 48 else int(c.min()) for c in red_cols if len(c) > 5}
+    assert max(edges) - min(edges) <= 1                  # one straight red/blue edge
+
+
+RENDER_ONCE = """
+import hashlib, sys
+from artgen.assets import TextureBank, load_object
+from artgen.augment import make_variant
+from artgen.render import get_renderer, plan_views
+from artgen.render.plan import CameraConfig, PlanConfig
+from artgen.render.scene import LightingConfig
+v = make_variant(load_object(sys.argv[1]), "joint_0", 0, 3,
+                 bank=TextureBank.from_spec("procedural", 3))
+r = get_renderer("pyrender", lighting=LightingConfig(lights=(3, 3)))
+views = r.render(v, plan_views(v, PlanConfig(views=4, camera=CameraConfig(96, 96)), r))
+print(hashlib.sha256(views.rgb.tobytes() + views.depth.tobytes()
+                     + views.ids.tobytes()).hexdigest())
+"""
+
+
+def test_a_variant_renders_bit_for_bit_in_every_process(partnet_root):
+    """The contract's promise (a variant re-renders bit for bit from its metadata) across
+    processes, on a textured real object under three lights: pyrender's node sets order
+    draws and lights by memory address, and odd texture widths read past the buffer."""
+    import subprocess
+    import sys
+    runs = {subprocess.run([sys.executable, "-c", RENDER_ONCE, str(partnet_root / "102387")],
+                           capture_output=True, text=True, check=True).stdout
+            for _ in range(3)}
+    assert len(runs) == 1

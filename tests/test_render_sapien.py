@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from artgen.cameras import CameraConfig, PlanConfig, look_at
+from artgen.cameras import look_at
 from artgen.render import BackendUnavailable, get_renderer, plan_views
+from artgen.render.plan import CameraConfig, PlanConfig
 from artgen.render.sapien_backend import sapien_pose_matrix
 
 pytest.importorskip("sapien")

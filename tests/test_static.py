@@ -66,11 +66,13 @@ def test_meshes_over_the_face_budget_are_decimated_or_refused(tmp_path):
 
 def test_a_static_mesh_renders_as_a_static_sample_and_passes_qa(tmp_path, pyrender_renderer):
     import json
-    from artgen.augment import STATIC, make_variant
-    from artgen.cameras import CameraConfig, PlanConfig
+
+    from artgen.augment import make_variant
     from artgen.qa import check_sample
     from artgen.render import plan_views
+    from artgen.render.plan import CameraConfig, PlanConfig
     from artgen.shards.loader import choose_views, decode_sample
+    from artgen.variant import STATIC
     scene = trimesh.Scene()
     scene.add_geometry(trimesh.creation.box((1.0, 0.6, 0.4)))
     scene.add_geometry(trimesh.creation.icosphere(radius=0.3), transform=(
@@ -100,8 +102,9 @@ def test_a_static_mesh_renders_as_a_static_sample_and_passes_qa(tmp_path, pyrend
 
 
 def test_static_builds_from_the_demo_recipe_and_from_a_mesh_folder(tmp_path):
-    from artgen.build import Build, load_recipe
-    from artgen.cli import DEMO_RECIPE
+    from artgen import resources
+    from artgen.builder import Build, load_recipe
+    DEMO_RECIPE = resources.folder("asset_specs") / "demo.toml"
     from artgen.qa.run import run_qa
     from artgen.shards.loader import LarmShards
     text = (DEMO_RECIPE.parent / "static_demo.toml").read_text()
@@ -147,9 +150,11 @@ def test_static_builds_from_the_demo_recipe_and_from_a_mesh_folder(tmp_path):
 
 def test_untextured_nodes_of_one_colour_draw_as_one_part_and_vertex_colours_render(
         tmp_path, pyrender_renderer):
-    from artgen.augment import STATIC, make_variant
-    from artgen.cameras import Plan, PlanConfig, View, orbit_camera
+    from artgen.augment import make_variant
+    from artgen.cameras import orbit_camera
+    from artgen.render.plan import Plan, PlanConfig, View
     from artgen.render.scene import build_scene
+    from artgen.variant import STATIC
     scene = trimesh.Scene()
     for i in range(40):                    # 40 grey boxes and one red one
         box = trimesh.creation.box((0.05, 0.05, 0.05))

@@ -39,12 +39,12 @@ class Link:
     parts: list[MeshPart] = field(default_factory=list)
 
 
-def joint_motion(kind: str, axis, pivot, value: float) -> np.ndarray:
-    """4x4 rigid motion of a joint of type `kind` about/along `axis` (through `pivot`)
-    for a physical value (radians or length); identity for fixed joints."""
+def joint_motion(kind: str, axis, origin, value: float) -> np.ndarray:
+    """4x4 rigid motion of a joint of type `kind` about/along `axis` (through the point
+    `origin`) for a physical value (radians or length); identity for fixed joints."""
     m = np.eye(4)
     if kind in ("revolute", "continuous"):
-        m = trimesh.transformations.rotation_matrix(value, axis, pivot)
+        m = trimesh.transformations.rotation_matrix(value, axis, origin)
     elif kind == "prismatic":
         m[:3, 3] = value * np.asarray(axis, float) / np.linalg.norm(axis)
     return m
@@ -52,7 +52,7 @@ def joint_motion(kind: str, axis, pivot, value: float) -> np.ndarray:
 
 @dataclass
 class Joint:
-    """A joint, with its axis and pivot in world coordinates at zero configuration.
+    """A joint, with its axis and a point on it in world coordinates at zero configuration.
 
     `lower`/`upper` are physical values (radians or length units); for a continuous
     joint they are the configured range and `limited` is False.
@@ -63,7 +63,7 @@ class Joint:
     parent: str
     child: str
     axis: np.ndarray          # unit vector, world frame
-    pivot: np.ndarray         # a point on the axis, world frame
+    origin: np.ndarray        # a point on the axis, world frame (meta.json's "origin")
     lower: float = 0.0
     upper: float = 0.0
     limited: bool = True
@@ -79,6 +79,11 @@ class Joint:
         return float(np.clip(0.0 if not self.limited else self.lower, self.lower,
                              self.upper))
 
+    @property
+    def range(self) -> float:
+        """The motion from q=0 to q=1: radians or length."""
+        return float(self.upper - self.lower)
+
     def value(self, q: float) -> float:
         """Physical value for normalized state q in [0, 1]."""
         return float(self.lower + q * (self.upper - self.lower))
@@ -89,7 +94,7 @@ class Joint:
 
     def motion(self, value: float) -> np.ndarray:
         """4x4 world-frame rigid motion of the child for a physical value."""
-        return joint_motion(self.type, self.axis, self.pivot, value)
+        return joint_motion(self.type, self.axis, self.origin, value)
 
 
 @dataclass
@@ -164,6 +169,12 @@ class ArticulatedObject:
         for j in self.joint_order():
             out[j.child] = out[j.parent] @ j.motion(vals.get(j.name, 0.0))
         return out
+
+    def part_motion(self, joint: str, q: float) -> np.ndarray:
+        """World motion (4x4) of `joint`'s part from q=0 to q, other joints at rest."""
+        child = self.joints[joint].child
+        return (self.link_transforms(q={joint: q})[child]
+                @ np.linalg.inv(self.link_transforms(q={joint: 0.0})[child]))
 
     # ---- geometry -------------------------------------------------------------------
     def link_vertices(self, link: str) -> np.ndarray:
@@ -248,7 +259,7 @@ class ArticulatedObject:
         """A copy with every point p mapped to ``linear @ p + offset``.
 
         `linear` is any invertible 3x3 (per-axis scale, similarity). Joint lines map as
-        lines: pivots as points, axes as directions (renormalized), and prismatic
+        lines: origins as points, axes as directions (renormalized), and prismatic
         ranges scale by how much the map stretches the axis, so the motion is the
         motion of the mapped object.
         """
@@ -270,7 +281,7 @@ class ArticulatedObject:
             stretch = float(np.linalg.norm(stretched))
             nj = copy.copy(j)
             nj.axis = stretched / stretch
-            nj.pivot = linear @ j.pivot + offset
+            nj.origin = linear @ j.origin + offset
             if j.type == "prismatic":
                 nj.lower, nj.upper = j.lower * stretch, j.upper * stretch
             out.joints[name] = nj

@@ -22,11 +22,17 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from artgen.assets.articulated import (DEFAULT_CONTINUOUS_RANGE, ArticulatedObject,
-                                       Joint, Link, MeshPart)
+from artgen.assets.articulated import (
+    DEFAULT_CONTINUOUS_RANGE,
+    ArticulatedObject,
+    Joint,
+    Link,
+    MeshPart,
+)
 from artgen.assets.meshes import LoadedMesh, load_mesh_file, moved_mesh
 from artgen.assets.urdf import read as read_urdf
 from artgen.errors import AssetError
+
 
 def _primitive(geometry) -> trimesh.Trimesh | None:
     if geometry.box is not None:
@@ -116,7 +122,7 @@ def load_object(folder: str | Path,
             lower = upper = 0.0
         joints[j.name] = Joint(
             name=j.name, type=j.type, parent=j.parent, child=j.child,
-            axis=_clean(axis), pivot=_clean(poses[j.child][:3, 3]),
+            axis=_clean(axis), origin=_clean(poses[j.child][:3, 3]),
             lower=lower, upper=upper, limited=limited,
             label=semantics.get(j.child, ("", ""))[0])
 

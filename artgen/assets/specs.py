@@ -2,7 +2,7 @@
 
 A spec names a category, size ranges (metres), a body shape and a list of movable parts
 placed on a face of the body (or of another part). Any number may be given as a scalar
-or as ``[min, max]``, drawn per seed. See ``docs/procedural.md`` for every field.
+or as ``[min, max]``, drawn per seed. Every field: docs/assets.md, Procedural objects.
 """
 from __future__ import annotations
 
@@ -211,8 +211,9 @@ def load_spec(path: str | Path) -> ObjectSpec:
 
 
 def builtin_spec_dir() -> Path:
-    """``asset_specs/objects`` next to the package (a source checkout or an install)."""
-    return Path(__file__).resolve().parents[2] / "asset_specs" / "objects"
+    """The shipped ``asset_specs/objects`` (a source checkout or an install)."""
+    from artgen import resources
+    return resources.folder("asset_specs") / "objects"
 
 
 def builtin_specs() -> list[ObjectSpec]:

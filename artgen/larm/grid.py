@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from artgen.render.sheet import depth_image, mask_image
+from artgen.pictures import depth_image, mask_image
 
 
 def _rgb(x: torch.Tensor) -> np.ndarray:

@@ -22,13 +22,14 @@ import numpy as np
 import torch
 from PIL import Image
 
+from artgen.buildfolder import BuildFolder
 from artgen.cameras import Camera, orbit_camera
 from artgen.imageio import encode_exr
 from artgen.larm.batch import plucker_rays
 from artgen.larm.checkpoint import load_model
 from artgen.larm.model import Views
-from artgen.render.sheet import depth_image, mask_image
-from artgen.shards.loader import choose_views, decode_sample, iter_shard
+from artgen.pictures import depth_image, mask_image
+from artgen.shards.loader import choose_views, decode_sample
 
 
 @dataclass
@@ -45,21 +46,10 @@ class Inputs:
         return tuple(self.rgb.shape[-2:])
 
 
-def _sample_members(build: Path, key: str) -> tuple[dict, dict]:
-    rows = [json.loads(line) for line in (build / "index.jsonl").read_text().splitlines()
-            if line.strip()]
-    row = next((r for r in rows if r["key"] == key), None)
-    if row is None:
-        raise KeyError(f"{build}: no sample '{key}' (see index.jsonl)")
-    for k, meta, members in iter_shard(str(build / row["shard"]), lambda k, m: k == key):
-        return meta, members
-    raise KeyError(f"{build / row['shard']}: sample '{key}' is missing")
-
-
 def inputs_from_build(build: str | Path, key: str, inputs: int = 3,
                       size: int | None = None, seed: int = 0) -> Inputs:
     """`inputs` views at q=0 and at q=1 (all states for static samples) of a sample."""
-    meta, members = _sample_members(Path(build), key)
+    meta, members = BuildFolder(build).sample(key)
     qs = [v["q"] for v in meta["views"]]
     static = meta.get("kind") == "static"
     views = choose_views(qs, inputs, 0, np.random.default_rng(seed), pretrain=static)

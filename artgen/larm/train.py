@@ -30,7 +30,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
-from artgen.build.run import append_jsonl, read_jsonl
+from artgen.files import append_jsonl, read_jsonl
 from artgen.larm import checkpoint
 from artgen.larm.batch import input_count, prepare
 from artgen.larm.config import TrainConfig

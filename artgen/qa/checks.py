@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from artgen.cameras import Camera
-from artgen.imageio import decode_exr, decode_png
-from artgen.render.viewset import DEPTH_CHANNEL, SCHEMA_VERSION, VIEW_FILES
+from artgen.contract import META, SCHEMA_VERSION, VIEW_KINDS, member
+from artgen.contract import decode as decode_member
 
 FRONT_REL = 0.005          # "in front" means nearer than the surface by 0.5 % of depth
 FRONT_SHARE_TOL = 0.10     # share allowed in front: thin walls seen edge-on miss pixel
@@ -59,26 +59,22 @@ def decode(key: str, members: dict[str, bytes]) -> tuple[Sample | None, list[Res
     """Decode every member; the 'members' results say what is missing or broken."""
     problems = []
     try:
-        meta = json.loads(members["meta.json"])
+        meta = json.loads(members[META])
     except (KeyError, ValueError) as exc:
-        return None, [Result("members", 1, 0, False, f"meta.json: {exc}")]
+        return None, [Result("members", 1, 0, False, f"{META}: {exc}")]
     out = Sample(key, meta, [], [], [], [])
-    decoders = {"rgb.png": decode_png, "fg.png": decode_png, "part.png": decode_png,
-                "depth.exr": lambda b: decode_exr(b)[DEPTH_CHANNEL]}
-    lists = {"rgb.png": out.rgb, "fg.png": out.fg, "part.png": out.part,
-             "depth.exr": out.depth}
+    lists = {"rgb": out.rgb, "depth": out.depth, "fg": out.fg, "part": out.part}
     for i, view in enumerate(meta.get("views", [])):
-        for name in VIEW_FILES:
-            member = f"{i:03d}.{name}"
+        for kind in VIEW_KINDS:
             try:
-                array = decoders[name](members[member])
+                array = decode_member(members, i, kind)
             except Exception as exc:
-                problems.append(f"{member}: {type(exc).__name__}: {exc}")
+                problems.append(f"{member(i, kind)}: {type(exc).__name__}: {exc}")
                 array = None
             if array is not None and array.shape[:2] != (view["height"], view["width"]):
-                problems.append(f"{member}: {array.shape[:2]} is not the recorded "
+                problems.append(f"{member(i, kind)}: {array.shape[:2]} is not the recorded "
                                 f"{view['height']}x{view['width']}")
-            lists[name].append(array)
+            lists[kind].append(array)
     results = [Result("members", len(problems), 0, not problems, "; ".join(problems[:5]))]
     version = meta.get("schema_version")
     results.append(Result("schema_version", version or 0, SCHEMA_VERSION,
@@ -216,7 +212,7 @@ def check_multiview(s: Sample, pairs: int = 12) -> list[Result]:
 def check_articulation(s: Sample, pairs: int = 12) -> list[Result]:
     """Part points at q_a, moved by the stored joint to q_b, and static points left
     where they are, are never in front of view b's depth."""
-    from artgen.assets.articulated import joint_motion    # trimesh: only when needed
+    from artgen.assets.articulated import joint_motion  # trimesh: only when needed
     j = s.meta["target_joint"]
     if j is None:                      # a static sample: nothing moves
         return []

@@ -16,7 +16,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from artgen.cameras import Camera
-from artgen.render.sheet import contact_sheet
+from artgen.pictures import contact_sheet
 
 
 def axis_overlay(rgb: np.ndarray, depth: np.ndarray, part: np.ndarray, camera: Camera,
@@ -44,23 +44,17 @@ def axis_overlay(rgb: np.ndarray, depth: np.ndarray, part: np.ndarray, camera: C
 
 def sample_sheet(sample, max_views: int = 8) -> Image.Image:
     """Contact sheet of a decoded QA sample plus the axis-overlay row."""
-    from artgen.render.viewset import ViewSet
     n = min(len(sample.rgb), max_views)
-    ids = np.where(np.stack(sample.part[:n]) > 0, 2, np.where(np.stack(sample.fg[:n]) > 0,
-                                                               1, 0)).astype(np.uint16)
-    meta = dict(sample.meta, part_links=[1], views=sample.meta["views"][:n])
-    views = ViewSet(np.stack([r[..., :3] for r in sample.rgb[:n]]),
-                    np.stack(sample.depth[:n]), ids, meta)
-    sheet = contact_sheet(views, max_views=n)
-    if sample.meta["target_joint"] is None:        # static: no axis to draw
+    sheet = contact_sheet(sample, max_views=n)
+    joint = sample.meta["target_joint"]
+    if joint is None:                              # static: no axis to draw
         return sheet
-    h, w = views.rgb.shape[1:3]
+    h, w = sample.rgb[0].shape[:2]
     out = Image.new("RGB", (sheet.width, sheet.height + h), (40, 40, 40))
     out.paste(sheet, (0, 0))
     for i in range(n):
-        out.paste(axis_overlay(views.rgb[i], views.depth[i], sample.part[i],
-                               sample.camera(i), sample.meta["target_joint"]),
-                  (i * w, sheet.height))
+        out.paste(axis_overlay(sample.rgb[i], sample.depth[i], sample.part[i],
+                               sample.camera(i), joint), (i * w, sheet.height))
     return out
 
 

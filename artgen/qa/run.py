@@ -5,23 +5,15 @@ whether it passed, plus a summary per check and the failing samples first.
 """
 from __future__ import annotations
 
-import json
-import os
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from collections import Counter
-
+from artgen.buildfolder import BuildFolder
+from artgen.files import write_json
 from artgen.qa.checks import CHECKS, decode
 from artgen.shards.tar import read_tar
-
-
-def _index(folder: Path) -> list[dict]:
-    path = folder / "index.jsonl"
-    if not path.exists():
-        raise FileNotFoundError(f"{folder}: no index.jsonl (not a build folder?)")
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def _sample_stats(stats: dict, sample) -> None:
@@ -39,10 +31,12 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
            progress: bool = False, pictures: int = 24) -> dict:
     """Check the samples of a build; writes ``qa/report.json``, ``qa/index.html`` with
     a sheet per failing sample (and up to `pictures` passing ones) and plots."""
-    from artgen.qa.report import plots, sample_sheet, write_html
     from tqdm import tqdm
-    folder = Path(folder)
-    entries = _index(folder)
+
+    from artgen.qa.report import plots, sample_sheet, write_html
+    build = BuildFolder(folder).require()
+    folder = build.path
+    entries = build.index()
     if sample is not None and sample < len(entries):
         pick = np.random.default_rng(seed).choice(len(entries), sample, replace=False)
         entries = [entries[i] for i in sorted(pick)]
@@ -52,13 +46,13 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
     per_sample: dict[str, list[dict]] = {}
     stats = {"q": [], "fg_share": [], "part_share": [], "categories": Counter(),
              "joint_types": Counter()}
-    out = folder / "qa"
+    out = build.qa_dir
     (out / "samples").mkdir(parents=True, exist_ok=True)
     sheets: dict[str, str] = {}
     bar = tqdm(total=len(entries), unit="sample", desc="qa", disable=not progress)
     for shard, keys in sorted(by_shard.items()):
         try:
-            samples = read_tar(folder / shard)
+            samples = read_tar(build.shard_path(shard))
         except Exception as exc:                     # the whole shard is unreadable
             for key in keys:
                 per_sample[key] = [{"check": "members", "value": 1, "tolerance": 0,
@@ -91,10 +85,7 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
             s["passed" if r["passed"] else "failed"] += 1
             s["worst"] = max(s["worst"], float(r["value"]))
     failing = sorted(k for k, rs in per_sample.items() if not all(r["passed"] for r in rs))
-    failures_log = folder / "failures.jsonl"
-    build_failures = Counter(json.loads(line)["stage"] for line in
-                             failures_log.read_text().splitlines() if line.strip()) \
-        if failures_log.exists() else Counter()
+    build_failures = Counter(f["stage"] for f in build.failures())
     q_bins = np.histogram(stats["q"], bins=10, range=(0, 1))[0].tolist() if stats["q"] else []
     report = {"folder": str(folder), "samples_checked": len(per_sample),
               "failing_samples": failing, "summary": summary,
@@ -108,7 +99,5 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
                                                                       set(failing))}}
     plot_files = plots(stats, out / "plots") if stats["q"] else []
     write_html(report, plot_files, sheets, out / "index.html")
-    tmp = out / ".report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=1))
-    os.replace(tmp, out / "report.json")
+    write_json(out / "report.json", report)
     return report

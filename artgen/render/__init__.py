@@ -1,15 +1,16 @@
 """Rendering: one interface (`Renderer.render(variant, plan) -> ViewSet`), three backends.
 
 ``get_renderer("pyrender" | "cycles" | "sapien", **settings)`` builds a backend;
-:func:`plan_views` draws a validated plan (coverage and part visibility measured with
-pyrender's label pass, so every backend renders the same plan for the same seed).
+:func:`plan_views` draws a validated plan, measured (coverage and part visibility) by
+a renderer that `measures` (pyrender), so every backend renders the same plan for the
+same seed.
 """
 from __future__ import annotations
 
 import importlib
 
-from artgen.cameras import Plan, PlanConfig, make_plan
 from artgen.render.base import BackendUnavailable, Renderer, RenderError, RenderSettings
+from artgen.render.plan import Plan, PlanConfig, plan_views
 from artgen.render.scene import LightingConfig, Scene, build_scene
 from artgen.render.viewset import ViewSet, read_viewset, write_viewset
 
@@ -36,27 +37,12 @@ def get_renderer(name: str = "pyrender", **settings) -> Renderer:
         raise RenderError(f"backend '{name}': {exc}") from exc
 
 
-def plan_views(variant, config: PlanConfig | None = None, measurer=None,
-               scene: Scene | None = None) -> Plan:
-    """A validated plan for `variant`; `measurer` is a PyrenderRenderer to reuse."""
-    from artgen.render.pyrender_backend import PyrenderRenderer
-    own = measurer is None
-    measurer = measurer or PyrenderRenderer()
-    scene = scene or build_scene(variant)
-    try:
-        return make_plan(variant, config,
-                         lambda cams, qs: measurer.measure(scene, cams, qs))
-    finally:
-        if own:
-            measurer.close()
-
-
 def render(variant, plan: Plan | PlanConfig | None = None, backend: str = "pyrender",
            **settings) -> ViewSet:
     """Render one variant: plan it (unless a Plan is given), draw it, close the backend."""
     with get_renderer(backend, **settings) as renderer:
         if not isinstance(plan, Plan):
-            plan = plan_views(variant, plan, renderer if backend == "pyrender" else None)
+            plan = plan_views(variant, plan, renderer if renderer.measures else None)
         return renderer.render(variant, plan)
 
 

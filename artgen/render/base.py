@@ -11,10 +11,11 @@ from typing import Sequence
 
 import numpy as np
 
-from artgen.cameras import Plan, View
+from artgen.contract import sample_meta
 from artgen.errors import ArtgenError
+from artgen.render.plan import Plan, View
 from artgen.render.scene import LightingConfig, Scene, build_scene
-from artgen.render.viewset import ViewSet, assemble, sample_meta
+from artgen.render.viewset import ViewSet, assemble
 
 
 class RenderError(ArtgenError):
@@ -45,10 +46,13 @@ class RenderSettings:
 
 
 class Renderer:
-    """Base class: subclasses set `name`, `Settings`, and implement `_draw`."""
+    """Base class: subclasses set `name`, `Settings`, and implement `_draw`; a backend
+    that can measure plans (coverage and part visibility from a label pass) sets
+    `measures` and implements `measure`."""
 
     name = "base"
     Settings = RenderSettings
+    measures = False
 
     def __init__(self, settings: RenderSettings | None = None, **overrides):
         self.settings = settings or self.Settings(**overrides)
@@ -64,6 +68,10 @@ class Renderer:
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rgb (N,H,W,3) uint8, depth (N,H,W) float32, ids (N,H,W) uint16)."""
         raise NotImplementedError
+
+    def measure(self, scene: Scene, cameras, states) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel shares covered by the object and by the part, per (camera, q)."""
+        raise NotImplementedError(f"the {self.name} renderer does not measure plans")
 
     def close(self) -> None:
         pass

@@ -27,12 +27,11 @@ from typing import Sequence
 
 import numpy as np
 
-from artgen.cameras import View
+from artgen import resources
 from artgen.colour import linear_to_srgb, srgb_to_linear
 from artgen.render.base import BackendUnavailable, Renderer, RenderError, RenderSettings
+from artgen.render.plan import View
 from artgen.render.scene import Scene
-
-WORKER_SCRIPT = Path(__file__).resolve().parents[2] / "blender_scripts" / "worker.py"
 
 
 @dataclass
@@ -63,13 +62,14 @@ class BlenderWorker:
     """One Blender process answering requests over a socket pair."""
 
     def __init__(self, python: str = sys.executable):
-        if not WORKER_SCRIPT.is_file():
+        script = resources.folder("blender_scripts") / "worker.py"
+        if not script.is_file():
             raise BackendUnavailable(f"cycles: the Blender worker script is missing "
-                                     f"({WORKER_SCRIPT})")
+                                     f"({script})")
         ours, theirs = socket.socketpair()
         self.log = tempfile.NamedTemporaryFile(prefix="artgen-blender-", suffix=".log",
                                                delete=False)
-        self.proc = subprocess.Popen([python, str(WORKER_SCRIPT), str(theirs.fileno())],
+        self.proc = subprocess.Popen([python, str(script), str(theirs.fileno())],
                                      pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL,
                                      stdout=self.log, stderr=subprocess.STDOUT)
         theirs.close()

@@ -24,8 +24,9 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 import numpy as np  # noqa: E402
 
-from artgen.cameras import CV_TO_GL, Camera, View  # noqa: E402
+from artgen.cameras import CV_TO_GL, Camera  # noqa: E402
 from artgen.render.base import BackendUnavailable, Renderer, RenderSettings  # noqa: E402
+from artgen.render.plan import View  # noqa: E402
 from artgen.render.scene import Scene, ScenePart, concatenate  # noqa: E402
 
 
@@ -78,8 +79,23 @@ def _offscreen(pyrender, width: int, height: int):
     return _OFFSCREEN
 
 
+class _OrderedNodes(dict):
+    """An insertion-ordered stand-in for the sets pyrender keeps its mesh and light
+    nodes in. A set of nodes iterates in memory-address order, which changes from run
+    to run; pyrender draws meshes in that order (its depth sort ties for nodes at the
+    same pose: coplanar faces of two links) and sums lights in it (float rounding):
+    without this, the same variant's RGB differed by a level here and there."""
+
+    def add(self, node) -> None:
+        self[node] = None
+
+    def remove(self, node) -> None:
+        del self[node]
+
+
 class PyrenderRenderer(Renderer):
     name = "pyrender"
+    measures = True
     Settings = PyrenderSettings
 
     def __init__(self, settings: PyrenderSettings | None = None, **overrides):
@@ -102,9 +118,11 @@ class PyrenderRenderer(Renderer):
                                                     part.vertex_colours)
         texture = None
         if part.texture is not None:
-            image = np.asarray(part.texture.convert("RGBA" if "A" in part.texture.mode
-                                                    else "RGB"))
-            texture = pr.Texture(source=image, source_channels="RGBA"[:image.shape[2]])
+            # always RGBA: pyrender uploads rows tightly packed under GL's default 4-byte
+            # unpack alignment, so RGB rows of a width that is not a multiple of 4 came
+            # out sheared a byte per row (and read past the buffer)
+            image = np.asarray(part.texture.convert("RGBA"))
+            texture = pr.Texture(source=image, source_channels="RGBA")
         material = pr.MetallicRoughnessMaterial(
             baseColorFactor=part.colour, baseColorTexture=texture,
             metallicFactor=self.settings.metallic, roughnessFactor=self.settings.roughness,
@@ -128,6 +146,8 @@ class PyrenderRenderer(Renderer):
         ambient = np.asarray(light.environment_colour) * light.environment_strength
         bg = np.array([*scene.background, 255]) / 255.0
         prs = pr.Scene(bg_color=bg, ambient_light=ambient)
+        for kind in ("mesh", "point_light", "spot_light", "directional_light"):
+            setattr(prs, f"_{kind}_nodes", _OrderedNodes())   # pyrender 0.1.45's sets
         nodes, labels = [], []
         for k in range(len(scene.link_names)):
             parts = [p for p in scene.parts if p.link == k and len(p.faces)]

@@ -19,8 +19,8 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from artgen.cameras import View
 from artgen.render.base import BackendUnavailable, Renderer, RenderSettings
+from artgen.render.plan import View
 from artgen.render.scene import Scene
 
 #: Columns: SAPIEN's camera axes (x forward, y left, z up) in OpenCV camera axes

@@ -18,12 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from artgen.cameras import Camera
-from artgen.imageio import decode_exr, decode_png, encode_exr, encode_png
-
-SCHEMA_VERSION = 1
-DEPTH_CHANNEL = "Z"
-#: the files every view has, as ``{i:03d}.<name>``
-VIEW_FILES = ("rgb.png", "depth.exr", "fg.png", "part.png")
+from artgen.contract import DEPTH_CHANNEL, META, decode, member
+from artgen.imageio import encode_exr, encode_png
 
 
 @dataclass
@@ -63,21 +59,21 @@ class ViewSet:
         return float(self.meta["views"][i]["q"])
 
     def members(self, i: int, links: bool = False) -> dict[str, bytes]:
-        """The files of view i, named as in the contract (``{i:03d}.rgb.png``, ...)."""
+        """The files of view i, named as in the contract (``000.rgb.png``, ...)."""
         ids = self.ids[i]
         out = {
-            f"{i:03d}.rgb.png": encode_png(self.rgb[i]),
-            f"{i:03d}.depth.exr": encode_exr({DEPTH_CHANNEL: self.depth[i]}),
-            f"{i:03d}.fg.png": encode_png(self.fg_of(ids)),
-            f"{i:03d}.part.png": encode_png(self.part_of(ids)),
+            member(i, "rgb"): encode_png(self.rgb[i]),
+            member(i, "depth"): encode_exr({DEPTH_CHANNEL: self.depth[i]}),
+            member(i, "fg"): encode_png(self.fg_of(ids)),
+            member(i, "part"): encode_png(self.part_of(ids)),
         }
         if links:
-            out[f"{i:03d}.links.png"] = encode_png(
+            out[member(i, "links")] = encode_png(
                 ids.astype(np.uint8 if ids.max(initial=0) < 256 else np.uint16))
         return out
 
     def all_members(self, links: bool = False) -> dict[str, bytes]:
-        out = {"meta.json": json.dumps(self.meta, indent=1).encode()}
+        out = {META: json.dumps(self.meta, indent=1).encode()}
         for i in range(len(self)):
             out.update(self.members(i, links))
         return out
@@ -86,20 +82,20 @@ class ViewSet:
     def from_members(cls, members: dict[str, bytes]) -> "ViewSet":
         """Inverse of :meth:`all_members`; ids come from `links` when stored, else from
         masks: the first static link's id off the part, the first part link's on it)."""
-        meta = json.loads(members["meta.json"])
+        meta = json.loads(members[META])
         n = len(meta["views"])
         rgb, depth, ids = [], [], []
         part_links = meta["part_links"]
         static = next(k for k in range(len(meta["links"])) if k not in part_links) + 1
         first_part = part_links[0] + 1 if part_links else static
         for i in range(n):
-            rgb.append(decode_png(members[f"{i:03d}.rgb.png"])[..., :3])
-            depth.append(decode_exr(members[f"{i:03d}.depth.exr"])[DEPTH_CHANNEL])
-            if f"{i:03d}.links.png" in members:
-                ids.append(decode_png(members[f"{i:03d}.links.png"]).astype(np.uint16))
+            rgb.append(decode(members, i, "rgb"))
+            depth.append(decode(members, i, "depth"))
+            if member(i, "links") in members:
+                ids.append(decode(members, i, "links"))
             else:
-                fg = decode_png(members[f"{i:03d}.fg.png"]) > 0
-                part = decode_png(members[f"{i:03d}.part.png"]) > 0
+                fg = decode(members, i, "fg") > 0
+                part = decode(members, i, "part") > 0
                 ids.append(np.where(part, first_part, np.where(fg, static, 0)).astype(np.uint16))
         return cls(np.stack(rgb), np.stack(depth).astype(np.float32), np.stack(ids), meta)
 
@@ -112,39 +108,6 @@ def assemble(rgb: np.ndarray, depth: np.ndarray, ids: np.ndarray, meta: dict) ->
     np.copyto(depth, 0.0, where=ids == 0)
     ids[~(depth > 0)] = 0
     return ViewSet(np.ascontiguousarray(rgb, dtype=np.uint8), depth, ids, meta)
-
-
-def joint_record(obj, joint) -> dict:
-    return {"name": joint.name, "type": joint.type, "parent": joint.parent,
-            "child": joint.child, "axis": np.asarray(joint.axis).tolist(),
-            "origin": np.asarray(joint.pivot).tolist(), "lower": joint.lower,
-            "upper": joint.upper, "limited": joint.limited, "label": joint.label,
-            "rest": joint.rest, "moves": obj.moved_links(joint.name) if joint.movable else []}
-
-
-def sample_meta(variant, scene, plan, renderer: dict) -> dict:
-    """meta.json of a variant rendered with `plan` (see docs/design.md, Shards)."""
-    obj = variant.object
-    return {
-        "schema_version": SCHEMA_VERSION,
-        "key": variant.key,
-        "object": {"id": obj.name, "category": obj.category, "source": obj.source},
-        "seed": variant.seed,
-        "variant": variant.record(),
-        "kind": "static" if variant.is_static else "articulated",
-        "target_joint": None if variant.is_static else joint_record(
-            obj, obj.joints[variant.joint]),
-        "joints": [joint_record(obj, j) for j in obj.joint_order()],
-        "links": scene.link_names,
-        "part_links": scene.part_links,
-        "lighting": scene.lighting.record(),
-        "background": list(scene.background),
-        "plan": plan.config.record(),
-        "views": [{"index": i, **v.record()} for i, v in enumerate(plan.views)],
-        "renderer": renderer,
-        "depth": {"kind": "planar", "units": "normalized", "background": 0.0,
-                  "channel": DEPTH_CHANNEL},
-    }
 
 
 def write_viewset(views: ViewSet, out_dir: str | Path, links: bool = False,

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from artgen.buildfolder import BuildFolder
 from artgen.cameras import CV_TO_GL, Camera
+from artgen.contract import META, decode, member
 from artgen.errors import ArtgenError
-from artgen.imageio import decode_exr, decode_png, encode_exr, encode_png
-from artgen.render.viewset import DEPTH_CHANNEL
-from artgen.shards.tar import read_tar
+from artgen.imageio import encode_exr, encode_png
 
 FORMATS = ("larm", "lvsm")
 LARM_FRAMES, LARM_HEIGHT, LARM_MAX_DEPTH, LARM_BACKGROUND = 32, 512, 5.0, 1e10
@@ -35,17 +35,6 @@ LVSM_MIN_FRAMES = 27
 
 class ExportError(ArtgenError):
     """A build that the target format's reader cannot use, and why."""
-
-
-def _samples(folder: Path, split: str | None):
-    index = [json.loads(line) for line in (folder / "index.jsonl").read_text().splitlines()
-             if line.strip()]
-    shards = sorted({e["shard"] for e in index if split is None or e["split"] == split})
-    if not shards:
-        raise ExportError(f"{folder}: no samples" + (f" in split '{split}'" if split else ""))
-    for shard in shards:
-        for key, members in read_tar(folder / shard).items():
-            yield key, members
 
 
 def _texture_tag(meta: dict) -> str:
@@ -79,7 +68,7 @@ def _larm_check(key: str, meta: dict) -> dict[float, list[int]]:
 
 
 def export_larm_variant(key: str, members: dict[str, bytes], out: Path) -> Path:
-    meta = json.loads(members["meta.json"])
+    meta = json.loads(members[META])
     by_state = _larm_check(key, meta)
     v = meta["variant"]
     sx, sy, sz = (f"{s:.2f}" for s in v["scale"])
@@ -113,12 +102,11 @@ def _write_larm_states(key: str, meta: dict, members: dict[str, bytes],
             if ii == 0:
                 sample["intrinsics"] = cam.K.tolist()
             sample[f"input_frame_{ii}"] = {"transform_matrix": (cam.c2w @ CV_TO_GL).tolist()}
-            rgb = decode_png(members[f"{i:03d}.rgb.png"])[..., :3]
-            fg = decode_png(members[f"{i:03d}.fg.png"])
+            rgb, fg = decode(members, i, "rgb"), decode(members, i, "fg")
             (tmp / f"color_{tag}_in_{ii:02d}.png").write_bytes(
                 encode_png(np.dstack([rgb, fg]).astype(np.uint8)))
-            (tmp / f"mask_{tag}_in_{ii:02d}.png").write_bytes(members[f"{i:03d}.part.png"])
-            depth = decode_exr(members[f"{i:03d}.depth.exr"])[DEPTH_CHANNEL]
+            (tmp / f"mask_{tag}_in_{ii:02d}.png").write_bytes(members[member(i, "part")])
+            depth = decode(members, i, "depth")
             if depth.max(initial=0) >= LARM_MAX_DEPTH:
                 raise ExportError(f"{key}: view {i} has depth {depth.max():.2f}; the LARM "
                                   f"loader clips at {LARM_MAX_DEPTH}")
@@ -130,7 +118,7 @@ def _write_larm_states(key: str, meta: dict, members: dict[str, bytes],
 
 
 def export_lvsm_variant(key: str, members: dict[str, bytes], out: Path) -> Path:
-    meta = json.loads(members["meta.json"])
+    meta = json.loads(members[META])
     scene = key.replace(".", "_")
     images = out / scene
     tmp = out / f".{scene}.tmp"
@@ -139,7 +127,7 @@ def export_lvsm_variant(key: str, members: dict[str, bytes], out: Path) -> Path:
     frames = []
     for i, record in enumerate(meta["views"]):
         cam = Camera.from_record(record)
-        (tmp / f"{i:03d}.png").write_bytes(members[f"{i:03d}.rgb.png"])   # 3-channel RGB
+        (tmp / f"{i:03d}.png").write_bytes(members[member(i, "rgb")])   # 3-channel RGB
         frames.append({"image_path": str((images / f"{i:03d}.png").resolve()),
                        "fxfycxcy": cam.fxfycxcy, "w2c": cam.w2c.tolist(), "q": record["q"]})
     if images.exists():
@@ -157,12 +145,12 @@ def export(folder: str | Path, fmt: str, out: str | Path, split: str | None = No
         raise ExportError(f"unknown export format '{fmt}' (choose {', '.join(FORMATS)})")
     out.mkdir(parents=True, exist_ok=True)
     written, warnings = [], []
-    for key, members in _samples(folder, split):
+    for key, members in BuildFolder(folder).samples(split):
         if fmt == "larm":
             written.append(export_larm_variant(key, members, out))
         else:
             path = export_lvsm_variant(key, members, out)
-            n = len(json.loads(members["meta.json"])["views"])
+            n = len(json.loads(members[META])["views"])
             if n < LVSM_MIN_FRAMES:
                 warnings.append(f"{key}: {n} frames; LVSM's shipped config needs at least "
                                 f"{LVSM_MIN_FRAMES}")

@@ -30,28 +30,16 @@ import json
 import os
 import zlib
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
+from artgen.buildfolder import BuildFolder
 from artgen.cameras import Camera, plucker
-from artgen.imageio import decode_exr, decode_png
-from artgen.render.viewset import DEPTH_CHANNEL, VIEW_FILES
-
-
-def build_shards(folder: str | Path, split: str = "train") -> list[str]:
-    """The finished shards of one split of a build folder (from its index)."""
-    folder = Path(folder)
-    index = folder / "index.jsonl"
-    if not index.exists():
-        raise FileNotFoundError(f"{folder}: no index.jsonl (not a build folder?)")
-    names = sorted({json.loads(line)["shard"] for line in index.read_text().splitlines()
-                    if line.strip() and json.loads(line)["split"] == split})
-    if not names:
-        raise ValueError(f"{folder}: no samples in split '{split}'")
-    return [str(folder / n) for n in names]
+from artgen.contract import META, decode, view_members
+from artgen.shards.tar import iter_shard
 
 
 def ddp_identity() -> tuple[int, int]:
@@ -110,7 +98,7 @@ def decode_sample(members: dict[str, bytes], views: list[int],
                   meta: dict | None = None) -> dict:
     """The tensors of the chosen views of one shard sample (see the module docstring);
     `meta` is the parsed meta.json when the caller has it already."""
-    meta = meta if meta is not None else json.loads(members["meta.json"])
+    meta = meta if meta is not None else json.loads(members[META])
     first = meta["views"][views[0]]
     h, w = size or (first["height"], first["width"])
     n = len(views)
@@ -123,14 +111,10 @@ def decode_sample(members: dict[str, bytes], views: list[int],
     for k, i in enumerate(views):
         record = meta["views"][i]
         cam = Camera.from_record(record).scaled(w, h)
-        rgb[k] = _resize(decode_png(members[f"{i:03d}.rgb.png"])[..., :3], (h, w),
-                         False).transpose(2, 0, 1)
-        depth[k, 0] = _resize(decode_exr(members[f"{i:03d}.depth.exr"])[DEPTH_CHANNEL],
-                              (h, w), True)
-        np.greater(_resize(decode_png(members[f"{i:03d}.fg.png"]), (h, w), True), 0,
-                   out=fg[k, 0])
-        np.greater(_resize(decode_png(members[f"{i:03d}.part.png"]), (h, w), True), 0,
-                   out=part[k, 0])
+        rgb[k] = _resize(decode(members, i, "rgb"), (h, w), False).transpose(2, 0, 1)
+        depth[k, 0] = _resize(decode(members, i, "depth"), (h, w), True)
+        np.greater(_resize(decode(members, i, "fg"), (h, w), True), 0, out=fg[k, 0])
+        np.greater(_resize(decode(members, i, "part"), (h, w), True), 0, out=part[k, 0])
         c2w.append(cam.c2w)
         intr.append(cam.fxfycxcy)
         q.append(record["q"])
@@ -158,84 +142,6 @@ def decode_sample(members: dict[str, bytes], views: list[int],
     return out
 
 
-#: want(key, meta) -> True (read every member), False (skip the sample) or a set of
-#: member names to read.
-Want = Callable[[str, dict], "bool | set[str]"]
-
-
-def _skip(stream, n: int) -> None:
-    if n and getattr(stream, "seekable", lambda: False)():
-        stream.seek(n, 1)
-    elif n:
-        stream.read(n)
-
-
-def _ustar_samples(stream, want: Want):
-    """(key, meta, members) per wanted sample of a plain USTAR stream (what artgen
-    writes). Each sample's meta.json comes first, so `want` can look at it; members not
-    wanted are seeked over on seekable streams, so a sample costs the views it uses,
-    not all of them. Headers are parsed directly (Python's tarfile costs as much as
-    decoding the images). Raises NotUstar at the first header of another kind."""
-    key, meta, members, wanted = None, None, {}, False
-    while True:
-        header = stream.read(512)
-        if len(header) < 512 or header == b"\0" * 512:
-            break
-        if header[257:262] != b"ustar" or header[156:157] not in (b"0", b"\0"):
-            raise NotUstar(header[:100].rstrip(b"\0").decode(errors="replace"))
-        name = header[0:100].rstrip(b"\0").decode().rsplit("/", 1)[-1]
-        size = int(header[124:136].rstrip(b"\0 ") or b"0", 8)
-        pad = -size % 512
-        k, _, member = name.partition(".")
-        if k != key:
-            if wanted is not False:
-                yield key, meta, members
-            key, meta, members, wanted = k, None, {}, False
-        if member == "meta.json":
-            meta = json.loads(stream.read(size))
-            _skip(stream, pad)
-            wanted = want(k, meta)
-        elif wanted is True or (wanted is not False and member in wanted):
-            data = stream.read(size)
-            if len(data) < size:
-                raise EOFError(f"truncated member {name}")
-            members[member] = data
-            _skip(stream, pad)
-        else:
-            _skip(stream, size + pad)
-    if wanted is not False:
-        yield key, meta, members
-
-
-class NotUstar(ValueError):
-    """A tar member header artgen's direct reader does not handle."""
-
-
-def iter_shard(url: str, want: Want = lambda key, meta: True
-               ) -> Iterator[tuple[str, dict, dict[str, bytes]]]:
-    """(key, meta, members) of the wanted samples of a shard. The stream is opened by
-    webdataset (any URL it understands); artgen's USTAR shards are parsed directly,
-    other tars go through webdataset's reader (reading every member)."""
-    from webdataset import gopen, tariterators
-    started = False
-    try:
-        with gopen(url, bufsize=1 << 18) as stream:
-            for item in _ustar_samples(stream, want):
-                started = True
-                yield item
-        return
-    except NotUstar:
-        if started:
-            raise
-    streams = tariterators.url_opener([{"url": url}])
-    for sample in tariterators.group_by_keys(tariterators.tar_file_expander(streams)):
-        key = sample.pop("__key__")
-        members = {k: v for k, v in sample.items() if not k.startswith("__")}
-        meta = json.loads(members["meta.json"])
-        if want(key, meta) is not False:
-            yield key, meta, members
-
-
 class LarmShards(IterableDataset):
     """LARM samples streamed from shards (see the module docstring).
 
@@ -255,7 +161,8 @@ class LarmShards(IterableDataset):
                  epoch: int = 0, rank: int | None = None, world_size: int | None = None,
                  mode: str = "larm", keys: Sequence[str] | None = None):
         if isinstance(source, (str, Path)) and Path(source).is_dir():
-            self.urls = build_shards(source, split)
+            build = BuildFolder(source)
+            self.urls = [str(build.shard_path(n)) for n in build.shards(split)]
         else:
             self.urls = [str(u) for u in ([source] if isinstance(source, (str, Path))
                                           else source)]
@@ -317,7 +224,7 @@ class LarmShards(IterableDataset):
                                  self.targets, self._rng("views", key),
                                  pretrain=self.mode == "pretrain")
             chosen[key] = views
-            return {f"{i:03d}.{m}" for i in views for m in VIEW_FILES}
+            return view_members(views)
 
         for url in urls:
             for key, meta, members in iter_shard(url, want):

@@ -2,16 +2,20 @@
 
 Written with fixed metadata (mtime 0, uid/gid 0, mode 0644, members in a fixed order),
 so the same samples always give the same bytes, and atomically: into a hidden
-temporary file in the target folder, flushed to disk, then renamed.
+temporary file in the target folder, flushed to disk, then renamed. Read whole
+(:func:`read_tar`) or streamed sample by sample, reading only the members wanted
+(:func:`iter_shard`, what the loader uses).
 """
 from __future__ import annotations
 
 import hashlib
 import io
-import os
+import json
 import tarfile
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable, Iterator
+
+from artgen.files import atomic
 
 
 def sample_sha256(members: dict[str, bytes]) -> str:
@@ -26,26 +30,17 @@ def sample_sha256(members: dict[str, bytes]) -> str:
 
 def write_tar(path: str | Path, samples: Iterable[tuple[str, dict[str, bytes]]]) -> Path:
     """Write `(key, members)` samples to `path` atomically; returns the path."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            with tarfile.open(fileobj=f, mode="w", format=tarfile.USTAR_FORMAT) as tar:
-                for key, members in samples:
-                    if "." in key:
-                        raise ValueError(f"sample key '{key}' contains '.'")
-                    for name in sorted(members, key=_member_order):
-                        data = members[name]
-                        info = tarfile.TarInfo(f"{key}.{name}")
-                        info.size, info.mtime, info.mode = len(data), 0, 0o644
-                        tar.addfile(info, io.BytesIO(data))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    with atomic(path) as f:
+        with tarfile.open(fileobj=f, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+            for key, members in samples:
+                if "." in key:
+                    raise ValueError(f"sample key '{key}' contains '.'")
+                for name in sorted(members, key=_member_order):
+                    data = members[name]
+                    info = tarfile.TarInfo(f"{key}.{name}")
+                    info.size, info.mtime, info.mode = len(data), 0, 0o644
+                    tar.addfile(info, io.BytesIO(data))
+    return Path(path)
 
 
 def _member_order(name: str) -> tuple:
@@ -66,3 +61,81 @@ def read_tar(path: str | Path) -> dict[str, dict[str, bytes]]:
             key, _, name = base.partition(".")
             out.setdefault(key, {})[name] = tar.extractfile(info).read()
     return out
+
+
+#: want(key, meta) -> True (read every member), False (skip the sample) or a set of
+#: member names to read.
+Want = Callable[[str, dict], "bool | set[str]"]
+
+
+def _skip(stream, n: int) -> None:
+    if n and getattr(stream, "seekable", lambda: False)():
+        stream.seek(n, 1)
+    elif n:
+        stream.read(n)
+
+
+def _ustar_samples(stream, want: Want):
+    """(key, meta, members) per wanted sample of a plain USTAR stream (what artgen
+    writes). Each sample's meta.json comes first, so `want` can look at it; members not
+    wanted are seeked over on seekable streams, so a sample costs the views it uses,
+    not all of them. Headers are parsed directly (Python's tarfile costs as much as
+    decoding the images). Raises NotUstar at the first header of another kind."""
+    key, meta, members, wanted = None, None, {}, False
+    while True:
+        header = stream.read(512)
+        if len(header) < 512 or header == b"\0" * 512:
+            break
+        if header[257:262] != b"ustar" or header[156:157] not in (b"0", b"\0"):
+            raise NotUstar(header[:100].rstrip(b"\0").decode(errors="replace"))
+        name = header[0:100].rstrip(b"\0").decode().rsplit("/", 1)[-1]
+        size = int(header[124:136].rstrip(b"\0 ") or b"0", 8)
+        pad = -size % 512
+        k, _, member = name.partition(".")
+        if k != key:
+            if wanted is not False:
+                yield key, meta, members
+            key, meta, members, wanted = k, None, {}, False
+        if member == "meta.json":
+            meta = json.loads(stream.read(size))
+            _skip(stream, pad)
+            wanted = want(k, meta)
+        elif wanted is True or (wanted is not False and member in wanted):
+            data = stream.read(size)
+            if len(data) < size:
+                raise EOFError(f"truncated member {name}")
+            members[member] = data
+            _skip(stream, pad)
+        else:
+            _skip(stream, size + pad)
+    if wanted is not False:
+        yield key, meta, members
+
+
+class NotUstar(ValueError):
+    """A tar member header artgen's direct reader does not handle."""
+
+
+def iter_shard(url: str, want: Want = lambda key, meta: True
+               ) -> Iterator[tuple[str, dict, dict[str, bytes]]]:
+    """(key, meta, members) of the wanted samples of a shard. The stream is opened by
+    webdataset (any URL it understands); artgen's USTAR shards are parsed directly,
+    other tars go through webdataset's reader (reading every member)."""
+    from webdataset import gopen, tariterators
+    started = False
+    try:
+        with gopen(url, bufsize=1 << 18) as stream:
+            for item in _ustar_samples(stream, want):
+                started = True
+                yield item
+        return
+    except NotUstar:
+        if started:
+            raise
+    streams = tariterators.url_opener([{"url": url}])
+    for sample in tariterators.group_by_keys(tariterators.tar_file_expander(streams)):
+        key = sample.pop("__key__")
+        members = {k: v for k, v in sample.items() if not k.startswith("__")}
+        meta = json.loads(members["meta.json"])
+        if want(key, meta) is not False:
+            yield key, meta, members

@@ -84,19 +84,19 @@ def line_distance(p, a, q, b, within: float = math.inf) -> float:
     return float(np.linalg.norm(x - (x @ a) * a))
 
 
-def joint_errors(est: dict, truth: dict, part_points: np.ndarray) -> dict[str, float]:
-    """Errors of an estimated joint against the truth. Both are dicts with type, axis,
-    origin and range (the motion from q=0 to q=1: radians or length); `part_points`
-    (N, 3) are the part's points at q=0 (for M_d)."""
-    out = {"axis_angle": axis_angle_error(est["axis"], truth["axis"])}
-    if truth["type"] in ("revolute", "continuous"):
-        out["axis_origin"] = line_distance(est["origin"], est["axis"], truth["origin"],
-                                           truth["axis"], within=OBJECT_RADIUS)
-    out["motion_range"] = abs(abs(est["range"]) - abs(truth["range"])) / abs(truth["range"])
+def joint_errors(est, truth, part_points: np.ndarray) -> dict[str, float]:
+    """Errors of an estimated joint against the truth: both have `type`, `axis`,
+    `origin` and `range` (the motion from q=0 to q=1: radians or length), as a
+    :class:`~artgen.recon.joints.JointEstimate` and an asset's ``Joint`` do;
+    `part_points` (N, 3) are the part's points at q=0 (for M_d)."""
+    out = {"axis_angle": axis_angle_error(est.axis, truth.axis)}
+    if truth.type in ("revolute", "continuous"):
+        out["axis_origin"] = line_distance(est.origin, est.axis, truth.origin, truth.axis,
+                                           within=OBJECT_RADIUS)
+    out["motion_range"] = abs(abs(est.range) - abs(truth.range)) / abs(truth.range)
     homo = np.c_[part_points, np.ones(len(part_points))]
-    moved_est = homo @ joint_motion(est["type"], est["axis"], est["origin"], est["range"]).T
-    moved_true = homo @ joint_motion(truth["type"], truth["axis"], truth["origin"],
-                                     truth["range"]).T
+    moved_est = homo @ joint_motion(est.type, est.axis, est.origin, est.range).T
+    moved_true = homo @ joint_motion(truth.type, truth.axis, truth.origin, truth.range).T
     travel = np.linalg.norm(moved_true[:, :3] - part_points, axis=1).mean()
     out["motion_direction"] = float(np.linalg.norm(moved_est[:, :3] - moved_true[:, :3],
                                                    axis=1).mean() / max(travel, 1e-12))

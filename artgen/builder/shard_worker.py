@@ -15,35 +15,31 @@ from __future__ import annotations
 import json
 import os
 import traceback
-from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
-from artgen.build.plan import Job
-from artgen.build.recipe import Recipe
+from artgen.builder.plan import Job
+from artgen.builder.recipe import Recipe
+from artgen.buildfolder import BuildFolder
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
-
-PARTIAL = ".partial"
-
-
-def partial_dir(out: Path, shard: str) -> Path:
-    return out / PARTIAL / shard
 
 
 class ShardWorker:
-    """Renders shards of one recipe; reuses objects, texture bank and renderer."""
+    """Renders shards of one recipe; reuses objects, texture bank, renderer and the
+    renderer that measures plans (the same one when the backend measures)."""
 
     def __init__(self, recipe: Recipe, out: str | Path):
         self.recipe = recipe
-        self.out = Path(out)
+        self.folder = BuildFolder(out)
         self._objects: dict[str, object] = {}
         self._renderer = None
+        self._measurer = None
         self._bank = None
         self._bank_ready = False
 
     # -- cached parts -------------------------------------------------------------------
     def obj(self, folder: str):
-        from artgen.build.plan import load_entry
+        from artgen.builder.plan import load_entry
         if folder not in self._objects:
             if len(self._objects) >= 4:
                 self._objects.pop(next(iter(self._objects)))
@@ -67,10 +63,22 @@ class ShardWorker:
                                           **self.recipe.render.settings)
         return self._renderer
 
+    def measurer(self):
+        """The renderer that measures plans: the backend itself when it can, else one
+        pyrender renderer kept for the worker's life."""
+        renderer = self.renderer()
+        if renderer.measures:
+            return renderer
+        if self._measurer is None:
+            from artgen.render import get_renderer
+            self._measurer = get_renderer("pyrender")
+        return self._measurer
+
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in (self._renderer, self._measurer):
+            if r is not None:
+                r.close()
+        self._renderer = self._measurer = None
 
     # -- one variant --------------------------------------------------------------------
     def render_job(self, job: Job) -> dict[str, bytes]:
@@ -84,13 +92,9 @@ class ShardWorker:
             variant = make_variant(obj, job.joint, job.index, self.recipe.seed,
                                    self.recipe.variants.augment_config(), self.bank())
             stage = "plan"
-            renderer = self.renderer()
-            measurer = renderer if renderer.name == "pyrender" else None
-            scene = renderer.scene(variant)
-            plan = plan_views(variant, self.recipe.plan, measurer,
-                              scene if measurer is not None else None)
+            plan = plan_views(variant, self.recipe.plan, self.measurer())
             stage = "render"
-            views = renderer.render(variant, plan, scene)
+            views = self.renderer().render(variant, plan)
             stage = "encode"
             views.meta["object"]["source"] = job.source   # not the machine's path
             views.meta["split"] = job.split
@@ -104,7 +108,7 @@ class ShardWorker:
     def run_shard(self, shard: str, jobs: list[Job],
                   on_start: Callable[[str], None] = lambda key: None) -> dict:
         """Render what is not staged yet, then write the shard; returns the result."""
-        staging = partial_dir(self.out, shard)
+        staging = self.folder.partial_dir(shard)
         staging.mkdir(parents=True, exist_ok=True)
         for job in jobs:
             staged, failed = staging / f"{job.key}.tar", staging / f"{job.key}.failed.json"
@@ -118,7 +122,7 @@ class ShardWorker:
                                traceback.format_exc())
                 continue
             write_tar(staged, [(job.key, members)])
-        return finish_shard(self.out, shard, jobs)
+        return finish_shard(self.folder, shard, jobs)
 
 
 def record_failure(staging: Path, job: Job, stage: str, error: BaseException | str,
@@ -133,13 +137,13 @@ def record_failure(staging: Path, job: Job, stage: str, error: BaseException | s
     os.replace(tmp, staging / f"{job.key}.failed.json")
 
 
-def count_lost_attempt(out: Path, shard: str, jobs: list[Job], key: str | None,
+def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: str | None,
                        attempts: dict[str, int], retries: int, why: str,
                        stderr: str = "") -> None:
     """A worker hung or died on `key` (None: on the shard's next unfinished variant):
     count the attempt and, past `retries`, record the variant as failed, so the
     requeued shard skips it. Shared by the executors."""
-    staging = partial_dir(out, shard)
+    staging = folder.partial_dir(shard)
     if key is None:
         key = next((j.key for j in jobs if not (staging / f"{j.key}.tar").exists()
                     and not (staging / f"{j.key}.failed.json").exists()), None)
@@ -153,9 +157,9 @@ def count_lost_attempt(out: Path, shard: str, jobs: list[Job], key: str | None,
                        stderr=stderr)
 
 
-def finish_shard(out: Path, shard: str, jobs: list[Job]) -> dict:
+def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:
     """Write the shard from its staged samples (all must be staged or failed)."""
-    staging = partial_dir(out, shard)
+    staging = folder.partial_dir(shard)
     samples, index, failures = [], [], []
     for job in jobs:
         failed = staging / f"{job.key}.failed.json"
@@ -169,13 +173,5 @@ def finish_shard(out: Path, shard: str, jobs: list[Job]) -> dict:
                       "object": job.object, "joint": job.joint, "index": job.index,
                       "views": len(meta["views"]), "sha256": sample_sha256(members)})
     if samples:
-        write_tar(out / shard, samples)
+        write_tar(folder.shard_path(shard), samples)
     return {"shard": shard, "index": index, "failures": failures}
-
-
-def job_from_dict(d: dict) -> Job:
-    return Job(**d)
-
-
-def job_to_dict(job: Job) -> dict:
-    return asdict(job)

@@ -20,8 +20,8 @@ from scipy.spatial import cKDTree
 
 from artgen.assets.articulated import joint_motion
 from artgen.cameras import Camera, orbit_camera
-from artgen.larm.joints import JointEstimate
-from artgen.larm.sources import Observation, ViewSource
+from artgen.recon.joints import JointEstimate
+from artgen.recon.sources import Observation, ViewSource
 
 
 @dataclass

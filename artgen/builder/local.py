@@ -19,9 +19,10 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Callable
 
-from artgen.build.plan import Job
-from artgen.build.recipe import Recipe
-from artgen.build.worker import count_lost_attempt
+from artgen.builder.plan import Job
+from artgen.builder.recipe import Recipe
+from artgen.builder.shard_worker import count_lost_attempt
+from artgen.buildfolder import BuildFolder
 
 Task = tuple[str, list[Job]]
 STARTUP_S = 300.0    # extra time a fresh worker gets before its first variant starts
@@ -33,7 +34,7 @@ def _worker_main(conn, recipe: Recipe, out: str, log: str) -> None:
     os.dup2(fd, 2)
     sys.stdout = open(1, "w", buffering=1, closefd=False)
     sys.stderr = open(2, "w", buffering=1, closefd=False)
-    from artgen.build.worker import ShardWorker
+    from artgen.builder.shard_worker import ShardWorker
     worker = ShardWorker(recipe, out)
     try:
         while True:
@@ -70,7 +71,7 @@ class LocalExecutor:
     def _start(self, slot: _Slot) -> None:
         ctx = mp.get_context("spawn")
         ours, theirs = ctx.Pipe()
-        logs = self.out / ".logs"
+        logs = BuildFolder(self.out).logs_dir()
         logs.mkdir(parents=True, exist_ok=True)
         slot.log = str(logs / f"worker-{slot.number}.log")
         slot.proc = ctx.Process(target=_worker_main, daemon=True,
@@ -91,7 +92,7 @@ class LocalExecutor:
         if slot.proc.is_alive():
             slot.proc.kill()
         slot.proc.join()
-        count_lost_attempt(self.out, shard, jobs, slot.key, self.attempts,
+        count_lost_attempt(BuildFolder(self.out), shard, jobs, slot.key, self.attempts,
                            self.recipe.render.retries, why, self._log_tail(slot))
         queue.appendleft(slot.task)
         self._start(slot)

@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from artgen.assets.articulated import joint_motion
 from artgen.cameras import Camera, orbit_camera
-from artgen.larm.sources import Observation, ViewSource
+from artgen.recon.sources import Observation, ViewSource
 
 MATCHERS = ("flow", "sift", "loftr")
 

@@ -1,7 +1,9 @@
-"""A contact sheet of a ViewSet: what a person checks at a glance.
+"""Pictures of samples: what a person checks at a glance.
 
-One column per view: RGB, depth (near bright, background black) and the masks over
-the RGB (part in red, the rest of the object as is, background dimmed), with q on top.
+A contact sheet has one column per view: RGB, depth (near bright, background black)
+and the masks over the RGB (part in red, the rest of the object as is, background
+dimmed), with q on top. It draws anything with per-view `rgb`, `depth`, `fg`, `part`
+and the contract's `meta` (a rendered ViewSet, a sample decoded by QA).
 """
 from __future__ import annotations
 
@@ -30,8 +32,8 @@ def mask_image(rgb: np.ndarray, fg: np.ndarray, part: np.ndarray) -> np.ndarray:
 
 
 def contact_sheet(views, max_views: int = 16, label_height: int = 14) -> Image.Image:
-    n = min(len(views), max_views)
-    h, w = views.rgb.shape[1:3]
+    n = min(len(views.rgb), max_views)
+    h, w = views.rgb[0].shape[:2]
     sheet = Image.new("RGB", (n * w, label_height + 3 * h), (40, 40, 40))
     fg, part = views.fg, views.part
     draw = ImageDraw.Draw(sheet)
@@ -39,13 +41,14 @@ def contact_sheet(views, max_views: int = 16, label_height: int = 14) -> Image.I
         column = np.concatenate([views.rgb[i], depth_image(views.depth[i]),
                                  mask_image(views.rgb[i], fg[i], part[i])])
         sheet.paste(Image.fromarray(column), (i * w, label_height))
-        draw.text((i * w + 2, 1), f"{i} q={views.q(i):.2f}", fill=(230, 230, 230))
+        q = views.meta["views"][i]["q"]
+        draw.text((i * w + 2, 1), f"{i} q={q:.2f}", fill=(230, 230, 230))
     return sheet
 
 
 def overview(viewsets, columns: int = 8, label_height: int = 14) -> Image.Image:
     """One tile per variant (its first view, part in red), labelled with its key."""
-    h, w = viewsets[0].rgb.shape[1:3]
+    h, w = viewsets[0].rgb[0].shape[:2]
     rows = (len(viewsets) + columns - 1) // columns
     sheet = Image.new("RGB", (columns * w, rows * (h + label_height)), (40, 40, 40))
     draw = ImageDraw.Draw(sheet)

@@ -18,16 +18,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from artgen.build.local import STARTUP_S, Task
-from artgen.build.recipe import Recipe
-from artgen.build.worker import count_lost_attempt
+from artgen.builder.local import STARTUP_S, Task
+from artgen.builder.recipe import Recipe
+from artgen.builder.shard_worker import count_lost_attempt
+from artgen.buildfolder import BuildFolder
 
 log = logging.getLogger(__name__)
 
 
 class _ShardActor:
     def __init__(self, recipe: Recipe, out: str):
-        from artgen.build.worker import ShardWorker
+        from artgen.builder.shard_worker import ShardWorker
         self.worker = ShardWorker(recipe, out)
 
     def run_shard(self, shard, jobs):
@@ -103,7 +104,7 @@ class RayExecutor:
         """Kill `actor`, count the attempt, queue the shard again; a fresh actor."""
         ray.kill(actor)
         shard, jobs = task
-        count_lost_attempt(self.out, shard, jobs, None, self.attempts,
+        count_lost_attempt(BuildFolder(self.out), shard, jobs, None, self.attempts,
                            self.recipe.render.retries, why)
         queue.appendleft(task)
         return actor_cls.remote(self.recipe, str(self.out))

@@ -14,7 +14,8 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from artgen.cameras import Camera, Plan, PlanConfig, View
+from artgen.cameras import Camera, orbit_camera
+from artgen.render.plan import Plan, PlanConfig, View
 
 
 @dataclass
@@ -63,3 +64,27 @@ class ModelSource:
             out.append(Observation(c, float(q), item["rgb"], item["depth"] * fg, fg,
                                    (item["part"] > 0.5) & fg))
         return out
+
+
+def random_cameras(rng: np.random.Generator, count: int, size: int) -> list[Camera]:
+    """Cameras around the front half of a normalized object (evaluation views)."""
+    return [orbit_camera(rng.uniform(-90, 90), rng.uniform(0, 50), rng.uniform(1.3, 1.9),
+                         rng.uniform(32, 42), size, size) for _ in range(count)]
+
+
+def model_source(predictor, variant, renderer, seed: int = 0,
+                 open_seed: int | None = None) -> tuple[ModelSource, int]:
+    """A checkpoint's (`predictor`'s) view source for `variant` and its image size:
+    3 ground-truth views at q=0 (cameras from `seed`: shared by the parts of a
+    multi-part object) and 3 at q=1 (cameras from `open_seed`, default `seed`)."""
+    import torch
+
+    from artgen.larm.infer import Inputs
+    size = predictor.state["config"]["data"]["size"]
+    cams = (random_cameras(np.random.default_rng(seed), 3, size)
+            + random_cameras(np.random.default_rng(seed if open_seed is None else open_seed),
+                             3, size))
+    qs = [0.0] * 3 + [1.0] * 3
+    obs = OracleSource(variant, renderer).observe(cams, qs)
+    rgb = torch.from_numpy(np.stack([o.rgb for o in obs])).permute(0, 3, 1, 2).contiguous()
+    return ModelSource(predictor, Inputs(rgb, cams, qs, variant.key)), size

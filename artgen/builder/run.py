@@ -1,24 +1,14 @@
 """The build driver: plan, resume, hand shards to an executor, keep the manifest.
 
-Output folder::
-
-    build.json        the recipe this folder is built from (a rerun must match it)
-    manifest.json     summary: counts per split, shards, objects and their splits
-    index.jsonl       one line per finished sample: key, shard, split, sha256, ...
-    failures.jsonl    one line per failed variant or object: stage, error, tails
-    {split}-{i:06d}.tar
-    objects/          generated procedural objects (procedural recipes)
-    .partial/ .logs/  staging of unfinished shards, worker logs
-
-A variant is done when its key is in index.jsonl or failures.jsonl; a rerun skips
-done variants, reuses staged ones and finishes the rest. The driver alone appends to
-the two logs (each line written whole and flushed; a torn last line from a kill is
-cut off on the next start) and rewrites manifest.json atomically.
+The output folder's layout is :mod:`artgen.buildfolder`'s. A variant is done when its
+key is in index.jsonl or failures.jsonl; a rerun skips done variants, reuses staged
+ones and finishes the rest. The driver alone appends to the two logs (each line
+written whole and flushed; a torn last line from a kill is cut off on the next start)
+and rewrites manifest.json atomically.
 """
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -27,42 +17,16 @@ from pathlib import Path
 from tqdm import tqdm
 
 from artgen import __version__
-from artgen.build.plan import SPLITS, BuildPlan, plan_build, views_per_variant
-from artgen.build.recipe import Recipe
-from artgen.build.worker import PARTIAL, partial_dir
+from artgen.builder.plan import BuildPlan, plan_build
+from artgen.builder.recipe import Recipe
+from artgen.buildfolder import SPLITS, BuildFolder
+from artgen.contract import SCHEMA_VERSION
 from artgen.errors import ArtgenError
-from artgen.render.viewset import SCHEMA_VERSION
+from artgen.files import append_jsonl, read_jsonl, write_json
 
 
 class BuildError(ArtgenError):
     """A build that cannot start (for example, a folder built from another recipe)."""
-
-
-def read_jsonl(path: Path) -> list[dict]:
-    """The complete lines of a JSON-lines log; a torn last line is cut off the file."""
-    if not path.exists():
-        return []
-    data = path.read_bytes()
-    good = data[:data.rfind(b"\n") + 1]
-    if len(good) != len(data):
-        with open(path, "r+b") as f:
-            f.truncate(len(good))
-    return [json.loads(line) for line in good.decode().splitlines() if line.strip()]
-
-
-def append_jsonl(path: Path, records: list[dict]) -> None:
-    if not records:
-        return
-    with open(path, "ab") as f:
-        f.write("".join(json.dumps(r) + "\n" for r in records).encode())
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
 
 
 @dataclass
@@ -87,13 +51,12 @@ class BuildSummary:
 class Build:
     def __init__(self, recipe: Recipe, out: str | Path):
         self.recipe = recipe
-        self.out = Path(out)
-        self.index_path = self.out / "index.jsonl"
-        self.failures_path = self.out / "failures.jsonl"
+        self.folder = BuildFolder(out)
+        self.out = self.folder.path
 
     def _claim_folder(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        stamp = self.out / "build.json"
+        stamp = self.folder.build_path
         record = json.loads(json.dumps({"recipe": self.recipe.record(), "artgen": __version__}))
         if stamp.exists():
             old = json.loads(stamp.read_text())
@@ -111,10 +74,10 @@ class Build:
         of failing samples."""
         from artgen.qa import check_sample
         from artgen.shards.tar import read_tar
-        folder = self.out / "qa" / "shards"
+        folder = self.folder.qa_dir / "shards"
         folder.mkdir(parents=True, exist_ok=True)
         results = {key: [r.record() for r in check_sample(key, members)]
-                   for key, members in read_tar(self.out / shard).items()}
+                   for key, members in read_tar(self.folder.shard_path(shard)).items()}
         write_json(folder / f"{shard}.json", results)
         return sum(1 for rs in results.values() if not all(r["passed"] for r in rs))
 
@@ -122,20 +85,20 @@ class Build:
             progress: bool = True, qa: bool = False) -> BuildSummary:
         self._claim_folder()
         plan = self.plan()
-        index = {r["key"]: r for r in read_jsonl(self.index_path)}
-        failures = {r["key"]: r for r in read_jsonl(self.failures_path)}
+        index = {r["key"]: r for r in read_jsonl(self.folder.index_path, repair=True)}
+        failures = {r["key"]: r for r in read_jsonl(self.folder.failures_path, repair=True)}
         object_failures = [{"key": o.name, "object": o.name, "joint": "", "shard": "",
                             "stage": "load", "error": o.error.splitlines()[0],
                             "detail": o.error[-2000:], "traceback_tail": "",
                             "stderr_tail": ""}
                            for o in plan.objects if o.error and o.name not in failures]
-        append_jsonl(self.failures_path, object_failures)
+        append_jsonl(self.folder.failures_path, object_failures)
         failures.update({r["key"]: r for r in object_failures})
         done = set(index) | set(failures)
         tasks = []
         for shard, jobs in plan.shards.items():
             if all(j.key in done for j in jobs):
-                shutil.rmtree(partial_dir(self.out, shard), ignore_errors=True)
+                shutil.rmtree(self.folder.partial_dir(shard), ignore_errors=True)
             else:
                 tasks.append((shard, jobs))
         todo = sum(1 for _, jobs in tasks for j in jobs if j.key not in done)
@@ -152,11 +115,11 @@ class Build:
         def on_result(result: dict) -> None:
             new_fail = [r for r in result["failures"] if r["key"] not in failures]
             new_index = [r for r in result["index"] if r["key"] not in index]
-            append_jsonl(self.failures_path, new_fail)
-            append_jsonl(self.index_path, new_index)
+            append_jsonl(self.folder.failures_path, new_fail)
+            append_jsonl(self.folder.index_path, new_index)
             failures.update({r["key"]: r for r in new_fail})
             index.update({r["key"]: r for r in new_index})
-            shutil.rmtree(partial_dir(self.out, result["shard"]), ignore_errors=True)
+            shutil.rmtree(self.folder.partial_dir(result["shard"]), ignore_errors=True)
             if qa and result["index"]:
                 qa_failing[result["shard"]] = self.qa_shard(result["shard"])
             bar.update(len(new_fail) + len(new_index))
@@ -171,11 +134,11 @@ class Build:
             bar.close()
         seconds = time.perf_counter() - started
         self.write_manifest(plan, index, failures)
-        partial = self.out / PARTIAL
+        partial = self.folder.partial_dir()
         if partial.exists() and not any(partial.iterdir()):
             partial.rmdir()
         return BuildSummary(self.out, len(index), len(failures), rendered, seconds,
-                            views_per_variant(self.recipe),
+                            self.recipe.plan.total_views,
                             sum(qa_failing.values()) if qa else None)
 
     def write_manifest(self, plan: BuildPlan, index: dict, failures: dict) -> None:
@@ -184,15 +147,15 @@ class Build:
             s = shards.setdefault(r["shard"], {"split": r["split"], "samples": 0})
             s["samples"] += 1
         for name, s in shards.items():
-            s["bytes"] = (self.out / name).stat().st_size
+            s["bytes"] = self.folder.shard_path(name).stat().st_size
         splits = {split: {"samples": sum(1 for r in index.values() if r["split"] == split),
                           "objects": sorted({o.name for o in plan.objects
                                              if o.split == split and not o.error})}
                   for split in SPLITS}
-        write_json(self.out / "manifest.json", {
+        write_json(self.folder.manifest_path, {
             "schema_version": SCHEMA_VERSION, "artgen": __version__,
             "recipe": self.recipe.name, "seed": self.recipe.seed,
-            "views_per_sample": views_per_variant(self.recipe),
+            "views_per_sample": self.recipe.plan.total_views,
             "samples": len(index), "failures": len(failures),
             "planned": len(plan.jobs),
             "complete": {j.key for j in plan.jobs} <= set(index) | set(failures),
@@ -205,10 +168,10 @@ class Build:
 def run_tasks(recipe, out, tasks, on_result, on_start, workers: int, executor: str,
               ray_address: str | None) -> None:
     if executor == "local":
-        from artgen.build.local import LocalExecutor
+        from artgen.builder.local import LocalExecutor
         LocalExecutor(recipe, out, workers).run(tasks, on_result, on_start)
     elif executor == "ray":
-        from artgen.build.ray_executor import RayExecutor
+        from artgen.builder.ray_executor import RayExecutor
         RayExecutor(recipe, out, workers, ray_address).run(tasks, on_result, on_start)
     else:
         raise BuildError(f"unknown executor '{executor}' (choose local or ray)")

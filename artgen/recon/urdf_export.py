@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 from lxml import etree
 
-from artgen.larm.joints import JointEstimate
+from artgen.recon.joints import JointEstimate
 
 
 def _link(robot, name: str, mesh: str | None, offset=(0.0, 0.0, 0.0)) -> None:

@@ -15,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from artgen.build.recipe import Recipe
+from artgen.builder.recipe import Recipe
+from artgen.buildfolder import SPLITS
 from artgen.errors import SpecError
-
-SPLITS = ("train", "test", "heldout")
 
 
 @dataclass
@@ -55,16 +54,11 @@ class BuildPlan:
         return {"objects": len(self.objects),
                 "unusable_objects": sum(1 for o in self.objects if o.error),
                 "joints": sum(len(o.joints) for o in self.objects),
-                "variants": len(self.jobs), "views": len(self.jobs) * views_per_variant(
-                    self.recipe), "shards": len(self.shards), "variants_per_split": per_split}
+                "variants": len(self.jobs), "views": len(self.jobs) * self.recipe.plan.total_views,
+                "shards": len(self.shards), "variants_per_split": per_split}
 
     def record(self) -> dict:
         return {"objects": [asdict(o) for o in self.objects]}
-
-
-def views_per_variant(recipe: Recipe) -> int:
-    plan = recipe.plan
-    return plan.views * (len(plan.states) if plan.mode == "paired" else 1)
 
 
 def _procedural_objects(recipe: Recipe, out: Path) -> list[tuple[str, Path]]:
@@ -105,13 +99,10 @@ def _static_objects(recipe: Recipe, out: Path) -> list[tuple[str, Path]]:
 
 def load_entry(folder: str | Path, recipe: Recipe):
     """The object of a plan entry: a PartNet-format folder or a static mesh file."""
-    from artgen.assets import load_object
-    from artgen.assets.static import load_static
-    path = Path(folder)
-    if path.is_file() or recipe.objects.source == "static" and not path.is_dir():
-        return load_static(path, face_budget=recipe.objects.face_budget)
-    return load_object(path, continuous_range=tuple(
-        np.radians(recipe.joints.continuous_range_deg)))
+    from artgen.assets import load
+    return load(folder, continuous_range=tuple(np.radians(recipe.joints.continuous_range_deg)),
+                face_budget=recipe.objects.face_budget,
+                static=recipe.objects.source == "static")
 
 
 def _partnet_objects(recipe: Recipe) -> list[tuple[str, Path]]:
@@ -149,7 +140,7 @@ def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:
 def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
     """Find the objects, their target joints and the jobs; procedural objects are
     generated into ``out/objects`` (deterministically, so a rerun finds the same)."""
-    from artgen.augment import STATIC
+    from artgen.variant import STATIC
     out = Path(out)
     static = recipe.objects.source == "static"
     if recipe.objects.source == "procedural":

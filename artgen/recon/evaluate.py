@@ -18,7 +18,7 @@ articulated asset, and score against the ground truth:
     reconstructed asset against renders of the ground truth, `appearance_views`
     random cameras per state;
   * joints: axis angle and origin errors, M_r, M_d and success at the paper's
-    thresholds (artgen.larm.metrics).
+    thresholds (artgen.recon.metrics).
 """
 from __future__ import annotations
 
@@ -30,13 +30,19 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from artgen.augment import AugmentConfig, Variant, make_variant
-from artgen.cameras import orbit_camera
-from artgen.larm.asset import write_asset
-from artgen.larm.joints import JointEstimate, estimate_joint
-from artgen.larm.meshes import FusionConfig, fuse_parts, fusion_cameras, motion
-from artgen.larm.metrics import chamfer_fscore, joint_errors, psnr, sample_points, successes
-from artgen.larm.sources import Observation, OracleSource, ViewSource
+from artgen.augment import AugmentConfig, make_variant
+from artgen.recon.fusion import FusionConfig, fuse_parts, fusion_cameras, motion
+from artgen.recon.joints import JointEstimate, estimate_joint
+from artgen.recon.metrics import (
+    chamfer_fscore,
+    joint_errors,
+    psnr,
+    sample_points,
+    successes,
+)
+from artgen.recon.sources import Observation, OracleSource, ViewSource, random_cameras
+from artgen.recon.urdf_export import write_asset
+from artgen.variant import Variant
 
 
 @dataclass
@@ -51,9 +57,9 @@ class EvalConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
 
-def truth_joint(variant: Variant) -> dict:
-    j = variant.object.joints[variant.joint]
-    return {"type": j.type, "axis": j.axis, "origin": j.pivot, "range": j.upper - j.lower}
+def _truth(variant: Variant):
+    """The ground-truth joint of a variant (a Joint: type, axis, origin, range)."""
+    return variant.object.joints[variant.joint]
 
 
 def _split_mesh(obj, joints: list[str], q: dict | None = None
@@ -66,13 +72,6 @@ def _split_mesh(obj, joints: list[str], q: dict | None = None
     body = ~np.any(moved, axis=0)
     return (mesh.submesh([np.flatnonzero(body)], append=True),
             [mesh.submesh([np.flatnonzero(m)], append=True) for m in moved])
-
-
-def gt_motion(obj, joint: str, q: float) -> np.ndarray:
-    """The ground-truth motion of `joint`'s part from q=0 to q (4x4)."""
-    child = obj.joints[joint].child
-    return (obj.link_transforms(q={joint: q})[child]
-            @ np.linalg.inv(obj.link_transforms(q={joint: 0.0})[child]))
 
 
 def visible(points: np.ndarray, observations: list[Observation], tol: float = 0.01
@@ -90,16 +89,10 @@ def visible(points: np.ndarray, observations: list[Observation], tol: float = 0.
     return seen
 
 
-def random_cameras(rng: np.random.Generator, count: int, size: int):
-    return [orbit_camera(rng.uniform(-90, 90), rng.uniform(0, 50), rng.uniform(1.3, 1.9),
-                         rng.uniform(32, 42), size, size) for _ in range(count)]
-
-
 def reconstruction_variant(folder: Path, joint: str = "joint_0") -> Variant:
     """The written asset as a variant, in the frame it was reconstructed in."""
     from artgen.assets import load_object
-    return Variant(load_object(folder), joint, 0, 0, np.ones(3), {}, np.zeros(3), 1.0,
-                   AugmentConfig(augment=False))
+    return Variant.as_is(load_object(folder), joint)
 
 
 def _estimate(source: ViewSource, kind: str, c: EvalConfig) -> JointEstimate:
@@ -128,32 +121,55 @@ def evaluate_parts(variants: list[Variant], sources: list[ViewSource], out: str 
     appearance are scored with each part moving in turn, the others at rest."""
     c = config or EvalConfig()
     out = Path(out)
-    rng = np.random.default_rng(c.seed)
     obj, joints = variants[0].object, [v.joint for v in variants]
     t0 = time.perf_counter()
-    estimates = [_estimate(s, truth_joint(v)["type"], c) for v, s in zip(variants, sources)]
+    estimates = [_estimate(s, _truth(v).type, c) for v, s in zip(variants, sources)]
     t1 = time.perf_counter()
     body, parts = fuse_parts(list(zip(sources, estimates)), c.fusion)
     write_asset(out / "asset", body, list(zip(parts, estimates)), obj.name, obj.category)
     t2 = time.perf_counter()
     row = {"object": obj.name, "category": obj.category, "joint": "+".join(joints),
-           "type": "+".join(truth_joint(v)["type"] for v in variants), "parts": [],
+           "type": "+".join(_truth(v).type for v in variants),
+           "parts": score_joints(variants, estimates, c),
            "seconds": {"joint": t1 - t0, "meshes": t2 - t1, "total": t2 - t0}}
-    gt_body0, gt_parts0 = _split_mesh(obj, joints)
-    cams = fusion_cameras(c.fusion)
     oracles = [OracleSource(v, renderer) for v in variants]
-    for v, est, gt_part in zip(variants, estimates, gt_parts0):
-        errors = joint_errors({"type": est.type, "axis": est.axis, "origin": est.origin,
-                               "range": est.range},
-                              truth_joint(v), sample_points(gt_part, 10_000, c.seed))
+    rng = np.random.default_rng(c.seed)
+    row.update(score_geometry(variants, estimates, oracles, body, parts, c))
+    row.update(score_appearance(variants, oracles, out / "asset", rng, c, clip))
+    if nvs and not any(isinstance(s, OracleSource) for s in sources):
+        row.update(score_views(sources, oracles, rng, c, lpips))
+    if lpips is not None:
+        row.update(temporal_lpips(sources, oracles, rng, c.size, lpips))
+    else:
+        row["lpips"] = "not computed: no LPIPS weights given"
+    return row
+
+
+def score_joints(variants: list[Variant], estimates: list[JointEstimate],
+                 c: EvalConfig) -> list[dict]:
+    """Per part: the estimate, its errors against the truth and the paper's successes."""
+    out = []
+    _, gt_parts = _split_mesh(variants[0].object, [v.joint for v in variants])
+    for v, est, gt_part in zip(variants, estimates, gt_parts):
+        errors = joint_errors(est, _truth(v), sample_points(gt_part, 10_000, c.seed))
         if est.details.get("failed"):       # a stand-in joint is no estimate at all
             errors = {k: float("inf") for k in errors}
-        row["parts"].append({"joint": v.joint, "estimate": est.record(),
-                             "joint_errors": errors, "joint_success": successes(errors)})
-    # body and parts on their own, in their rest pose, against the ground truth that
-    # the fusion views see at some state (a drawer's sides show only when it is open);
-    # the whole object with each part moving in turn, whole and visible ground truth.
-    # One oracle render of the fusion views per part and state serves both.
+        out.append({"joint": v.joint, "estimate": est.record(), "joint_errors": errors,
+                    "joint_success": successes(errors)})
+    return out
+
+
+def score_geometry(variants: list[Variant], estimates: list[JointEstimate],
+                   oracles: list[OracleSource], body: trimesh.Trimesh,
+                   parts: list[trimesh.Trimesh], c: EvalConfig) -> dict:
+    """Chamfer and F-score: body and parts on their own, in their rest pose, against
+    the ground truth that the fusion views see at some state (a drawer's sides show
+    only when it is open); the whole object with each part moving in turn, against
+    the whole and the visible ground truth. One oracle render of the fusion views per
+    part and state serves both."""
+    obj, joints = variants[0].object, [v.joint for v in variants]
+    gt_body0, gt_parts0 = _split_mesh(obj, joints)
+    cams = fusion_cameras(c.fusion)
     g_body = sample_points(gt_body0, c.points, c.seed)
     seen_body = np.zeros(len(g_body), bool)
     values, scores = [], {"all": [], "visible": []}
@@ -166,7 +182,7 @@ def evaluate_parts(variants: list[Variant], sources: list[ViewSource], out: str 
             observed = oracle.observe(cams, [q] * len(cams))
             if q in c.fusion.states:
                 seen_body |= visible(g_body, observed)
-                m = gt_motion(obj, v.joint, q)
+                m = obj.part_motion(v.joint, q)
                 seen |= visible(g @ m[:3, :3].T + m[:3, 3], observed)
             if q in metric_qs:
                 gt_body, gt_parts = _split_mesh(obj, joints, {v.joint: q})
@@ -179,17 +195,24 @@ def evaluate_parts(variants: list[Variant], sources: list[ViewSource], out: str 
                 scores["all"].append(chamfer_fscore(pred, gt))
                 scores["visible"].append(chamfer_fscore(pred, gt[visible(gt, observed)]))
         values.append(chamfer_fscore(sample_points(part, c.points, c.seed), g[seen]))
+    row = {}
     row["chamfer_part"], row["fscore_part"] = (float(x) for x in np.mean(values, 0))
     row["chamfer_body"], row["fscore_body"] = chamfer_fscore(
         sample_points(body, c.points, c.seed), g_body[seen_body])
     for name, got in scores.items():
         cd, f = np.mean(got, 0)
         row[f"chamfer_{name}"], row[f"fscore_{name}"] = float(cd), float(f)
-    # appearance: renders of the reconstructed asset against the ground truth
-    values, similar = [], []
+    return row
+
+
+def score_appearance(variants: list[Variant], oracles: list[OracleSource], asset: Path,
+                     rng: np.random.Generator, c: EvalConfig, clip=None) -> dict:
+    """PSNR (and CLIP similarity) of renders of the reconstructed asset against the
+    ground truth, `appearance_views` random cameras per state."""
+    row, values, similar = {}, [], []
     for k, (v, oracle) in enumerate(zip(variants, oracles)):
         try:
-            rebuilt = OracleSource(reconstruction_variant(out / "asset", f"joint_{k}"),
+            rebuilt = OracleSource(reconstruction_variant(asset, f"joint_{k}"),
                                    oracle.renderer)
         except Exception as exc:  # noqa: BLE001 - an empty reconstruction draws nothing
             row["appearance_error"] = str(exc)
@@ -205,20 +228,22 @@ def evaluate_parts(variants: list[Variant], sources: list[ViewSource], out: str 
     row["appearance_psnr"] = float(np.mean(values))
     if clip is not None:
         row["appearance_clip"] = float(np.mean(similar)) if similar else float("nan")
-    if nvs and not any(isinstance(s, OracleSource) for s in sources):
-        pairs = []
-        for source, oracle in zip(sources, oracles):
-            cams_n = random_cameras(rng, 16, c.size)
-            qs = list(rng.uniform(0, 1, len(cams_n)))
-            pairs += zip(source.observe(cams_n, qs), oracle.observe(cams_n, qs))
-        row["nvs_psnr"] = float(np.mean([psnr(a.rgb, b.rgb) for a, b in pairs]))
-        if lpips is not None:
-            row["nvs_lpips"] = float(np.mean(lpips.images([a.rgb for a, _ in pairs],
-                                                          [b.rgb for _, b in pairs])))
+    return row
+
+
+def score_views(sources: list[ViewSource], oracles: list[OracleSource],
+                rng: np.random.Generator, c: EvalConfig, lpips=None) -> dict:
+    """Novel view and state synthesis: PSNR (and LPIPS) of the source's views against
+    ground-truth renders at 16 random cameras and states per part."""
+    pairs = []
+    for source, oracle in zip(sources, oracles):
+        cams_n = random_cameras(rng, 16, c.size)
+        qs = list(rng.uniform(0, 1, len(cams_n)))
+        pairs += zip(source.observe(cams_n, qs), oracle.observe(cams_n, qs))
+    row = {"nvs_psnr": float(np.mean([psnr(a.rgb, b.rgb) for a, b in pairs]))}
     if lpips is not None:
-        row.update(temporal_lpips(sources, oracles, rng, c.size, lpips))
-    else:
-        row["lpips"] = "not computed: no LPIPS weights given"
+        row["nvs_lpips"] = float(np.mean(lpips.images([a.rgb for a, _ in pairs],
+                                                      [b.rgb for _, b in pairs])))
     return row
 
 

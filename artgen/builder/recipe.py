@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from artgen.augment import AugmentConfig
-from artgen.cameras import CameraConfig, PlanConfig, PlanError
 from artgen.errors import SpecError
+from artgen.render.plan import CameraConfig, PlanConfig, PlanError
 from artgen.tomlconfig import parse_table
 
 SOURCES = ("procedural", "partnet", "static")

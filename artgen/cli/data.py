@@ -1,0 +1,97 @@
+"""Commands over finished builds: `artgen shards verify|stats`, `artgen qa`,
+`artgen export`."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from artgen.cli.common import print_table
+
+
+def cmd_shards_verify(args) -> int:
+    from artgen.shards.verify import verify
+    report = verify(args.folder)
+    for line in report.problems:
+        print(line)
+    print(f"{report.shards} shards, {report.samples} samples checked: "
+          + ("ok" if report.ok else f"{len(report.problems)} problems"))
+    return 0 if report.ok else 1
+
+
+def cmd_shards_stats(args) -> int:
+    from artgen.shards.stats import stats
+    info = stats(args.folder)
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    print(f"{info['samples']} samples, {info['views']} views, {info['shards']} shards, "
+          f"{info['bytes'] / 1e6:.1f} MB ({info['bytes_per_sample'] / 1e6:.2f} MB/sample)"
+          + ("" if info["complete"] else "; the build is not complete"))
+    rows = [{"split": k, "samples": v["samples"], "views": v["views"],
+             "objects": v["objects"],
+             "categories": ", ".join(f"{c} {n}" for c, n in sorted(v["categories"].items()))}
+            for k, v in info["splits"].items()]
+    if rows:
+        print_table(rows, [("split", "split"), ("samples", "samples"), ("views", "views"),
+                           ("objects", "objects"), ("categories", "categories (objects)")])
+    if info["failures"]:
+        print("failures by stage: " + ", ".join(f"{k} {v}" for k, v in
+                                                info["failures"].items()))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from artgen.shards.export import export
+    result = export(args.folder, args.format, args.out, args.split)
+    for line in result["warnings"]:
+        print(f"warning: {line}", file=sys.stderr)
+    print(f"exported {result['variants']} variants as {result['format']} to {args.out}; "
+          f"list file {result['list']}")
+    return 0
+
+
+def cmd_qa(args) -> int:
+    """Check renders against labels and metadata; exit 1 when a check fails."""
+    from artgen.qa.run import run_qa
+    report = run_qa(args.folder, args.sample, args.seed, progress=not args.no_progress)
+    rows = [{"check": name, "passed": s["passed"], "failed": s["failed"],
+             "worst": f"{s['worst']:.4g}", "tolerance": f"{s['tolerance']:.4g}"}
+            for name, s in report["summary"].items()]
+    print_table(rows, [("check", "check"), ("passed", "passed"), ("failed", "failed"),
+                       ("worst", "worst value"), ("tolerance", "tolerance")])
+    failing = report["failing_samples"]
+    for key in failing[:10]:
+        bad = [r for r in report["samples"][key] if not r["passed"]]
+        print(f"FAIL {key}: " + "; ".join(f"{r['check']} {r['value']:.4g} ({r['detail']})"
+                                           for r in bad))
+    print(f"{report['samples_checked']} samples checked, {len(failing)} failing; report in "
+          f"{Path(args.folder) / 'qa' / 'report.json'}")
+    return 1 if failing else 0
+
+
+def add_parsers(sub) -> None:
+    shards = sub.add_parser("shards", help="check and summarise a finished build")
+    ssub = shards.add_subparsers(dest="shards_command", metavar="ACTION", required=True)
+    p = ssub.add_parser("verify", help="check every shard against the index (exit 1 on "
+                        "problems)")
+    p.add_argument("folder")
+    p.set_defaults(func=cmd_shards_verify)
+    p = ssub.add_parser("stats", help="samples, objects, categories per split; failures")
+    p.add_argument("folder")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_shards_stats)
+
+    p = sub.add_parser("qa", help="check that renders, labels and metadata agree")
+    p.add_argument("folder", help="a build folder")
+    p.add_argument("--sample", type=int, help="check a seeded subset of this many samples")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_qa)
+
+    p = sub.add_parser("export", help="write a build in the layout other code reads")
+    p.add_argument("folder", help="a build folder")
+    p.add_argument("--format", required=True, choices=["larm", "lvsm"])
+    p.add_argument("--out", required=True)
+    p.add_argument("--split", help="only this split (default: all)")
+    p.set_defaults(func=cmd_export)

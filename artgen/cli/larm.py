@@ -1,0 +1,123 @@
+"""`artgen larm train|infer`: training LARM on shards and predicting with it."""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+INFER_HELP = """Predict views of an object from 6 posed inputs: a build sample (--build,
+--key) or a folder with cameras.json (--images). The target is a stored view of the
+sample (--view), or a camera on a sphere (--azimuth/--elevation/--distance) at --q.
+--sweep N writes q from 0 to 1 at that camera, --orbit N a turn around the object."""
+
+
+def cmd_train(args) -> int:
+    from artgen.larm.config import load_config
+    from artgen.larm.train import Trainer
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    config = load_config(args.config, args.build)
+    out = Path(args.out or Path("runs") / config.name)
+    trainer = Trainer(config, out, init_from=args.init_from, device=args.device)
+    if trainer.rank == 0:
+        print(f"training {config.name}: {sum(p.numel() for p in trainer.model.parameters()):,} "
+              f"parameters on {trainer.device} x{trainer.world}, from step {trainer.step}; "
+              f"run folder {out}")
+    records = trainer.run(args.steps, progress=not args.no_progress)
+    if trainer.rank == 0 and records:
+        last = records[-1]
+        print(f"step {last['step']}: loss {last['loss']:.4f}, target PSNR "
+              f"{last['psnr']:.2f} dB; checkpoints in {out / 'checkpoints'}")
+    return 0
+
+
+def cmd_infer(args) -> int:
+    from artgen.cameras import orbit_camera
+    from artgen.larm.infer import (
+        Predictor,
+        inputs_from_build,
+        inputs_from_folder,
+        orbit,
+        view_distance,
+        write_animation,
+        write_prediction,
+    )
+    from artgen.larm.losses import psnr
+    if bool(args.build) == bool(args.images):
+        raise ValueError("give either --build and --key, or --images")
+    if args.build and not args.key:
+        raise ValueError("--build needs --key (a sample key from index.jsonl)")
+    predictor = Predictor(args.checkpoint, args.device)
+    inputs = (inputs_from_build(args.build, args.key, size=args.size) if args.build
+              else inputs_from_folder(args.images, args.size))
+    out = Path(args.out)
+    q = args.q
+    if args.view is not None:
+        if inputs.sample is None:
+            raise ValueError("--view needs --build (a stored view of the sample)")
+        camera = inputs.sample["cameras"][args.view]
+        q = float(inputs.sample["q"][args.view]) if q is None else q
+    else:
+        distance, fov = view_distance(inputs)
+        h, w = inputs.size
+        camera = orbit_camera(args.azimuth, args.elevation, args.distance or distance,
+                              fov, w, h)
+    q = 0.5 if q is None else q
+    item = predictor(inputs, [camera], [q])[0]
+    write_prediction(item, out)
+    print(f"{inputs.name}: prediction at q={q:.2f} in {out} (preview.png)")
+    if args.view is not None and abs(q - float(inputs.sample["q"][args.view])) < 1e-6:
+        import torch
+        truth = inputs.sample["rgb"][args.view].permute(1, 2, 0).numpy()
+        value = psnr(torch.from_numpy(item["rgb"]).float()[None, None] / 255,
+                     torch.from_numpy(truth).float()[None, None] / 255)
+        print(f"PSNR against the stored view {args.view}: {float(value):.2f} dB")
+    if args.sweep:
+        states = list(np.linspace(0, 1, args.sweep))
+        gif = write_animation(predictor(inputs, [camera] * len(states), states), out, "sweep")
+        print(f"state sweep q=0..1 ({args.sweep} frames): {gif}")
+    if args.orbit:
+        cams = orbit(inputs, args.orbit, args.elevation)
+        gif = write_animation(predictor(inputs, cams, [q] * len(cams)), out, "orbit")
+        print(f"orbit at q={q:.2f} ({args.orbit} frames): {gif}")
+    (out / "infer.json").write_text(json.dumps({
+        "checkpoint": str(args.checkpoint), "inputs": inputs.name, "q": q,
+        "camera": camera.record(), "step": predictor.state["step"]}, indent=2) + "\n")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    larm = sub.add_parser("larm", help="train the LARM model on shards, predict with it")
+    lsub = larm.add_subparsers(dest="larm_command", metavar="COMMAND", required=True)
+    p = lsub.add_parser("train", help="train (or resume) a run from a config (configs/*.toml)")
+    p.add_argument("config")
+    p.add_argument("--build", help="the build folder (overrides data.build)")
+    p.add_argument("--out", help="run folder (default runs/NAME); resumed when it has "
+                   "checkpoints")
+    p.add_argument("--init-from", metavar="CKPT", help="start from another stage's "
+                   "checkpoint (grows RGB-only heads and q-less tokenizers)")
+    p.add_argument("--steps", type=int, help="stop at this step (default optim.steps)")
+    p.add_argument("--device", help="cpu, cuda, cuda:1 (default: cuda when there is one)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = lsub.add_parser("infer", help="predict views from posed inputs", description=INFER_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint")
+    p.add_argument("--build", help="a build folder")
+    p.add_argument("--key", help="a sample of the build")
+    p.add_argument("--images", help="a folder with cameras.json and the images it lists")
+    p.add_argument("--size", type=int, help="resize inputs to SIZE x SIZE")
+    p.add_argument("--view", type=int, help="target: this stored view's camera (and q)")
+    p.add_argument("--azimuth", type=float, default=30.0, help="degrees from the front")
+    p.add_argument("--elevation", type=float, default=20.0)
+    p.add_argument("--distance", type=float, help="default: the inputs' mean distance")
+    p.add_argument("--q", type=float, help="joint state in [0, 1] (default 0.5, or the "
+                   "stored view's)")
+    p.add_argument("--sweep", type=int, default=0, metavar="N", help="q sweep frames + GIF")
+    p.add_argument("--orbit", type=int, default=0, metavar="N", help="orbit frames + GIF")
+    p.add_argument("--device")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_infer)

@@ -1,0 +1,119 @@
+"""`artgen eval`: reconstruct articulated assets and score them (the paper's metrics)."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+EVAL_HELP = """Reconstruct articulated assets (joint, body and part meshes, URDF) and score
+them with the paper's metrics. The view source is artgen's own renders of the ground
+truth (the oracle; default) or a LARM checkpoint (--checkpoint), whose 6 inputs are
+ground-truth renders at q=0 and q=1. Prints the table (per category, then the
+average) and writes OUT/results.json and OUT/<object>_<joint>/asset/."""
+
+
+def _report(row: dict) -> None:
+    for part in row["parts"]:
+        e = part["joint_errors"]
+        print(f"{row['object']} {part['joint']}: axis {np.degrees(e['axis_angle']):.2f} deg, "
+              f"origin {e.get('axis_origin', float('nan')):.4f}", flush=True)
+        if "warning" in part["estimate"]["details"]:
+            print(f"  warning: {part['estimate']['details']['warning']}")
+    print(f"{row['object']} {row['joint']}: CD {row['chamfer_all']:.4f}, F "
+          f"{row['fscore_all']:.3f}; reconstruction {row['seconds']['total']:.1f}s", flush=True)
+
+
+def cmd_eval(args) -> int:
+    from artgen.assets import load
+    from artgen.recon.evaluate import (
+        EvalConfig,
+        evaluate_parts,
+        format_table,
+        shared_variants,
+        summary,
+        variants_of,
+    )
+    from artgen.recon.fusion import FusionConfig
+    from artgen.recon.sources import OracleSource, model_source
+    from artgen.render.pyrender_backend import PyrenderRenderer
+    out = Path(args.out)
+    lpips = None
+    if args.lpips_backbone or args.lpips_linear:
+        if not (args.lpips_backbone and args.lpips_linear):
+            raise ValueError("LPIPS needs both --lpips-backbone and --lpips-linear")
+        from artgen.recon.lpips import LPIPS
+        lpips = LPIPS(args.lpips_backbone, args.lpips_linear)
+    clip = None
+    if args.clip:
+        from artgen.recon.clip import CLIPSimilarity
+        clip = CLIPSimilarity(args.clip)
+    predictor = None
+    if args.checkpoint:              # loaded once for every object and part
+        from artgen.larm.infer import Predictor
+        predictor = Predictor(args.checkpoint)
+    renderer = PyrenderRenderer()
+    rows = []
+    for path in args.objects:
+        obj = load(path)
+        if args.multi:         # one reconstruction of every target joint together
+            groups = [shared_variants(obj, args.joint)]
+        else:
+            groups = [[v] for v in variants_of(obj, args.joint)]
+        for variants in groups:
+            size, sources = args.size, []
+            for k, variant in enumerate(variants):
+                if predictor:            # 3 shared closed views + 3 of this part open
+                    source, size = model_source(predictor, variant, renderer, args.seed,
+                                                open_seed=args.seed + 1 + k)
+                else:
+                    source = OracleSource(variant, renderer)
+                sources.append(source)
+            config = EvalConfig(states=args.states, matcher=args.matcher, points=args.points,
+                                size=size, seed=args.seed, fusion=FusionConfig(size=size))
+            name = variants[0].key if len(variants) == 1 else f"{variants[0].object.name}_multi"
+            row = evaluate_parts(variants, sources, out / name, config, renderer,
+                                 lpips=lpips, clip=clip)
+            rows.append(row)
+            _report(row)
+    renderer.close()
+    if not rows:
+        raise ValueError("no limited revolute or prismatic joint to evaluate")
+    table = summary(rows)
+    print(format_table(table))
+    metrics = {"lpips": lpips.name if lpips else "not computed: no LPIPS weights given",
+               "clip": clip.name if clip else "not computed: no CLIP model given"}
+    for name, what in metrics.items():
+        print(f"{name}: {what}")
+    source = f"checkpoint {args.checkpoint}" if args.checkpoint else "oracle"
+    (out / "results.json").write_text(json.dumps(
+        {"source": source, **metrics, "rows": rows, "table": table}, indent=2,
+        default=float) + "\n")
+    print(f"wrote {out / 'results.json'} ({source})")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("eval", help="reconstruct assets and score them (paper metrics)",
+                       description=EVAL_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("objects", nargs="+", help="object folders or spec .toml files")
+    p.add_argument("--joint", action="append", help="only this joint (repeatable)")
+    p.add_argument("--checkpoint", help="a LARM checkpoint as the view source")
+    p.add_argument("--multi", action="store_true", help="reconstruct every target joint "
+                   "of an object together (3K+3 inputs with a checkpoint; the body fused "
+                   "with all movable parts removed)")
+    p.add_argument("--states", type=int, default=5, help="joint states queried (paper: 5)")
+    p.add_argument("--matcher", default="flow", choices=["flow", "sift"])
+    p.add_argument("--points", type=int, default=100_000, help="points per mesh")
+    p.add_argument("--size", type=int, default=256, help="view size (oracle source)")
+    p.add_argument("--lpips-backbone", metavar="PTH", help="torchvision vgg16 weights "
+                   "(LPIPS and temporal LPIPS are computed only with both files)")
+    p.add_argument("--lpips-linear", metavar="PTH", help="the lpips package's "
+                   "weights/v0.1/vgg.pth")
+    p.add_argument("--clip", metavar="DIR", help="a local Hugging Face CLIP model folder "
+                   "(appearance CLIP similarity)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_eval)

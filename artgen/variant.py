@@ -1,0 +1,53 @@
+"""A variant: one (object, target joint, augmentation draw), normalized for rendering.
+
+Drawn by :func:`artgen.augment.make_variant`; the renderers, plans and metadata take
+it as it is. Its `record()` is the ``variant`` part of meta.json.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from artgen.assets.articulated import ArticulatedObject
+
+#: The "joint" of a static object's variants (no joint moves; keys read object_static_i).
+STATIC = "static"
+
+
+@dataclass
+class Variant:
+    """An augmented object in normalized world units, with everything drawn recorded."""
+
+    object: ArticulatedObject
+    joint: str
+    index: int
+    seed: int
+    scale: np.ndarray
+    textures: dict[str, dict | None]
+    centre: np.ndarray
+    norm_scale: float
+    scale_range: tuple[float, float] = (0.5, 2.0)   # what `scale` was drawn from
+
+    @classmethod
+    def as_is(cls, obj: ArticulatedObject, joint: str) -> "Variant":
+        """`obj` in its own frame, unscaled and untextured (a reconstructed asset)."""
+        return cls(obj, joint, 0, 0, np.ones(3), {}, np.zeros(3), 1.0)
+
+    @property
+    def is_static(self) -> bool:
+        return self.joint == STATIC
+
+    @property
+    def key(self) -> str:
+        return f"{self.object.name}_{self.joint}_{self.index:03d}"
+
+    def record(self) -> dict:
+        """JSON-ready metadata of the variant (the augmentation part of meta.json)."""
+        return {
+            "object": self.object.name, "joint": self.joint, "index": self.index,
+            "seed": self.seed, "seed_path": [self.object.name, self.joint, self.index],
+            "scale": self.scale.tolist(), "scale_range": list(self.scale_range),
+            "textures": self.textures,
+            "normalization": {"centre": self.centre.tolist(), "scale": self.norm_scale},
+        }
