@@ -21,6 +21,7 @@ import xatlas
 from artgen.assets.articulated import ArticulatedObject, Link, MeshPart
 from artgen.assets.meshes import material_key
 from artgen.assets.textures import TextureBank, TextureEntry
+from artgen.errors import UsageError
 from artgen.seeding import seed_sequence
 from artgen.variant import STATIC, Variant
 
@@ -98,7 +99,7 @@ def make_variant(obj: ArticulatedObject, joint: str, index: int, seed: int,
     static = joint == STATIC and target is None
     if not static and (target is None or not target.movable):
         movable = ", ".join(j.name for j in obj.movable_joints()) or "none"
-        raise ValueError(f"{obj.name}: '{joint}' is not a movable joint (movable: {movable})")
+        raise UsageError(f"{obj.name}: '{joint}' is not a movable joint (movable: {movable})")
     rng = np.random.default_rng(seed_sequence(seed, obj.name, joint, index))
     scale = np.ones(3)
     textures: dict[str, dict | None] = {}
@@ -106,7 +107,7 @@ def make_variant(obj: ArticulatedObject, joint: str, index: int, seed: int,
     if config.augment:
         lo, hi = config.scale_range
         if not 0 < lo <= hi:
-            raise ValueError(f"scale_range {config.scale_range} must satisfy 0 < lo <= hi")
+            raise UsageError(f"scale_range {config.scale_range} must satisfy 0 < lo <= hi")
         scale = rng.uniform(lo, hi, size=3)
         if bank is not None:   # before scaling: UVs then depend on the loaded pieces only
             augmented, textures = swap_textures(obj, bank, rng, config.texture_swap_prob,

@@ -14,11 +14,14 @@ The index is the single truth of what exists. Readers here never modify the fold
 """
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from artgen.errors import DataError
+from artgen.errors import DataError, FolderBusy
 from artgen.files import read_jsonl
 from artgen.shards.tar import iter_shard, read_tar
 
@@ -32,6 +35,7 @@ class BuildFolder:
     FAILURES = "failures.jsonl"
     PARTIAL = ".partial"
     LOGS = ".logs"
+    LOCK = ".lock"
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -74,6 +78,38 @@ class BuildFolder:
 
     def shard_path(self, name: str) -> Path:
         return self.path / name
+
+    # -- the one writer ---------------------------------------------------------------
+    @contextmanager
+    def lock(self) -> Iterator["BuildFolder"]:
+        """Hold the folder for one build: an exclusive flock on ``.lock``, which the
+        kernel releases when the process ends however it ends. A second build of the
+        folder is refused with FolderBusy naming the holder's process id."""
+        path = self.path / self.LOCK
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                raise FolderBusy(f"{self.path} is being built by process {holder}") from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            yield self
+        finally:
+            os.close(fd)                 # closing the descriptor drops the lock
+
+    def clean_temporaries(self) -> int:
+        """Remove the hidden temporary files that writers killed mid-write left behind
+        (``.NAME.tmp-PID``), here and in the staging folders; call it holding the lock.
+        Returns how many were removed."""
+        removed = 0
+        for folder in [self.path, *sorted(self.partial_dir().glob("*"))]:
+            for tmp in folder.glob(".*.tmp*"):
+                if tmp.is_file():
+                    tmp.unlink()
+                    removed += 1
+        return removed
 
     # -- reading ----------------------------------------------------------------------
     def is_build(self) -> bool:

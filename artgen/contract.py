@@ -22,6 +22,21 @@ VIEW_KINDS = ("rgb", "depth", "fg", "part")
 _SUFFIX = {"rgb": "png", "depth": "exr", "fg": "png", "part": "png", "links": "png"}
 
 
+def name_problem(name: str) -> str | None:
+    """Why `name` cannot be an object id, joint name or sample key, or None: they are
+    names, never paths (no '/', '\\', '..', not empty) and hold no '.' (webdataset
+    splits member names at the first dot) and no control characters."""
+    if not isinstance(name, str) or not name:
+        return "is empty"
+    if "/" in name or "\\" in name:
+        return "contains a path separator"
+    if "." in name:
+        return "contains '.' (webdataset splits keys at dots)"
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        return "contains control characters"
+    return None
+
+
 def member(i: int, kind: str) -> str:
     """The shard member (and view-folder file) name of view `i`'s `kind`."""
     return f"{i:03d}.{kind}.{_SUFFIX[kind]}"
@@ -42,6 +57,49 @@ def decode(members: dict[str, bytes], i: int, kind: str) -> np.ndarray:
     if kind == "rgb":
         return array[..., :3]
     return array.astype(np.uint16) if kind == "links" else array
+
+
+def meta_problems(meta) -> list[str]:
+    """What is missing or malformed in a meta.json for the readers (loader, QA, exports,
+    verify): the fields they use, with their types. [] when it is fine."""
+    if not isinstance(meta, dict):
+        return [f"{META} is not a JSON object"]
+    problems = []
+    for name, kind in (("schema_version", int), ("key", str), ("object", dict),
+                       ("views", list)):
+        if not isinstance(meta.get(name), kind):
+            problems.append(f"{META} lacks '{name}' ({kind.__name__})" if name not in meta
+                            else f"{META}: '{name}' is not a {kind.__name__}")
+    joint = meta.get("target_joint")
+    if joint is not None and not (isinstance(joint, dict) and all(
+            k in joint for k in ("type", "axis", "origin", "lower", "upper"))):
+        problems.append(f"{META}: 'target_joint' lacks type, axis, origin, lower or upper")
+    for i, view in enumerate(meta.get("views") or []):
+        problem = _view_problem(view)
+        if problem:
+            problems.append(f"{META}: views[{i}] {problem}")
+            break
+    return problems
+
+
+def _view_problem(view) -> str | None:
+    if not isinstance(view, dict):
+        return "is not an object"
+    try:
+        c2w = np.asarray(view["c2w"], dtype=np.float64)
+        intrinsics = np.asarray(view["fxfycxcy"], dtype=np.float64)
+        size = (int(view["width"]), int(view["height"]))
+        q = float(view["q"])
+    except KeyError as exc:
+        return f"lacks {exc}"
+    except (TypeError, ValueError) as exc:
+        return f"has a malformed field ({exc})"
+    if c2w.shape != (4, 4) or intrinsics.shape != (4,):
+        return "has a c2w that is not 4x4 or fxfycxcy that is not 4 numbers"
+    if not (np.isfinite(c2w).all() and np.isfinite(intrinsics).all() and np.isfinite(q)
+            and min(size) > 0):
+        return "has non-finite or empty camera values"
+    return None
 
 
 def joint_record(obj, joint) -> dict:

@@ -7,9 +7,28 @@ Recipes and LARM training configs share this.
 from __future__ import annotations
 
 import dataclasses
+import tomllib
+from pathlib import Path
 from typing import Any, get_type_hints
 
 from artgen.errors import SpecError
+
+
+def read_toml(path: str | Path, what: str) -> dict:
+    """The table of a TOML file; a missing file, bytes that are not UTF-8 and bad
+    TOML are SpecErrors naming the file (`what`: "recipe", "config", "spec")."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise SpecError(path, "-", f"no such {what} (file does not exist)") from None
+    except IsADirectoryError:
+        raise SpecError(path, "-", f"is a folder, not a {what} file") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(path, "-", f"not UTF-8 text ({exc.reason} at byte {exc.start})"
+                        ) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path, "-", f"not valid TOML: {exc}") from None
 
 
 def _convert(path: str, name: str, value: Any, default: Any, hint: Any):

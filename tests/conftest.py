@@ -25,8 +25,9 @@ def procedural_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def box_variant():
-    from artgen.augment import AugmentConfig, make_variant
     from helpers import box_object
+
+    from artgen.augment import AugmentConfig, make_variant
     return make_variant(box_object(), "hinge", 0, 0, AugmentConfig(augment=False))
 
 

@@ -6,6 +6,7 @@ import trimesh
 
 from artgen.assets import TextureBank, load_object
 from artgen.augment import AugmentConfig, make_variant
+from artgen.errors import UsageError
 
 
 @pytest.fixture(scope="module")
@@ -112,5 +113,5 @@ def test_texture_swaps_give_uvs_to_parts_without_them(tilted):
 
 
 def test_bad_target_joint(tilted):
-    with pytest.raises(ValueError, match="not a movable joint"):
+    with pytest.raises(UsageError, match="not a movable joint"):
         make_variant(tilted, "joint_2", 0, 0)

@@ -3,7 +3,13 @@ import numpy as np
 import pytest
 
 from artgen.cameras import Camera, look_at, pixel_rays, plucker
-from artgen.render.plan import CameraConfig, PlanConfig, PlanError, make_plan, sample_camera
+from artgen.render.plan import (
+    CameraConfig,
+    PlanConfig,
+    PlanError,
+    make_plan,
+    sample_camera,
+)
 
 
 def test_look_at_is_opencv_and_projects_the_target_to_the_principal_point():

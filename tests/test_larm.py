@@ -17,7 +17,11 @@ import torch.nn.functional as F  # noqa: E402
 from artgen.builder import Build  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.cameras import Camera, look_at, plucker  # noqa: E402
-from artgen.errors import SpecError  # noqa: E402
+from artgen.errors import (  # noqa: E402
+    DataError,
+    SpecError,  # noqa: E402
+    UsageError,
+)
 from artgen.larm import checkpoint  # noqa: E402
 from artgen.larm.batch import plucker_rays  # noqa: E402
 from artgen.larm.config import LossConfig, ModelConfig, parse_config  # noqa: E402
@@ -252,7 +256,7 @@ def test_perceptual_loads_torchvision_weights_and_matches_a_functional_reference
     assert float(loaded(x, y)) == pytest.approx(float(vgg_reference(x, y, state)), rel=1e-4)
     assert abs(float(loaded(x, y)) - float(offline(x, y))) > 1e-4
     torch.save({"features.0.weight": torch.zeros(64, 3, 3, 3)}, tmp_path / "bad.pth")
-    with pytest.raises(ValueError, match="not VGG-19 weights"):
+    with pytest.raises(DataError, match="not VGG-19 weights"):
         Perceptual(tmp_path / "bad.pth")
 
 
@@ -269,7 +273,7 @@ def test_grow_from_pretraining_keeps_the_rgb_prediction():
     p2 = 64
     assert torch.equal(full.head.weight[3 * p2:], pre.head.weight)    # depth/fg/part <- RGB
     assert torch.equal(full.input_tokenizer.weight[:, -1], torch.zeros(32))
-    with pytest.raises(ValueError, match="cannot be grown"):
+    with pytest.raises(DataError, match="cannot be grown"):
         checkpoint.grow(LARM(ModelConfig(width=64, layers=2, heads=4)), pre.state_dict())
 
 
@@ -324,7 +328,7 @@ def test_resume_reproduces_the_next_steps_exactly(build, tmp_path):
     steps = [json.loads(x)["step"] for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5, 6]          # the log was cut back to step 3, then resumed
     changed = train_config(build, model={"width": 64})
-    with pytest.raises(ValueError, match="another model config"):
+    with pytest.raises(UsageError, match="another model config"):
         Trainer(changed, tmp_path / "b")
 
 
@@ -391,7 +395,7 @@ def test_cli_trains_then_infers_from_a_build_and_from_posed_images(build, tmp_pa
     b = predictor(inputs_from_folder(folder), [target], [0.3])[0]
     assert np.abs(a["rgb"].astype(int) - b["rgb"]).max() <= 1
     (folder / "cameras.json").write_text(json.dumps({"views": [{"image": "0.png"}]}))
-    with pytest.raises(ValueError, match=r"cameras.json: views\[0\]"):
+    with pytest.raises(DataError, match=r"cameras.json: views\[0\]"):
         inputs_from_folder(folder)
 
 
@@ -447,7 +451,7 @@ def test_lpips_from_weight_files_matches_the_formula(tmp_path):
         expected += ((na - nb) ** 2 * wl).sum(1).mean((1, 2))
     torch.testing.assert_close(metric(x, y), expected, rtol=1e-4, atol=1e-6)
     torch.save({"lin0.model.1.weight": torch.zeros(1, 64, 1, 1)}, tmp_path / "short.pth")
-    with pytest.raises(ValueError, match="not LPIPS v0.1"):
+    with pytest.raises(DataError, match="not LPIPS v0.1"):
         LPIPS(backbone, tmp_path / "short.pth")
-    with pytest.raises(ValueError, match="not VGG-16 weights"):
+    with pytest.raises(DataError, match="not VGG-16 weights"):
         LPIPS(linear, linear)

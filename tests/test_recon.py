@@ -12,6 +12,7 @@ import pytest
 import trimesh
 
 from artgen.assets import builtin_specs, generate, load_object
+from artgen.errors import UsageError
 from artgen.recon.evaluate import (
     EvalConfig,
     evaluate,
@@ -232,9 +233,9 @@ def test_oracle_joints_within_2_degrees_and_0_02(objects, pyrender_renderer, nam
 
 def test_bad_estimation_input_is_refused(objects, pyrender_renderer):
     src = OracleSource(variant(objects, "oven", "joint_1"), pyrender_renderer)
-    with pytest.raises(ValueError, match="joint type 'fixed'"):
+    with pytest.raises(UsageError, match="joint type 'fixed'"):
         estimate_joint(src, "fixed")
-    with pytest.raises(ValueError, match="matcher 'orb'"):
+    with pytest.raises(UsageError, match="matcher 'orb'"):
         estimate_joint(src, "revolute", matcher="orb")
 
 
@@ -247,7 +248,7 @@ def test_loftr_matcher_runs_through_kornia_with_a_weights_file(objects, pyrender
     from artgen.cameras import orbit_camera
     cam = orbit_camera(20, 25, 1.6, 40, 96, 96)
     a, b = OracleSource(v, pyrender_renderer).observe([cam, cam], [0.0, 0.5])
-    with pytest.raises(ValueError, match="needs a weights file"):
+    with pytest.raises(UsageError, match="needs a weights file"):
         correspondences(a, b, "loftr")
     torch.manual_seed(0)
     weights = tmp_path / "loftr.ckpt"          # random weights: the plumbing, not quality

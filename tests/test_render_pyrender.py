@@ -6,7 +6,13 @@ from helpers import front_face_depth, oblique_camera
 
 from artgen.assets import load_object
 from artgen.augment import make_variant
-from artgen.render import RenderError, get_renderer, plan_views, read_viewset, write_viewset
+from artgen.render import (
+    RenderError,
+    get_renderer,
+    plan_views,
+    read_viewset,
+    write_viewset,
+)
 from artgen.render.plan import CameraConfig, Plan, PlanConfig, View
 from artgen.render.raycast import raycast_labels
 

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from artgen.assets.static import load_static
-from artgen.errors import AssetError
+from artgen.errors import AssetError, DataError
 
 
 def test_a_gltf_scene_of_many_nodes_is_flattened_and_turned_z_up(tmp_path):
@@ -97,7 +97,7 @@ def test_a_static_mesh_renders_as_a_static_sample_and_passes_qa(tmp_path, pyrend
                           np.random.default_rng(0), pretrain=True)
     sample = decode_sample(members, chosen, meta=meta)
     assert sample["rgb"].shape == (5, 3, 64, 64) and "joint" not in sample
-    with pytest.raises(ValueError, match="views at q=0"):
+    with pytest.raises(DataError, match="views at q=0"):
         choose_views([v["q"] for v in meta["views"]], 3, 2, np.random.default_rng(0))
 
 

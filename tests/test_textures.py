@@ -4,6 +4,7 @@ from PIL import Image
 
 from artgen.assets import TextureBank, procedural_texture
 from artgen.assets.textures import LOOKS
+from artgen.errors import DataError, UsageError
 
 
 def test_procedural_textures_are_deterministic_and_distinct():
@@ -14,7 +15,7 @@ def test_procedural_textures_are_deterministic_and_distinct():
     means = {look: np.asarray(procedural_texture(look, 1, 64)).reshape(-1, 3).std(axis=0).sum()
              for look in LOOKS}
     assert means["wood"] > means["plastic"]          # grain has more variation than plastic
-    with pytest.raises(ValueError, match="unknown texture look"):
+    with pytest.raises(UsageError, match="unknown texture look"):
         procedural_texture("gold", 0)
 
 
@@ -39,7 +40,7 @@ def test_dataset_bank_finds_partnet_images(partnet_root):
 
 
 def test_empty_bank_and_missing_folder(tmp_path):
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(DataError, match="empty"):
         TextureBank().sample(np.random.default_rng(0))
     with pytest.raises(FileNotFoundError, match="does not exist"):
         TextureBank.from_folder(tmp_path / "nope")

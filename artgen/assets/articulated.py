@@ -18,6 +18,7 @@ import trimesh
 
 from artgen.assets.meshes import moved_mesh
 from artgen.assets.urdf import MOVABLE_TYPES
+from artgen.errors import AssetError, UsageError
 
 #: Range used for continuous joints (which have no limits), in radians.
 DEFAULT_CONTINUOUS_RANGE = (0.0, 2.0 * np.pi)
@@ -37,6 +38,16 @@ class Link:
     name: str
     label: str = ""           # semantic label, e.g. "door" (from semantics.txt)
     parts: list[MeshPart] = field(default_factory=list)
+
+
+def _descendants(children: dict[str, list[str]], link: str,
+                 limit: int | None = None) -> list[str]:
+    """`link` and the links below it, breadth first (the first `limit`)."""
+    out, k = [link], 0
+    while k < len(out) and (limit is None or len(out) < limit):
+        out += children.get(out[k], [])
+        k += 1
+    return out if limit is None else out[:limit]
 
 
 def joint_motion(kind: str, axis, origin, value: float) -> np.ndarray:
@@ -128,13 +139,25 @@ class ArticulatedObject:
                 stack.append(j.child)
         return order
 
+    def _children(self) -> dict[str, list[str]]:
+        out: dict[str, list[str]] = {}
+        for j in self.joints.values():
+            out.setdefault(j.parent, []).append(j.child)
+        return out
+
     def moved_links(self, joint: str) -> list[str]:
-        """The child of `joint` and all its descendants: what the joint moves."""
-        moved = [self.joints[joint].child]
-        for j in self.joint_order():
-            if j.parent in moved and j.child not in moved:
-                moved.append(j.child)
-        return moved
+        """The child of `joint` and all its descendants (parents before children): what
+        the joint moves."""
+        return _descendants(self._children(), self.joints[joint].child)
+
+    def moved_summary(self, shown: int = 4) -> dict[str, tuple[list[str], int]]:
+        """For every joint at once, in time linear in the links (a 10,000-link chain
+        too): the first `shown` links it moves and how many it moves."""
+        children, size = self._children(), {}
+        for j in reversed(self.joint_order()):        # children before parents
+            size[j.child] = 1 + sum(size[c] for c in children.get(j.child, []))
+        return {j.name: (_descendants(children, j.child, shown), size[j.child])
+                for j in self.joints.values()}
 
     def movable_joints(self) -> list[Joint]:
         return [j for j in self.joint_order() if j.movable]
@@ -146,7 +169,7 @@ class ArticulatedObject:
         out = {j.name: j.rest for j in self.movable_joints()}
         for name, qi in (q or {}).items():
             if not 0.0 <= qi <= 1.0:
-                raise ValueError(f"joint '{name}': q={qi} is outside [0, 1]")
+                raise UsageError(f"joint '{name}': q={qi} is outside [0, 1]")
             out[self._movable(name).name] = self.joints[name].value(qi)
         for name, v in (values or {}).items():
             out[self._movable(name).name] = float(v)
@@ -154,11 +177,11 @@ class ArticulatedObject:
 
     def _movable(self, name: str) -> Joint:
         if name not in self.joints:
-            raise KeyError(f"{self.name}: no joint '{name}' (joints: "
+            raise UsageError(f"{self.name}: no joint '{name}' (joints: "
                            f"{', '.join(self.joints)})")
         joint = self.joints[name]
         if not joint.movable:
-            raise ValueError(f"{self.name}: joint '{name}' is {joint.type}, not movable")
+            raise UsageError(f"{self.name}: joint '{name}' is {joint.type}, not movable")
         return joint
 
     def link_transforms(self, q: Mapping[str, float] | None = None,
@@ -250,7 +273,7 @@ class ArticulatedObject:
         centre = box.mean(axis=0)
         radius = float(np.linalg.norm(pts - centre, axis=1).max())
         if radius <= 0:
-            raise ValueError(f"{self.name}: object has no extent")
+            raise AssetError(self.source or self.name, "the object has no extent")
         return centre, 0.5 / radius
 
     # ---- affine maps ----------------------------------------------------------------

@@ -29,7 +29,7 @@ class ObjectFolderResolver(FilePathResolver):
         self.missing: list[str] = []
 
     def absolute(self, name: str) -> Path:
-        path = super().absolute(name)
+        path = Path(super().absolute(name)).resolve()       # symlinks followed
         if not path.is_relative_to(self.root):
             raise ValueError(f"'{name}' leaves the object folder {self.root}")
         return path
@@ -49,6 +49,7 @@ class LoadedMesh:
     pieces: list[trimesh.Trimesh]
     missing_textures: list[str]
     doubled_faces_removed: int
+    nonfinite_faces_dropped: int = 0
 
 
 def moved_mesh(mesh: trimesh.Trimesh, matrix: np.ndarray) -> trimesh.Trimesh:
@@ -97,12 +98,31 @@ def load_mesh_file(path: str | Path, root: str | Path) -> LoadedMesh:
         pieces = [loaded]
     else:
         pieces = []
-    pieces = [p for p in pieces if len(p.faces)]
+    pieces, nonfinite = drop_nonfinite(pieces)
     if not pieces:
-        raise AssetError(path, "mesh has no faces")
+        raise AssetError(path, "mesh has no faces" + (
+            f" with finite vertices ({nonfinite} faces had NaN or infinite ones)"
+            if nonfinite else ""))
     pieces, removed = remove_doubled_faces(pieces)
     missing = sorted({Path(m).name for m in resolver.missing if not m.endswith(".mtl")})
-    return LoadedMesh(pieces, missing, removed)
+    return LoadedMesh(pieces, missing, removed, nonfinite)
+
+
+def drop_nonfinite(pieces: list[trimesh.Trimesh]) -> tuple[list[trimesh.Trimesh], int]:
+    """The pieces without the faces that touch a NaN or infinite vertex (and without
+    pieces left empty), and how many faces were dropped."""
+    out, dropped = [], 0
+    for mesh in pieces:
+        bad = ~np.isfinite(mesh.vertices).all(axis=1)
+        if bad.any():
+            keep = ~bad[mesh.faces].any(axis=1)
+            dropped += int((~keep).sum())
+            mesh = mesh.copy()
+            mesh.update_faces(keep)
+            mesh.remove_unreferenced_vertices()
+        if len(mesh.faces):
+            out.append(mesh)
+    return out, dropped
 
 
 def _face_keys(mesh: trimesh.Trimesh, decimals: int = 6) -> np.ndarray:

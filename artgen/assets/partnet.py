@@ -54,7 +54,7 @@ def read_semantics(path: Path, warnings: list[str]) -> dict[str, tuple[str, str]
     out = {}
     if not path.is_file():
         return out
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    for number, line in enumerate(_read_text(path, warnings).splitlines(), 1):
         words = line.split()
         if not words:
             continue
@@ -65,12 +65,23 @@ def read_semantics(path: Path, warnings: list[str]) -> dict[str, tuple[str, str]
     return out
 
 
+def _read_text(path: Path, warnings: list[str]) -> str:
+    """A text file as UTF-8; bytes that are not are replaced, with a warning."""
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        warnings.append(f"{path}: not UTF-8 ({e.reason} at byte {e.start}); undecodable "
+                        "bytes replaced")
+        return data.decode("utf-8", errors="replace")
+
+
 def _read_json(path: Path, warnings: list[str]):
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        return json.loads(_read_text(path, warnings))
+    except json.JSONDecodeError as e:
         warnings.append(f"{path}: not valid JSON ({e}); ignored")
         return None
 
@@ -95,13 +106,15 @@ def load_object(folder: str | Path,
     children = {j.child for j in robot.joints}
     root = next(link.name for link in robot.links if link.name not in children)
     poses = {root: np.eye(4)}
-    pending = list(robot.joints)
-    while pending:
-        ready = [j for j in pending if j.parent in poses]
-        for j in ready:
+    by_parent: dict[str, list] = {}
+    for j in robot.joints:
+        by_parent.setdefault(j.parent, []).append(j)
+    stack = [root]
+    while stack:                                     # every joint once, parents first
+        for j in by_parent.get(stack.pop(), []):
             origin = np.eye(4) if j.origin is None else j.origin
             poses[j.child] = poses[j.parent] @ origin
-        pending = [j for j in pending if j.child not in poses]
+            stack.append(j.child)
 
     semantics = read_semantics(folder / "semantics.txt", warnings)
     joints = {}
@@ -127,6 +140,7 @@ def load_object(folder: str | Path,
             label=semantics.get(j.child, ("", ""))[0])
 
     cache: dict[Path, LoadedMesh | AssetError] = {}
+    root = folder.resolve()
     links = {}
     for link in robot.links:
         parts = []
@@ -144,6 +158,11 @@ def load_object(folder: str | Path,
                                       "primitive"))
                 continue
             path = (folder / geometry.mesh.filename).resolve()
+            if not path.is_relative_to(root):
+                warnings.append(f"{urdf_path}: link '{link.name}' visual '{name}': mesh "
+                                f"'{geometry.mesh.filename}' is outside the object folder "
+                                f"({path}); refused")
+                continue
             if path not in cache:
                 try:
                     cache[path] = load_mesh_file(path, folder)
@@ -169,14 +188,42 @@ def load_object(folder: str | Path,
             for texture in loaded.missing_textures:
                 warnings.append(f"{path}: texture '{texture}' not found; material keeps "
                                 f"its colour")
+            if loaded.nonfinite_faces_dropped:
+                warnings.append(f"{path}: {loaded.nonfinite_faces_dropped} faces with NaN "
+                                "or infinite vertices dropped")
     if not any(link.parts for link in links.values()):
         raise AssetError(urdf_path, "no visual geometry could be loaded")
 
     meta = _read_json(folder / "meta.json", warnings) or {}
     mobility = _read_json(folder / "mobility_v2.json", warnings)
-    return ArticulatedObject(
+    obj = ArticulatedObject(
         name=folder.name, links=links, joints=joints,
         category=str(meta.get("model_cat", "")), source=str(folder),
         meta={"meta": meta, "mobility_v2": mobility, "doubled_faces_removed": doubled,
               "mesh_files": len(cache)},
         warnings=warnings)
+    check_ranges(obj, urdf_path)
+    return obj
+
+
+MAX_TURNS = 4                # a revolute range of more turns than this is not a joint
+MAX_TRAVEL = 100             # nor a prismatic one travelling this many object sizes
+
+
+def check_ranges(obj: ArticulatedObject, path: Path) -> None:
+    """Refuse joint ranges no real object has (they overflow normalization): revolute
+    limits beyond MAX_TURNS turns, prismatic ones beyond MAX_TRAVEL times the object's
+    size."""
+    points = np.concatenate([obj.link_vertices(n) for n in obj.links])
+    size = float(np.linalg.norm(points.max(0) - points.min(0)))     # zero configuration
+    for j in obj.joints.values():
+        if not j.limited:
+            continue
+        where = f'<joint name="{j.name}">'
+        if j.type == "revolute" and max(abs(j.lower), abs(j.upper)) > MAX_TURNS * 2 * np.pi:
+            raise AssetError(path, f"revolute limits [{j.lower:.4g}, {j.upper:.4g}] rad "
+                             f"span more than {MAX_TURNS} turns", where)
+        if j.type == "prismatic" and max(abs(j.lower), abs(j.upper)) > MAX_TRAVEL * size:
+            raise AssetError(path, f"prismatic limits [{j.lower:.4g}, {j.upper:.4g}] reach "
+                             f"beyond {MAX_TRAVEL} times the object's size ({size:.3g})",
+                             where)

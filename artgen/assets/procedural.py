@@ -21,6 +21,7 @@ from lxml import etree
 
 from artgen.assets.specs import ObjectSpec, PartSpec
 from artgen.assets.textures import PALETTES, procedural_texture
+from artgen.errors import SpecError
 from artgen.seeding import seed_sequence
 
 GAP = 0.003          # clearance between a part and its neighbours (m)
@@ -199,12 +200,12 @@ class _Builder:
         try:
             base = self.faces[owner][part.face]
         except KeyError:
-            raise ValueError(f"{self.spec.path}: part '{part.name}': '{owner}' has no "
-                             f"'{part.face}' face to attach to") from None
+            raise SpecError(self.spec.path, f"parts.{part.name}.face", f"'{owner}' has no "
+                            f"'{part.face}' face to attach to") from None
         face = base.sub(part.region)
         su, sv = face.size
         if min(su, sv) <= 0:
-            raise ValueError(f"{self.spec.path}: part '{part.name}': region too small")
+            raise SpecError(self.spec.path, f"parts.{part.name}.region", "region too small")
         link = PartLink(f"link_{index}", part.label, "hinge")
         if part.type == "door":
             t = self.draw(part.thickness)

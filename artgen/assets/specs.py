@@ -6,12 +6,12 @@ or as ``[min, max]``, drawn per seed. Every field: docs/assets.md, Procedural ob
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from artgen.assets.textures import LOOKS
 from artgen.errors import SpecError
+from artgen.tomlconfig import read_toml
 
 Range = tuple[float, float]
 
@@ -201,13 +201,7 @@ def parse_spec(data: dict, path: str | Path = "<spec>") -> ObjectSpec:
 def load_spec(path: str | Path) -> ObjectSpec:
     """Read and validate a spec file."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SpecError(path, "-", "file does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SpecError(path, "-", f"not valid TOML: {e}") from None
-    return parse_spec(data, path)
+    return parse_spec(read_toml(path, "spec"), path)
 
 
 def builtin_spec_dir() -> Path:

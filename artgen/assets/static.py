@@ -19,6 +19,7 @@ import numpy as np
 import trimesh
 
 from artgen.assets.articulated import ArticulatedObject, Link, MeshPart
+from artgen.assets.meshes import drop_nonfinite
 from artgen.errors import AssetError
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
@@ -67,8 +68,12 @@ def load_static(path: str | Path, face_budget: int = DEFAULT_FACE_BUDGET,
     dropped = len(loaded.geometry) - len(meshes)
     if dropped:
         warnings.append(f"{dropped} geometries without triangles dropped (points, lines)")
+    meshes, nonfinite = drop_nonfinite(meshes)
+    if nonfinite:
+        warnings.append(f"{path}: {nonfinite} faces with NaN or infinite vertices dropped")
     if not meshes:
-        raise AssetError(path, "holds no triangle geometry")
+        raise AssetError(path, "holds no triangle geometry" + (
+            " with finite vertices" if nonfinite else ""))
     total = sum(len(m.faces) for m in meshes)
     if total > face_budget:
         if not decimate:

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from artgen.errors import DataError, UsageError
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff", ".webp")
 LOOKS = ("wood", "metal", "plastic", "painted", "stone", "fabric", "glass")
 
@@ -38,7 +40,7 @@ def procedural_texture(look: str, seed: int | np.random.SeedSequence,
                        size: int = 256) -> Image.Image:
     """A deterministic RGB texture of the given look (one of :data:`LOOKS`)."""
     if look not in LOOKS:
-        raise ValueError(f"unknown texture look '{look}' (expected one of {', '.join(LOOKS)})")
+        raise UsageError(f"unknown texture look '{look}' (expected one of {', '.join(LOOKS)})")
     rng = np.random.default_rng(seed)
     palette = PALETTES[look]
     base = np.array(palette[rng.integers(len(palette))], dtype=np.float32)
@@ -102,7 +104,7 @@ class TextureBank:
 
     def sample(self, rng: np.random.Generator) -> TextureEntry:
         if not self.entries:
-            raise ValueError("the texture bank is empty")
+            raise DataError("the texture bank is empty")
         return self.entries[int(rng.integers(len(self.entries)))]
 
     @classmethod

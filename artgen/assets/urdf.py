@@ -135,17 +135,21 @@ def validate(path: str | Path) -> etree._ElementTree:
                 raise AssetError(path, f"limit lower={lower} > upper={upper}", where,
                                  limit.sourceline)
 
-    # Every link must reach the root through parent joints, without a cycle.
+    # Every link must reach the root through parent joints, without a cycle: each link
+    # is walked up once (links already known to reach the root end a walk), so this is
+    # linear in the links however deep the tree.
     roots = [name for name in links if name not in parent_of]
+    reaches_root: set[str] = set(roots)
     for name in links:
-        seen = [name]
-        node = name
-        while node in parent_of:
-            node = parent_of[node]
-            if node in seen:
-                cycle = " -> ".join(seen[seen.index(node):] + [node])
+        walk, on_walk, node = [], set(), name
+        while node not in reaches_root:
+            if node in on_walk:
+                cycle = " -> ".join(walk[walk.index(node):] + [node])
                 raise AssetError(path, f"kinematic cycle: {cycle}")
-            seen.append(node)
+            walk.append(node)
+            on_walk.add(node)
+            node = parent_of[node]
+        reaches_root.update(walk)
     if len(roots) != 1:
         raise AssetError(path, f"expected one root link, found {len(roots)}: "
                          f"{', '.join(sorted(roots))}")

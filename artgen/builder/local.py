@@ -23,6 +23,7 @@ from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
 from artgen.builder.shard_worker import count_lost_attempt
 from artgen.buildfolder import BuildFolder
+from artgen.errors import StorageError, storage_error
 
 Task = tuple[str, list[Job]]
 STARTUP_S = 300.0    # extra time a fresh worker gets before its first variant starts
@@ -42,7 +43,14 @@ def _worker_main(conn, recipe: Recipe, out: str, log: str) -> None:
             if task is None:
                 return
             shard, jobs = task
-            result = worker.run_shard(shard, jobs, lambda key: conn.send(("start", key)))
+            try:
+                result = worker.run_shard(shard, jobs, lambda key: conn.send(("start", key)))
+            except Exception as exc:
+                full = storage_error(exc, out)
+                if full is None:
+                    raise
+                conn.send(("storage", str(full)))   # the driver stops the build
+                return
             conn.send(("done", result))
     except (EOFError, BrokenPipeError):
         return
@@ -123,6 +131,8 @@ class LocalExecutor:
                                 if kind == "start":
                                     slot.key, slot.since = payload, now
                                     on_start(payload)
+                                elif kind == "storage":
+                                    raise StorageError(payload)
                                 else:
                                     slot.task, slot.key = None, None
                                     on_result(payload)
@@ -136,13 +146,20 @@ class LocalExecutor:
                     elif slot.task is not None and now - slot.since > (
                             timeout if slot.key else timeout + STARTUP_S):
                         self._lost(slot, f"timed out after {timeout:g}s", queue)
+        except BaseException:             # a stopped build waits for no worker
+            for slot in slots:
+                if slot.proc is not None and slot.proc.is_alive():
+                    slot.proc.kill()
+            raise
         finally:
             for slot in slots:
-                try:
-                    slot.conn.send(None)
-                except (OSError, BrokenPipeError):
-                    pass
+                if slot.conn is not None:
+                    try:
+                        slot.conn.send(None)
+                    except (OSError, BrokenPipeError):
+                        pass
             for slot in slots:
-                slot.proc.join(timeout=30)
-                if slot.proc.is_alive():
-                    slot.proc.kill()
+                if slot.proc is not None:
+                    slot.proc.join(timeout=30)
+                    if slot.proc.is_alive():
+                        slot.proc.kill()

@@ -17,7 +17,10 @@ import numpy as np
 
 from artgen.builder.recipe import Recipe
 from artgen.buildfolder import SPLITS
-from artgen.errors import SpecError
+from artgen.contract import name_problem
+from artgen.errors import SpecError, storage_error
+
+MAX_VARIANTS = 5_000_000     # jobs one build plans (each is held in memory)
 
 
 @dataclass
@@ -137,6 +140,18 @@ def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:
         e.split = "test"
 
 
+def _check_size(entries: list[ObjectEntry], recipe: Recipe) -> None:
+    """Refuse a build too large to plan (every variant is a job held in memory)."""
+    from artgen.render.plan import human_bytes
+    n = sum(len(e.joints) for e in entries if not e.error) * recipe.variants.per_joint
+    if n > MAX_VARIANTS:
+        c, views = recipe.plan.camera, n * recipe.plan.total_views
+        raise SpecError(recipe.path, "variants.per_joint", f"{n:.3g} variants ({views:.3g} "
+                        f"views of {c.width}x{c.height}, about {human_bytes(views * c.width * c.height)}"
+                        f" of shards) are more than one build plans ({MAX_VARIANTS:.0e}); "
+                        "split the dataset into several recipes")
+
+
 def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
     """Find the objects, their target joints and the jobs; procedural objects are
     generated into ``out/objects`` (deterministically, so a rerun finds the same)."""
@@ -151,21 +166,28 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
         found = _partnet_objects(recipe)
     entries = []
     for name, folder in found:
-        if "." in name:
-            entries.append(ObjectEntry(name, str(folder), "", error="object names must not "
-                                       "contain '.' (webdataset splits keys at dots)"))
+        problem = name_problem(name)
+        if problem:
+            entries.append(ObjectEntry(name, str(folder), "",
+                                       error=f"object name '{name}' {problem}"))
             continue
         try:
             obj = load_entry(folder, recipe)
         except Exception as exc:            # a broken object is recorded, the build goes on
+            if storage_error(exc, out):
+                raise storage_error(exc, out) from exc
             entries.append(ObjectEntry(name, str(folder), "", error=str(exc)))
             continue
         cats = recipe.objects.categories
         if (cats and obj.category not in cats) or obj.category in \
                 recipe.objects.exclude_categories:
             continue
-        entries.append(ObjectEntry(name, str(folder), obj.category,
-                                   joints=[STATIC] if static else _targets(obj, recipe)))
+        joints = [STATIC] if static else _targets(obj, recipe)
+        bad = next((j for j in joints if name_problem(j)), None)
+        entries.append(ObjectEntry(name, str(folder), obj.category, joints=joints,
+                                   error=f"joint name '{bad}' {name_problem(bad)}: it "
+                                   "cannot make a sample key" if bad else ""))
+    _check_size(entries, recipe)
     _split([e for e in entries if not e.error], recipe)
     kind = {"procedural": "procedural:objects/", "partnet": "partnet-mobility:",
             "static": "static:objects/" if recipe.objects.specs else "static:"}[

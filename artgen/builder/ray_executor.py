@@ -22,6 +22,7 @@ from artgen.builder.local import STARTUP_S, Task
 from artgen.builder.recipe import Recipe
 from artgen.builder.shard_worker import count_lost_attempt
 from artgen.buildfolder import BuildFolder
+from artgen.errors import StorageError, storage_error
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +34,13 @@ class _ShardActor:
 
     def run_shard(self, shard, jobs):
         started = []
-        result = self.worker.run_shard(shard, jobs, started.append)
+        try:
+            result = self.worker.run_shard(shard, jobs, started.append)
+        except Exception as exc:
+            full = storage_error(exc, self.worker.folder.path)
+            if full is None:
+                raise
+            return {"storage": str(full)}    # the driver stops the build
         result["rendered"] = started
         return result
 
@@ -85,6 +92,8 @@ class RayExecutor:
                         idle.append(self._replace(ray, actor_cls, actor, task, queue,
                                                   f"worker died: {type(exc).__name__}"))
                         continue
+                    if "storage" in result:
+                        raise StorageError(result["storage"])
                     for key in result.pop("rendered"):
                         on_start(key)
                     on_result(result)

@@ -10,17 +10,18 @@ See docs/building.md for every field.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from artgen.augment import AugmentConfig
 from artgen.errors import SpecError
 from artgen.render.plan import CameraConfig, PlanConfig, PlanError
-from artgen.tomlconfig import parse_table
+from artgen.tomlconfig import parse_table, read_toml
 
 SOURCES = ("procedural", "partnet", "static")
 JOINT_TYPES = ("revolute", "prismatic", "continuous")
+MAX_PER_JOINT = 100_000      # variants of one joint
+MAX_SEED = 2**63 - 1
 
 
 @dataclass
@@ -95,23 +96,44 @@ class Recipe:
         return out
 
 
+def _id_problem(i, source: str) -> str | None:
+    """Why an entry of ``objects.ids`` cannot name an object under the data root."""
+    if not isinstance(i, (str, int)) or isinstance(i, bool) or str(i) == "":
+        return "is not an id (a folder or file name under data_root)"
+    parts = PurePosixPath(str(i)).parts
+    if str(i).startswith(("/", "\\")) or PureWindowsPath(str(i)).is_absolute():
+        return "is an absolute path; ids are names under data_root"
+    if ".." in parts or "\\" in str(i):
+        return "climbs out of data_root; ids are names under data_root"
+    if source == "partnet" and len(parts) != 1:
+        return "is a path; a PartNet-Mobility id is a folder name under data_root"
+    return None
+
+
 def _check(path: str, r: Recipe) -> None:
     def bad(name, problem):
         raise SpecError(path, name, problem)
+    if not 0 <= r.seed <= MAX_SEED:
+        bad("seed", f"{r.seed}: must lie in [0, 2**63)")
     o = r.objects
     if o.source not in SOURCES:
         bad("objects.source", f"'{o.source}': expected one of {', '.join(SOURCES)}")
-    if o.per_spec < 1:
-        bad("objects.per_spec", "must be at least 1")
+    if not 1 <= o.per_spec <= MAX_PER_JOINT:
+        bad("objects.per_spec", f"{o.per_spec}: must lie in [1, {MAX_PER_JOINT}]")
+    for i in o.ids:
+        problem = _id_problem(i, o.source)
+        if problem:
+            bad("objects.ids", f"{i!r} {problem}")
     unknown = sorted(set(r.joints.types) - set(JOINT_TYPES))
     if unknown or not r.joints.types:
         bad("joints.types", f"{unknown or 'empty'}: expected some of {', '.join(JOINT_TYPES)}")
     lo, hi = r.joints.continuous_range_deg
-    if not lo < hi:
-        bad("joints.continuous_range_deg", f"[{lo}, {hi}] is empty")
+    if not -7200 <= lo < hi <= 7200:
+        bad("joints.continuous_range_deg", f"[{lo}, {hi}]: need -7200 <= lo < hi <= 7200 "
+            "(degrees)")
     v = r.variants
-    if v.per_joint < 1:
-        bad("variants.per_joint", "must be at least 1")
+    if not 1 <= v.per_joint <= MAX_PER_JOINT:
+        bad("variants.per_joint", f"{v.per_joint}: must lie in [1, {MAX_PER_JOINT}]")
     if not 0 < v.scale_range[0] <= v.scale_range[1]:
         bad("variants.scale_range", f"{list(v.scale_range)}: need 0 < min <= max")
     if not 0 <= v.texture_swap_prob <= 1:
@@ -149,12 +171,7 @@ def parse_recipe(table: dict, path: str = "<recipe>") -> Recipe:
 def load_recipe(path: str | Path, data_root: str | None = None) -> Recipe:
     """Read and validate a recipe; `data_root` overrides ``objects.data_root``."""
     path = Path(path)
-    try:
-        table = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such recipe") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(path, "-", f"not valid TOML: {exc}") from None
+    table = read_toml(path, "recipe")
     recipe = parse_recipe(table, str(path))
     if data_root:
         recipe.objects.data_root = str(data_root)

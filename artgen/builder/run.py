@@ -21,7 +21,7 @@ from artgen.builder.plan import BuildPlan, plan_build
 from artgen.builder.recipe import Recipe
 from artgen.buildfolder import SPLITS, BuildFolder
 from artgen.contract import SCHEMA_VERSION
-from artgen.errors import ArtgenError
+from artgen.errors import ArtgenError, StorageError, storage_error
 from artgen.files import append_jsonl, read_jsonl, write_json
 
 
@@ -55,7 +55,6 @@ class Build:
         self.out = self.folder.path
 
     def _claim_folder(self) -> None:
-        self.out.mkdir(parents=True, exist_ok=True)
         stamp = self.folder.build_path
         record = json.loads(json.dumps({"recipe": self.recipe.record(), "artgen": __version__}))
         if stamp.exists():
@@ -83,7 +82,25 @@ class Build:
 
     def run(self, workers: int = 1, executor: str = "local", ray_address: str | None = None,
             progress: bool = True, qa: bool = False) -> BuildSummary:
-        self._claim_folder()
+        """Build what is not built yet. One build at a time holds the folder (a second is
+        refused with FolderBusy); a full disk or an unwritable folder stops the build with
+        a StorageError, recording nothing as failed, and a rerun finishes the work."""
+        if self.out.exists() and not self.out.is_dir():
+            raise BuildError(f"{self.out} exists and is not a folder")
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            with self.folder.lock():
+                self.folder.clean_temporaries()
+                self._claim_folder()
+                return self._run(workers, executor, ray_address, progress, qa)
+        except OSError as exc:
+            full = storage_error(exc, self.out)
+            if full is None:
+                raise
+            raise full from exc
+
+    def _run(self, workers: int, executor: str, ray_address: str | None, progress: bool,
+             qa: bool) -> BuildSummary:
         plan = self.plan()
         index = {r["key"]: r for r in read_jsonl(self.folder.index_path, repair=True)}
         failures = {r["key"]: r for r in read_jsonl(self.folder.failures_path, repair=True)}
@@ -130,6 +147,12 @@ class Build:
             if tasks:
                 run_tasks(self.recipe, self.out, tasks, on_result, on_start, workers,
                           executor, ray_address)
+        except (StorageError, OSError):
+            try:                         # say what exists, if the disk still takes it
+                self.write_manifest(plan, index, failures)
+            except OSError:
+                pass
+            raise
         finally:
             bar.close()
         seconds = time.perf_counter() - started
@@ -146,8 +169,13 @@ class Build:
         for r in index.values():
             s = shards.setdefault(r["shard"], {"split": r["split"], "samples": 0})
             s["samples"] += 1
+        lost = set()                     # indexed, but their shard is gone
         for name, s in shards.items():
-            s["bytes"] = self.folder.shard_path(name).stat().st_size
+            path = self.folder.shard_path(name)
+            s["bytes"] = path.stat().st_size if path.is_file() else 0
+            if not path.is_file():
+                lost |= {k for k, r in index.items() if r["shard"] == name}
+        missing = len({j.key for j in plan.jobs} - (set(index) - lost) - set(failures))
         splits = {split: {"samples": sum(1 for r in index.values() if r["split"] == split),
                           "objects": sorted({o.name for o in plan.objects
                                              if o.split == split and not o.error})}
@@ -157,8 +185,8 @@ class Build:
             "recipe": self.recipe.name, "seed": self.recipe.seed,
             "views_per_sample": self.recipe.plan.total_views,
             "samples": len(index), "failures": len(failures),
-            "planned": len(plan.jobs),
-            "complete": {j.key for j in plan.jobs} <= set(index) | set(failures),
+            "planned": len(plan.jobs), "missing": missing,
+            "complete": missing == 0,
             "splits": splits, "shards": dict(sorted(shards.items())),
             "objects": [{"name": o.name, "category": o.category, "split": o.split,
                          "joints": o.joints, "error": o.error} for o in plan.objects],

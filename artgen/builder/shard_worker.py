@@ -13,7 +13,6 @@ scene and GL context, or a Blender worker, are expensive to start).
 from __future__ import annotations
 
 import json
-import os
 import traceback
 from pathlib import Path
 from typing import Callable
@@ -21,6 +20,8 @@ from typing import Callable
 from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
 from artgen.buildfolder import BuildFolder
+from artgen.errors import storage_error
+from artgen.files import write_json
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
 
 
@@ -118,6 +119,9 @@ class ShardWorker:
             try:
                 members = self.render_job(job)
             except Exception as exc:
+                full = storage_error(exc, self.folder.path)
+                if full:                 # the machine's problem, not the variant's
+                    raise full from exc
                 record_failure(staging, job, getattr(exc, "stage", "render"), exc,
                                traceback.format_exc())
                 continue
@@ -132,28 +136,34 @@ def record_failure(staging: Path, job: Job, stage: str, error: BaseException | s
               "stage": stage, "error": text.splitlines()[0] if text else repr(error),
               "detail": text[-2000:], "traceback_tail": trace[-2000:],
               "stderr_tail": stderr[-2000:]}
-    tmp = staging / f".{job.key}.failed.tmp"
-    tmp.write_text(json.dumps(record))
-    os.replace(tmp, staging / f"{job.key}.failed.json")
+    write_json(staging / f"{job.key}.failed.json", record, indent=None)
 
 
 def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: str | None,
                        attempts: dict[str, int], retries: int, why: str,
                        stderr: str = "") -> None:
-    """A worker hung or died on `key` (None: on the shard's next unfinished variant):
-    count the attempt and, past `retries`, record the variant as failed, so the
-    requeued shard skips it. Shared by the executors."""
+    """A worker hung or died on `key` (None: on the shard's next unfinished variant, or
+    writing the shard when none is left): count the attempt and, past `retries`,
+    record the variant (or every variant of the shard not yet recorded) as failed, so
+    the requeued shard skips it. Shared by the executors."""
     staging = folder.partial_dir(shard)
+
+    def recorded(j: Job) -> bool:
+        return (staging / f"{j.key}.failed.json").exists()
+
     if key is None:
         key = next((j.key for j in jobs if not (staging / f"{j.key}.tar").exists()
-                    and not (staging / f"{j.key}.failed.json").exists()), None)
-    if key is None:
+                    and not recorded(j)), None)
+    counter = key if key is not None else f"shard:{shard}"
+    attempts[counter] = attempts.get(counter, 0) + 1
+    if attempts[counter] <= retries:
         return
-    attempts[key] = attempts.get(key, 0) + 1
-    if attempts[key] > retries:
-        staging.mkdir(parents=True, exist_ok=True)
-        job = next(j for j in jobs if j.key == key)
-        record_failure(staging, job, "render", f"{why} ({attempts[key]} attempts)",
+    staging.mkdir(parents=True, exist_ok=True)
+    lost = [j for j in jobs if j.key == key] if key is not None else \
+        [j for j in jobs if not recorded(j)]
+    what = "" if key is not None else " writing the shard"
+    for job in lost:
+        record_failure(staging, job, "render", f"{why}{what} ({attempts[counter]} attempts)",
                        stderr=stderr)
 
 

@@ -6,12 +6,13 @@ import json
 import time
 from pathlib import Path
 
-from artgen.cli.common import fmt, print_table, setting
+from artgen.cli.common import fmt, folder, print_table, setting
+from artgen.errors import UsageError
 
 
 def joint_table(obj) -> list[dict]:
     """One row per joint, as `assets inspect` prints it."""
-    rows = []
+    rows, moved = [], obj.moved_summary()
     for j in obj.joint_order():
         unit = "rad" if j.type in ("revolute", "continuous") else ""
         if j.type == "fixed":
@@ -24,9 +25,15 @@ def joint_table(obj) -> list[dict]:
         rows.append({"name": j.name, "type": j.type, "parent": j.parent, "child": j.child,
                      "axis": "-" if j.type == "fixed" else fmt(j.axis),
                      "origin": "-" if j.type == "fixed" else fmt(j.origin),
-                     "limits": limits, "moves": ",".join(obj.moved_links(j.name)),
+                     "limits": limits, "moves": _moves(*moved[j.name]),
                      "labels": labels or "-"})
     return rows
+
+
+def _moves(first: list[str], count: int) -> str:
+    """The links a joint moves: all of them, or the first few and how many in all."""
+    names = ",".join(first)
+    return names if count <= len(first) else f"{names},... ({count} links)"
 
 
 def cmd_inspect(args) -> int:
@@ -127,7 +134,7 @@ def cmd_render(args) -> int:
     obj = load(args.path)
     joint = args.joint or next((j.name for j in obj.movable_joints() if j.limited), None)
     if joint is None:
-        raise ValueError(f"{args.path}: no limited movable joint to target")
+        raise UsageError(f"{args.path}: no limited movable joint to target")
     variant = make_variant(obj, joint, args.variant, args.seed,
                            AugmentConfig(augment=not args.no_augment),
                            TextureBank.from_spec(args.textures, args.seed))
@@ -166,7 +173,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_inspect)
     p = asub.add_parser("generate", help="write procedural objects from specs")
     p.add_argument("specs", nargs="*", help="spec files (default: the built-in ones)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", type=folder, required=True, help="output folder")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--count", type=int, default=1, help="objects per spec (seeds seed..)")
     p.add_argument("--texture-size", type=int, default=256)
@@ -206,6 +213,6 @@ def add_parsers(sub) -> None:
     p.add_argument("--hdri", metavar="DIR", help="environment maps (.hdr/.exr) to light "
                    "with (cycles)")
     p.add_argument("--links", action="store_true", help="also write the link-id maps")
-    p.add_argument("--out", required=True, help="output folder (written atomically)")
+    p.add_argument("--out", type=folder, required=True, help="output folder (written atomically)")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_render)

@@ -6,7 +6,8 @@ import tempfile
 from pathlib import Path
 
 from artgen import resources
-from artgen.cli.common import print_table
+from artgen.cli.common import folder, print_table
+from artgen.errors import UsageError
 
 
 def cmd_build(args) -> int:
@@ -14,7 +15,7 @@ def cmd_build(args) -> int:
     from artgen.builder import Build, load_recipe, plan_build
     recipe = load_recipe(args.recipe, data_root=args.data_root)
     if not args.dry_run and not args.out:
-        raise ValueError("build needs --out DIR (or --dry-run)")
+        raise UsageError("build needs --out DIR (or --dry-run)")
     if args.dry_run:
         return dry_run(recipe, plan_build(recipe, tempfile.mkdtemp(prefix="artgen-dry-")),
                        args.workers)
@@ -71,7 +72,7 @@ def cmd_demo(args) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("build", help="build a dataset (shards, manifest) from a recipe")
     p.add_argument("recipe", help="a recipe .toml (see asset_specs/demo.toml)")
-    p.add_argument("--out", help="output folder; a rerun resumes it")
+    p.add_argument("--out", type=folder, help="output folder; a rerun resumes it")
     p.add_argument("--workers", type=int, default=1, help="worker processes / Ray tasks")
     p.add_argument("--executor", default="local", choices=["local", "ray"])
     p.add_argument("--ray-address", help="join this Ray cluster (default: start a local one)")
@@ -85,7 +86,7 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("demo", help="the main job on the built-in procedural objects: "
                        "build asset_specs/demo.toml")
-    p.add_argument("--out", default="out/demo")
+    p.add_argument("--out", type=folder, default="out/demo")
     p.add_argument("--recipe", help=argparse.SUPPRESS)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

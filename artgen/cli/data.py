@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from artgen.cli.common import print_table
+from artgen.cli.common import folder, print_table
 
 
 def cmd_shards_verify(args) -> int:
@@ -92,6 +92,6 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("export", help="write a build in the layout other code reads")
     p.add_argument("folder", help="a build folder")
     p.add_argument("--format", required=True, choices=["larm", "lvsm"])
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", type=folder, required=True)
     p.add_argument("--split", help="only this split (default: all)")
     p.set_defaults(func=cmd_export)

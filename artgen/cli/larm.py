@@ -8,6 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from artgen.cli.common import folder
+from artgen.errors import UsageError
+
 INFER_HELP = """Predict views of an object from 6 posed inputs: a build sample (--build,
 --key) or a folder with cameras.json (--images). The target is a stored view of the
 sample (--view), or a camera on a sphere (--azimuth/--elevation/--distance) at --q.
@@ -46,9 +49,9 @@ def cmd_infer(args) -> int:
     )
     from artgen.larm.losses import psnr
     if bool(args.build) == bool(args.images):
-        raise ValueError("give either --build and --key, or --images")
+        raise UsageError("give either --build and --key, or --images")
     if args.build and not args.key:
-        raise ValueError("--build needs --key (a sample key from index.jsonl)")
+        raise UsageError("--build needs --key (a sample key from index.jsonl)")
     predictor = Predictor(args.checkpoint, args.device)
     inputs = (inputs_from_build(args.build, args.key, size=args.size) if args.build
               else inputs_from_folder(args.images, args.size))
@@ -56,7 +59,7 @@ def cmd_infer(args) -> int:
     q = args.q
     if args.view is not None:
         if inputs.sample is None:
-            raise ValueError("--view needs --build (a stored view of the sample)")
+            raise UsageError("--view needs --build (a stored view of the sample)")
         camera = inputs.sample["cameras"][args.view]
         q = float(inputs.sample["q"][args.view]) if q is None else q
     else:
@@ -94,7 +97,7 @@ def add_parsers(sub) -> None:
     p = lsub.add_parser("train", help="train (or resume) a run from a config (configs/*.toml)")
     p.add_argument("config")
     p.add_argument("--build", help="the build folder (overrides data.build)")
-    p.add_argument("--out", help="run folder (default runs/NAME); resumed when it has "
+    p.add_argument("--out", type=folder, help="run folder (default runs/NAME); resumed when it has "
                    "checkpoints")
     p.add_argument("--init-from", metavar="CKPT", help="start from another stage's "
                    "checkpoint (grows RGB-only heads and q-less tokenizers)")
@@ -119,5 +122,5 @@ def add_parsers(sub) -> None:
     p.add_argument("--sweep", type=int, default=0, metavar="N", help="q sweep frames + GIF")
     p.add_argument("--orbit", type=int, default=0, metavar="N", help="orbit frames + GIF")
     p.add_argument("--device")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_infer)

@@ -6,7 +6,7 @@ import sys
 
 from artgen import __version__
 from artgen.cli import assets, build, data, larm, recon
-from artgen.errors import ArtgenError
+from artgen.errors import STORAGE_ERRNOS, ArtgenError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,16 +20,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run a command. artgen's own errors and the operating system's (a missing file, a
+    full disk) end as one line on stderr and exit 2 (bad input) or 3 (the machine: no
+    space, no permission, a folder another build holds); anything else is a bug and
+    shows its traceback."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except BrokenPipeError:   # output piped into `head` and the like
         sys.stderr.close()
         return 0
-    except (ArtgenError, ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
-        message = e.args[0] if isinstance(e, KeyError) and e.args else e
-        print(f"artgen: error: {message}", file=sys.stderr)
-        return 2
+    except ArtgenError as e:
+        print(f"artgen: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except OSError as e:
+        print(f"artgen: error: {e}", file=sys.stderr)
+        return 3 if e.errno in STORAGE_ERRNOS else 2
 
 
 if __name__ == "__main__":

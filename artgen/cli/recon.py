@@ -7,6 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from artgen.cli.common import folder
+from artgen.errors import UsageError
+
 EVAL_HELP = """Reconstruct articulated assets (joint, body and part meshes, URDF) and score
 them with the paper's metrics. The view source is artgen's own renders of the ground
 truth (the oracle; default) or a LARM checkpoint (--checkpoint), whose 6 inputs are
@@ -42,7 +45,7 @@ def cmd_eval(args) -> int:
     lpips = None
     if args.lpips_backbone or args.lpips_linear:
         if not (args.lpips_backbone and args.lpips_linear):
-            raise ValueError("LPIPS needs both --lpips-backbone and --lpips-linear")
+            raise UsageError("LPIPS needs both --lpips-backbone and --lpips-linear")
         from artgen.recon.lpips import LPIPS
         lpips = LPIPS(args.lpips_backbone, args.lpips_linear)
     clip = None
@@ -79,7 +82,7 @@ def cmd_eval(args) -> int:
             _report(row)
     renderer.close()
     if not rows:
-        raise ValueError("no limited revolute or prismatic joint to evaluate")
+        raise UsageError("no limited revolute or prismatic joint to evaluate")
     table = summary(rows)
     print(format_table(table))
     metrics = {"lpips": lpips.name if lpips else "not computed: no LPIPS weights given",
@@ -115,5 +118,5 @@ def add_parsers(sub) -> None:
     p.add_argument("--clip", metavar="DIR", help="a local Hugging Face CLIP model folder "
                    "(appearance CLIP similarity)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_eval)

@@ -1,5 +1,12 @@
-"""Checkpoints: atomic writes, the latest of a run, loading a model, and the paper's
-stage change (``--init-from``): a pretrained RGB-only model grown into the full one.
+"""Checkpoints: written atomically with a checksum, read without running code, the
+latest good one of a run, a model from one, and the paper's stage change
+(``--init-from``): a pretrained RGB-only model grown into the full one.
+
+A checkpoint is data, never code: every file torch reads here is loaded with
+``weights_only=True`` (tensors, numbers, strings, lists, dicts; no pickled objects), so
+a crafted file cannot run anything. Each checkpoint stores the SHA-256 of its payload
+(every tensor's bytes and every value, in a fixed order) and loading checks it: a
+file with flipped bytes is refused instead of training on garbage.
 
 Growing copies every tensor of the same shape, zero-extends tokenizer input columns
 that the new model has and the old one lacks (the joint state q: with zero weights the
@@ -8,23 +15,69 @@ from the RGB head's weights (depth from R, foreground from G, part from B).
 """
 from __future__ import annotations
 
-import os
+import hashlib
 from pathlib import Path
 
 import torch
 
+from artgen.errors import DataError
+from artgen.files import atomic
 from artgen.larm.config import ModelConfig, check_model
 from artgen.larm.model import LARM
 
 PATTERN = "step_{:08d}.pt"
+FORMAT = "artgen-checkpoint-1"
+
+
+class ChecksumError(DataError):
+    """A checkpoint whose payload does not match its stored checksum."""
+
+
+def payload_sha256(state) -> str:
+    """SHA-256 over a checkpoint payload: tensors by dtype, shape and bytes, dicts by
+    sorted key, lists in order, other values by repr."""
+    h = hashlib.sha256()
+
+    def walk(x) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous().reshape(-1)
+            h.update(f"T{t.dtype}{tuple(x.shape)}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes())
+        elif isinstance(x, dict):
+            h.update(f"D{len(x)}".encode())
+            for k in sorted(x, key=repr):
+                walk(k)
+                walk(x[k])
+        elif isinstance(x, (list, tuple)):
+            h.update(f"L{len(x)}".encode())
+            for v in x:
+                walk(v)
+        else:
+            h.update(f"V{x!r}".encode())
+
+    walk(state)
+    return h.hexdigest()
+
+
+def read_torch_file(path: str | Path, what: str, device="cpu"):
+    """What a torch file holds, loaded without running code (``weights_only``); a
+    missing file or one that is not plain tensors and values is a DataError."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: no such {what} file")
+    try:
+        return torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises several kinds here
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DataError(f"{path}: not a {what} file artgen can load safely (tensors and "
+                        f"plain values only): {first}") from None
 
 
 def save(path: Path, state: dict) -> None:
-    """torch.save to a temporary sibling, then rename: a crash leaves the old file."""
+    """Write `state` with its checksum, atomically: a crash leaves the old file."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic(path) as f:
+        torch.save({"format": FORMAT, "sha256": payload_sha256(state), "state": state}, f)
 
 
 def checkpoints(folder: Path) -> list[Path]:
@@ -38,13 +91,14 @@ def prune(folder: Path, keep: int) -> None:
 
 
 def load(path: str | Path, device="cpu") -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such checkpoint")
-    try:
-        return torch.load(path, map_location=device, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - torch raises several kinds here
-        raise ValueError(f"{path}: not a readable checkpoint ({exc})") from None
+    """The state saved by :func:`save`, its checksum checked."""
+    data = read_torch_file(path, "checkpoint", device)
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise DataError(f"{path}: not an artgen checkpoint (no '{FORMAT}' record)")
+    if payload_sha256(data["state"]) != data.get("sha256"):
+        raise ChecksumError(f"{path}: the payload does not match its checksum; the file "
+                            "is corrupt")
+    return data["state"]
 
 
 def model_config(state: dict, path: str = "<checkpoint>") -> ModelConfig:
@@ -67,12 +121,12 @@ def grow(model: LARM, old: dict, path: str = "<checkpoint>") -> list[str]:
     new = model.state_dict()
     unknown = sorted(set(old) - set(new))
     if unknown:
-        raise ValueError(f"{path}: tensors the model does not have: {unknown[:5]}")
+        raise DataError(f"{path}: tensors the model does not have: {unknown[:5]}")
     grown = []
     p2 = model.config.patch ** 2
     for name, target in new.items():
         if name not in old:
-            raise ValueError(f"{path}: no tensor {name}")
+            raise DataError(f"{path}: no tensor {name}")
         src = old[name]
         if src.shape == target.shape:
             target.copy_(src)
@@ -86,6 +140,6 @@ def grow(model: LARM, old: dict, path: str = "<checkpoint>") -> list[str]:
             target[3 * p2:] = src            # depth <- R, fg <- G, part <- B
             grown.append(name)
         else:
-            raise ValueError(f"{path}: {name} has shape {tuple(src.shape)}, the model "
+            raise DataError(f"{path}: {name} has shape {tuple(src.shape)}, the model "
                              f"{tuple(target.shape)}, and cannot be grown into it")
     return grown

@@ -7,12 +7,11 @@ recipe's (unknown fields, wrong types and impossible values name the file and fi
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from artgen.errors import SpecError
-from artgen.tomlconfig import parse_table
+from artgen.tomlconfig import parse_table, read_toml
 
 ATTENTION = ("full", "shared")
 
@@ -148,12 +147,7 @@ def parse_config(table: dict, path: str = "<config>") -> TrainConfig:
 def load_config(path: str | Path, build: str | None = None) -> TrainConfig:
     """Read and validate a training config; `build` overrides ``data.build``."""
     path = Path(path)
-    try:
-        table = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such config") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(path, "-", f"not valid TOML: {exc}") from None
+    table = read_toml(path, "config")
     config = parse_config(table, str(path))
     if build:
         config.data.build = str(build)

@@ -24,6 +24,7 @@ from PIL import Image
 
 from artgen.buildfolder import BuildFolder
 from artgen.cameras import Camera, orbit_camera
+from artgen.errors import DataError, UsageError
 from artgen.imageio import encode_exr
 from artgen.larm.batch import plucker_rays
 from artgen.larm.checkpoint import load_model
@@ -69,7 +70,7 @@ def inputs_from_folder(folder: str | Path, size: int | None = None) -> Inputs:
         raise FileNotFoundError(f"{spec}: no cameras.json (see `artgen larm infer --help`)")
     views = json.loads(spec.read_text()).get("views", [])
     if not views:
-        raise ValueError(f"{spec}: no views")
+        raise DataError(f"{spec}: no views")
     rgb, cams = [], []
     for i, v in enumerate(views):
         try:
@@ -78,7 +79,7 @@ def inputs_from_folder(folder: str | Path, size: int | None = None) -> Inputs:
             fx, fy, cx, cy = (float(x) for x in v["fxfycxcy"])
             float(v["q"])
         except (KeyError, ValueError, TypeError, OSError) as exc:
-            raise ValueError(f"{spec}: views[{i}]: {exc}") from None
+            raise DataError(f"{spec}: views[{i}]: {exc}") from None
         w, h = (size, size) if size else image.size
         cams.append(Camera(c2w, fx, fy, cx, cy, *image.size).scaled(w, h))
         rgb.append(np.asarray(image.resize((w, h), Image.Resampling.BILINEAR)))
@@ -106,7 +107,7 @@ class Predictor:
         foreground), fg and part probabilities (H, W) float32."""
         h, w = inputs.size
         if any((c.height, c.width) != (h, w) for c in cameras):
-            raise ValueError(f"target cameras must be {w}x{h} like the inputs")
+            raise UsageError(f"target cameras must be {w}x{h} like the inputs")
         dev = self.device
         given = Views(_rays(inputs.cameras, dev)[None],
                       torch.tensor([inputs.q], dtype=torch.float32, device=dev),

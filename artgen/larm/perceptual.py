@@ -20,6 +20,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from artgen.errors import DataError
+from artgen.larm.checkpoint import read_torch_file
+
 log = logging.getLogger(__name__)
 
 # torchvision's vgg16 "D" and vgg19 "E" configurations; "M" = 2x2 max pooling
@@ -51,9 +54,9 @@ def load_features(features: nn.Sequential, path: str | Path, what: str) -> None:
     """Load torchvision VGG weights (a whole-model or a features state dict, keys
     ``features.N.*`` or ``N.*``) into `features`; a clear error for anything else."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no {what} weights file")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = read_torch_file(path, f"{what} weights")
+    if not isinstance(state, dict):
+        raise DataError(f"{path}: not {what} weights (not a state dict)")
     state = state.get("state_dict", state)
     prefix = "features." if any(k.startswith("features.") for k in state) else ""
     mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)
@@ -62,9 +65,9 @@ def load_features(features: nn.Sequential, path: str | Path, what: str) -> None:
     try:
         result = features.load_state_dict(mine, strict=False)
     except RuntimeError as exc:                 # shapes of another network
-        raise ValueError(f"{path}: not {what} weights ({str(exc).splitlines()[0]})") from None
+        raise DataError(f"{path}: not {what} weights ({str(exc).splitlines()[0]})") from None
     if result.missing_keys:
-        raise ValueError(f"{path}: not {what} weights (missing {result.missing_keys[:3]})")
+        raise DataError(f"{path}: not {what} weights (missing {result.missing_keys[:3]})")
 
 
 class Perceptual(nn.Module):

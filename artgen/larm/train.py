@@ -30,6 +30,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
+from artgen.errors import DataError, UsageError
 from artgen.files import append_jsonl, read_jsonl
 from artgen.larm import checkpoint
 from artgen.larm.batch import input_count, prepare
@@ -72,8 +73,14 @@ def _distributed() -> tuple[int, int]:
 
 
 def _rng_state() -> dict:
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-             "python": random.getstate()}
+    """Every generator's state as tensors and plain values (checkpoints hold no pickled
+    objects)."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    state = {"torch": torch.get_rng_state(),
+             "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)),
+                       "pos": int(pos), "has_gauss": int(has_gauss), "gauss": float(gauss)},
+             "python": {"state": list(random.getstate()[1]),
+                        "gauss_next": random.getstate()[2]}}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -81,8 +88,10 @@ def _rng_state() -> dict:
 
 def _set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"],
+                         n["has_gauss"], n["gauss"]))
+    random.setstate((3, tuple(state["python"]["state"]), state["python"]["gauss_next"]))
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
 
@@ -119,7 +128,7 @@ class Trainer:
         self.ckpt_dir = self.out / "checkpoints"
         existing = checkpoint.checkpoints(self.ckpt_dir)
         if existing:
-            self._resume(existing[-1])
+            self._resume(existing)
         elif init_from:
             state = checkpoint.load(init_from, "cpu")
             grown = checkpoint.grow(self.model, state["model"], init_from)
@@ -132,10 +141,20 @@ class Trainer:
             self._start_log(init_from)
 
     # -- bookkeeping ---------------------------------------------------------------
-    def _resume(self, path: Path) -> None:
-        state = checkpoint.load(path, "cpu")
+    def _resume(self, paths: list[Path]) -> None:
+        """Continue from the newest checkpoint that loads and checks out; a corrupt
+        newer one is skipped, saying so."""
+        for path in reversed(paths):
+            try:
+                state = checkpoint.load(path, "cpu")
+                break
+            except DataError as exc:
+                log.warning("%s; resuming from the checkpoint before it", exc)
+        else:
+            raise DataError(f"{self.ckpt_dir}: none of the {len(paths)} checkpoints can "
+                            "be resumed from (see the warnings above)")
         if state["config"]["model"] != self.config.model.record():
-            raise ValueError(f"{path}: trained with another model config than "
+            raise UsageError(f"{path}: trained with another model config than "
                              f"{self.config.path or 'this one'}; use a new run folder")
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
@@ -187,7 +206,7 @@ class Trainer:
                 self.consumed += o.batch_size
                 yield batch
             if not got and self.consumed == 0:
-                raise ValueError(f"{d.build}: split '{d.split}' gives no batch of "
+                raise DataError(f"{d.build}: split '{d.split}' gives no batch of "
                                  f"{o.batch_size} samples")
             self.epoch, self.consumed = self.epoch + 1, 0
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from artgen.cameras import Camera
-from artgen.contract import META, SCHEMA_VERSION, VIEW_KINDS, member
+from artgen.contract import META, SCHEMA_VERSION, VIEW_KINDS, member, meta_problems
 from artgen.contract import decode as decode_member
 
 FRONT_REL = 0.005          # "in front" means nearer than the surface by 0.5 % of depth
@@ -62,6 +62,9 @@ def decode(key: str, members: dict[str, bytes]) -> tuple[Sample | None, list[Res
         meta = json.loads(members[META])
     except (KeyError, ValueError) as exc:
         return None, [Result("members", 1, 0, False, f"{META}: {exc}")]
+    problems = meta_problems(meta)
+    if problems:
+        return None, [Result("members", len(problems), 0, False, "; ".join(problems[:5]))]
     out = Sample(key, meta, [], [], [], [])
     lists = {"rgb": out.rgb, "depth": out.depth, "fg": out.fg, "part": out.part}
     for i, view in enumerate(meta.get("views", [])):

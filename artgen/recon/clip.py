@@ -15,6 +15,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from artgen.errors import UsageError
+
 MEAN = (0.48145466, 0.4578275, 0.40821073)
 STD = (0.26862954, 0.26130258, 0.27577711)
 
@@ -27,7 +29,7 @@ class CLIPSimilarity:
         try:
             from transformers import CLIPVisionModelWithProjection
         except ImportError:
-            raise ValueError("CLIP similarity needs transformers (pip install "
+            raise UsageError("CLIP similarity needs transformers (pip install "
                              "transformers)") from None
         self.model = CLIPVisionModelWithProjection.from_pretrained(str(folder)).eval()
         self.size = int(self.model.config.image_size)

@@ -32,7 +32,7 @@ import trimesh
 
 from artgen.augment import AugmentConfig, make_variant
 from artgen.recon.fusion import FusionConfig, fuse_parts, fusion_cameras, motion
-from artgen.recon.joints import JointEstimate, estimate_joint
+from artgen.recon.joints import EstimationError, JointEstimate, estimate_joint
 from artgen.recon.metrics import (
     chamfer_fscore,
     joint_errors,
@@ -99,7 +99,7 @@ def _estimate(source: ViewSource, kind: str, c: EvalConfig) -> JointEstimate:
     try:
         return estimate_joint(source, kind, states=c.states, matcher=c.matcher,
                               seed=c.seed, size=c.size)
-    except ValueError as exc:     # scored as what it is: no motion found
+    except EstimationError as exc:     # scored as what it is: no motion found
         return JointEstimate(kind, np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0,
                              details={"warning": f"joint estimation failed: {exc}",
                                       "failed": True})

@@ -30,7 +30,12 @@ from scipy.spatial.transform import Rotation
 
 from artgen.assets.articulated import joint_motion
 from artgen.cameras import Camera, orbit_camera
+from artgen.errors import ArtgenError, DataError, UsageError
 from artgen.recon.sources import Observation, ViewSource
+
+
+class EstimationError(ArtgenError):
+    """The view source gave too little evidence to estimate the joint."""
 
 MATCHERS = ("flow", "sift", "loftr")
 
@@ -102,14 +107,19 @@ def match_loftr(a: Observation, b: Observation, weights: str, min_confidence: fl
         import kornia
         import torch
     except ImportError:
-        raise ValueError("matcher 'loftr' needs kornia (pip install kornia)") from None
+        raise UsageError("matcher 'loftr' needs kornia (pip install kornia)") from None
     if not weights:
-        raise ValueError("matcher 'loftr' needs a weights file (LoFTR weights cannot be "
+        raise UsageError("matcher 'loftr' needs a weights file (LoFTR weights cannot be "
                          "downloaded here); use matcher 'flow' without one")
     if weights not in _LOFTR:
-        state = torch.load(weights, map_location="cpu", weights_only=False)
+        from artgen.larm.checkpoint import read_torch_file
+        state = read_torch_file(weights, "LoFTR weights")
         model = kornia.feature.LoFTR(pretrained=None)
-        model.load_state_dict(state.get("state_dict", state))
+        try:
+            model.load_state_dict(state.get("state_dict", state))
+        except (AttributeError, KeyError, RuntimeError) as exc:
+            raise DataError(f"{weights}: not LoFTR weights ({str(exc).splitlines()[0]})"
+                            ) from None
         _LOFTR[weights] = model.eval()
     with torch.no_grad():
         out = _LOFTR[weights]({"image0": torch.from_numpy(_grey(a))[None, None].float() / 255,
@@ -222,7 +232,7 @@ def correspondences(a: Observation, b: Observation, matcher: str = "flow",
     elif matcher == "loftr":
         ua, ub = match_loftr(a, b, weights)
     else:
-        raise ValueError(f"matcher '{matcher}': expected one of {', '.join(MATCHERS)}")
+        raise UsageError(f"matcher '{matcher}': expected one of {', '.join(MATCHERS)}")
     ua_i, va_i = _pixels(a, ua)
     ub_i, vb_i = _pixels(b, ub)
     p, ok_a = _lift(a, ua_i, va_i)
@@ -461,9 +471,9 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
     """Fit a `kind` joint (revolute | prismatic) from `states` states x `cameras`, and
     (with `zoom`) from cameras aimed at the part found in the first pass."""
     if kind not in ("revolute", "prismatic"):
-        raise ValueError(f"joint type '{kind}': expected revolute or prismatic")
+        raise UsageError(f"joint type '{kind}': expected revolute or prismatic")
     if matcher not in MATCHERS:
-        raise ValueError(f"matcher '{matcher}': expected one of {', '.join(MATCHERS)}")
+        raise UsageError(f"matcher '{matcher}': expected one of {', '.join(MATCHERS)}")
     rng = np.random.default_rng(seed)
     cameras = cameras or default_cameras(size)
     qs = np.linspace(0.0, 1.0, states)
@@ -473,7 +483,7 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
     if close:       # the part-aimed views also check a revolute fit's angle
         obs = _pairs(source, close, qs, matcher, rng, px_tol, found, weights)
     if not found["sets"]:
-        raise ValueError("no camera and state pair gave enough part correspondences "
+        raise EstimationError("no camera and state pair gave enough part correspondences "
                          "(is the part visible and moving?)")
     pairs = Pairs(*(np.concatenate([getattr(s, f) for s in found["sets"]])
                     for f in ("p", "q", "normal", "along")))

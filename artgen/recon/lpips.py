@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from artgen.errors import DataError
+from artgen.larm.checkpoint import read_torch_file
 from artgen.larm.perceptual import VGG16, load_features, vgg_features
 
 LAYERS = (3, 8, 15, 22, 29)                   # ReLU indices in vgg16().features
@@ -34,14 +36,12 @@ class LPIPS(nn.Module):
         load_features(self.features, backbone, "VGG-16")
         self.lins = nn.ModuleList(nn.Conv2d(c, 1, 1, bias=False) for c in CHANNELS)
         path = Path(linear)
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no LPIPS linear-layer weights file")
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = read_torch_file(path, "LPIPS linear-layer weights")
         try:
             for k, lin in enumerate(self.lins):
                 lin.weight.data.copy_(state[f"lin{k}.model.1.weight"])
         except (KeyError, RuntimeError) as exc:
-            raise ValueError(f"{path}: not LPIPS v0.1 VGG linear layers ({exc})") from None
+            raise DataError(f"{path}: not LPIPS v0.1 VGG linear layers ({exc})") from None
         self.name = f"LPIPS v0.1 vgg ({backbone}, {linear})"
         self.register_buffer("shift", torch.tensor(SHIFT).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("scale", torch.tensor(SCALE).view(1, 3, 1, 1), persistent=False)

@@ -8,6 +8,8 @@ label pass: :func:`plan_views` asks a renderer that `measures`).
 """
 from __future__ import annotations
 
+import math
+import os
 from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Sequence
 
@@ -20,6 +22,24 @@ from artgen.seeding import seed_sequence
 
 class PlanError(ArtgenError):
     """A plan that cannot be made: bad settings, or cameras that never see the object."""
+
+
+MAX_SIZE = 16384          # pixels per side: the largest image GL renderers draw
+MAX_VIEWS = 10_000        # views of one variant
+BYTES_PER_PIXEL = 20      # a renderer's arrays (rgb, depth, ids, masks) and encoded files
+
+
+def memory_bytes() -> int:
+    """This machine's physical memory."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def human_bytes(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB", "EB"):
+        if abs(n) < 1000 or unit == "EB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n:.3g} EB"
 
 
 @dataclass
@@ -42,12 +62,19 @@ class CameraConfig:
     max_attempts: int = 50          # per view, camera draws before giving up
 
     def validate(self) -> None:
+        for name, value in asdict(self).items():
+            numbers = value if isinstance(value, (tuple, list)) else [value]
+            if not all(math.isfinite(v) for v in numbers if isinstance(v, (int, float))):
+                raise PlanError(f"camera.{name} {value} is not finite")
         for name in ("distance", "elevation_deg", "azimuth_deg", "fov_deg"):
             lo, hi = getattr(self, name)
             if lo > hi:
                 raise PlanError(f"camera.{name}: lower {lo} > upper {hi}")
         if self.width < 1 or self.height < 1:
             raise PlanError(f"camera resolution {self.width}x{self.height} is empty")
+        if max(self.width, self.height) > MAX_SIZE:
+            raise PlanError(f"camera resolution {self.width}x{self.height} is beyond "
+                            f"{MAX_SIZE} pixels a side (the largest image GL draws)")
         if not (0 < self.fov_deg[0] and self.fov_deg[1] < 180):
             raise PlanError(f"camera.fov_deg {self.fov_deg} must lie in (0, 180)")
         if self.distance[0] <= 0:
@@ -108,6 +135,15 @@ class PlanConfig:
             if bad:
                 raise PlanError(f"plan.states {bad} outside [0, 1]")
         self.camera.validate()
+        c = self.camera
+        need = self.total_views * c.width * c.height * BYTES_PER_PIXEL
+        if need > memory_bytes() // 2:
+            raise PlanError(f"{self.total_views} views x {c.width}x{c.height} would need "
+                            f"about {human_bytes(need)} of memory per variant (this machine "
+                            f"has {human_bytes(memory_bytes())}); plan fewer or smaller views")
+        if self.total_views > MAX_VIEWS:
+            raise PlanError(f"{self.total_views} views per variant is more than {MAX_VIEWS}; "
+                            "a variant's views are rendered and held together")
 
     @property
     def total_views(self) -> int:

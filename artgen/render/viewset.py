@@ -19,6 +19,7 @@ import numpy as np
 
 from artgen.cameras import Camera
 from artgen.contract import DEPTH_CHANNEL, META, decode, member
+from artgen.errors import UsageError
 from artgen.imageio import encode_exr, encode_png
 
 
@@ -118,6 +119,8 @@ def write_viewset(views: ViewSet, out_dir: str | Path, links: bool = False,
     when complete: a reader never sees a half-written folder.
     """
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"{out_dir} exists and is not a folder")
     if out_dir.exists() and not overwrite:
         raise FileExistsError(f"{out_dir} exists (pass overwrite=True to replace it)")
     out_dir.parent.mkdir(parents=True, exist_ok=True)

@@ -27,6 +27,7 @@ normalization, uint8 to float, which is cheaper on the GPU) happens here.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import zlib
 from pathlib import Path
@@ -38,8 +39,12 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from artgen.buildfolder import BuildFolder
 from artgen.cameras import Camera, plucker
-from artgen.contract import META, decode, view_members
-from artgen.shards.tar import iter_shard
+from artgen.contract import META, decode, meta_problems, view_members
+from artgen.errors import DataError, UsageError
+from artgen.shards.tar import ShardError, iter_shard
+
+ON_ERROR = ("raise", "skip")
+log = logging.getLogger(__name__)
 
 
 def ddp_identity() -> tuple[int, int]:
@@ -66,17 +71,17 @@ def choose_views(qs: Sequence[float], inputs: int, targets: int,
     qs = np.asarray(qs)
     if pretrain:
         if len(qs) < inputs + targets:
-            raise ValueError(f"a sample has {len(qs)} views; {inputs + targets} are needed")
+            raise DataError(f"a sample has {len(qs)} views; {inputs + targets} are needed")
         return [int(i) for i in rng.choice(len(qs), inputs + targets, replace=False)]
     zero, one = np.flatnonzero(qs == 0.0), np.flatnonzero(qs == 1.0)
     if len(zero) < inputs or len(one) < inputs:
-        raise ValueError(f"a sample has {len(zero)} views at q=0 and {len(one)} at q=1; "
+        raise DataError(f"a sample has {len(zero)} views at q=0 and {len(one)} at q=1; "
                          f"{inputs} of each are needed")
     a = rng.choice(zero, inputs, replace=False)
     b = rng.choice(one, inputs, replace=False)
     rest = np.setdiff1d(np.arange(len(qs)), np.concatenate([a, b]))
     if len(rest) < targets:
-        raise ValueError(f"a sample has {len(rest)} views left for {targets} targets")
+        raise DataError(f"a sample has {len(rest)} views left for {targets} targets")
     return [int(i) for i in np.concatenate([a, b, rng.choice(rest, targets, replace=False)])]
 
 
@@ -153,13 +158,20 @@ class LarmShards(IterableDataset):
     rest of the epoch is exactly the samples not yet seen, in the original order without
     workers and in a different interleaving with them). The DDP rank is taken when the dataset is made (DataLoader workers do not see the
     process group); pass `rank` and `world_size` to set it yourself.
+
+    A shard that is empty, cut short or corrupt, and a sample whose metadata or members
+    cannot be used, raise a DataError naming the shard and the sample
+    (``on_error="raise"``, the default), or are skipped with a logged warning and
+    counted in `skipped` (``on_error="skip"``; with DataLoader workers each worker
+    process counts its own).
     """
 
     def __init__(self, source: str | Path | Sequence[str], split: str = "train",
                  inputs: int = 3, targets: int = 1, size: int | tuple[int, int] | None = None,
                  with_plucker: bool = False, shuffle: bool = True, seed: int = 0,
                  epoch: int = 0, rank: int | None = None, world_size: int | None = None,
-                 mode: str = "larm", keys: Sequence[str] | None = None):
+                 mode: str = "larm", keys: Sequence[str] | None = None,
+                 on_error: str = "raise"):
         if isinstance(source, (str, Path)) and Path(source).is_dir():
             build = BuildFolder(source)
             self.urls = [str(build.shard_path(n)) for n in build.shards(split)]
@@ -167,9 +179,12 @@ class LarmShards(IterableDataset):
             self.urls = [str(u) for u in ([source] if isinstance(source, (str, Path))
                                           else source)]
         if not self.urls:
-            raise ValueError("no shards to read")
+            raise DataError("no shards to read")
         if mode not in ("larm", "pretrain"):
-            raise ValueError(f"mode '{mode}': expected 'larm' or 'pretrain'")
+            raise UsageError(f"mode '{mode}': expected 'larm' or 'pretrain'")
+        if on_error not in ON_ERROR:
+            raise UsageError(f"on_error '{on_error}': expected one of {', '.join(ON_ERROR)}")
+        self.on_error, self.skipped = on_error, 0
         self.mode = mode
         self.keys = set(keys) if keys else None
         self.inputs, self.targets = inputs, targets
@@ -208,7 +223,7 @@ class LarmShards(IterableDataset):
         info = get_worker_info()
         workers, worker = (info.num_workers, info.id) if info is not None else (1, 0)
         to_skip = self.skip // workers + (1 if worker < self.skip % workers else 0)
-        n, chosen = 0, {}
+        n, chosen, url = 0, {}, ""
 
         def want(key: str, meta: dict):
             nonlocal n, to_skip
@@ -220,13 +235,35 @@ class LarmShards(IterableDataset):
             if to_skip > 0:
                 to_skip -= 1
                 return False
-            views = choose_views([v["q"] for v in meta["views"]], self.inputs,
-                                 self.targets, self._rng("views", key),
-                                 pretrain=self.mode == "pretrain")
+            try:
+                problems = meta_problems(meta)
+                if problems:
+                    raise DataError("; ".join(problems))
+                views = choose_views([v["q"] for v in meta["views"]], self.inputs,
+                                     self.targets, self._rng("views", key),
+                                     pretrain=self.mode == "pretrain")
+            except DataError as exc:
+                self._bad(f"{url}: sample {key}: {exc}", exc)
+                return False
             chosen[key] = views
             return view_members(views)
 
         for url in urls:
-            for key, meta, members in iter_shard(url, want):
-                yield decode_sample(members, chosen.pop(key), self.size, self.with_plucker,
-                                    meta)
+            try:
+                for key, meta, members in iter_shard(url, want):
+                    try:
+                        sample = decode_sample(members, chosen.pop(key), self.size,
+                                               self.with_plucker, meta)
+                    except Exception as exc:  # noqa: BLE001 - a member that will not decode
+                        self._bad(f"{url}: sample {key}: {type(exc).__name__}: {exc}", exc)
+                        continue
+                    yield sample
+            except (ShardError, OSError) as exc:    # empty, cut short, unreadable
+                self._bad(str(exc) if isinstance(exc, ShardError) else f"{url}: {exc}", exc)
+
+    def _bad(self, message: str, exc: Exception) -> None:
+        """Raise a DataError with `message`, or count and log the skip (`on_error`)."""
+        if self.on_error == "raise":
+            raise DataError(message) from exc
+        self.skipped += 1
+        log.warning("skipped %s", message)

@@ -15,6 +15,7 @@ import tarfile
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
+from artgen.errors import DataError
 from artgen.files import atomic
 
 
@@ -75,20 +76,28 @@ def _skip(stream, n: int) -> None:
         stream.read(n)
 
 
-def _ustar_samples(stream, want: Want):
+def _ustar_samples(stream, want: Want, url: str = "<stream>"):
     """(key, meta, members) per wanted sample of a plain USTAR stream (what artgen
     writes). Each sample's meta.json comes first, so `want` can look at it; members not
     wanted are seeked over on seekable streams, so a sample costs the views it uses,
     not all of them. Headers are parsed directly (Python's tarfile costs as much as
-    decoding the images). Raises NotUstar at the first header of another kind."""
+    decoding the images), their checksums checked. Raises NotUstar at the first header
+    of another kind, and ShardError for a stream that is cut short (it must end with
+    the end-of-archive block: an empty or truncated file) or corrupt."""
     key, meta, members, wanted = None, None, {}, False
     while True:
         header = stream.read(512)
-        if len(header) < 512 or header == b"\0" * 512:
+        if header == b"\0" * 512:
             break
+        if len(header) < 512:
+            raise ShardError(f"{url}: ends {'before any sample' if key is None else f'in sample {key}'}"
+                             " without the end-of-archive block (empty or cut short)")
         if header[257:262] != b"ustar" or header[156:157] not in (b"0", b"\0"):
             raise NotUstar(header[:100].rstrip(b"\0").decode(errors="replace"))
-        name = header[0:100].rstrip(b"\0").decode().rsplit("/", 1)[-1]
+        if not _checksum_ok(header):
+            raise ShardError(f"{url}: a member header after sample {key} is corrupt "
+                             "(its checksum does not match)")
+        name = header[0:100].rstrip(b"\0").decode(errors="replace").rsplit("/", 1)[-1]
         size = int(header[124:136].rstrip(b"\0 ") or b"0", 8)
         pad = -size % 512
         k, _, member = name.partition(".")
@@ -96,20 +105,38 @@ def _ustar_samples(stream, want: Want):
             if wanted is not False:
                 yield key, meta, members
             key, meta, members, wanted = k, None, {}, False
-        if member == "meta.json":
-            meta = json.loads(stream.read(size))
-            _skip(stream, pad)
-            wanted = want(k, meta)
-        elif wanted is True or (wanted is not False and member in wanted):
+        if member == "meta.json" or wanted is True or (wanted is not False
+                                                       and member in wanted):
             data = stream.read(size)
             if len(data) < size:
-                raise EOFError(f"truncated member {name}")
-            members[member] = data
+                raise ShardError(f"{url}: member {name} is cut short ({len(data)} of "
+                                 f"{size} bytes)")
             _skip(stream, pad)
+            if member == "meta.json":
+                try:
+                    meta = json.loads(data)
+                except ValueError as exc:
+                    raise ShardError(f"{url}: {name} is not JSON ({exc})") from None
+                wanted = want(k, meta)
+            else:
+                members[member] = data
         else:
             _skip(stream, size + pad)
     if wanted is not False:
         yield key, meta, members
+
+
+def _checksum_ok(header: bytes) -> bool:
+    """The USTAR header checksum: the byte sum with the checksum field read as spaces."""
+    try:
+        stored = int(header[148:156].rstrip(b"\0 ") or b"-1", 8)
+    except ValueError:
+        return False
+    return stored == sum(header[:148]) + 8 * 32 + sum(header[156:])
+
+
+class ShardError(DataError):
+    """A shard that cannot be read: empty, cut short or corrupt; names the file."""
 
 
 class NotUstar(ValueError):
@@ -125,7 +152,7 @@ def iter_shard(url: str, want: Want = lambda key, meta: True
     started = False
     try:
         with gopen(url, bufsize=1 << 18) as stream:
-            for item in _ustar_samples(stream, want):
+            for item in _ustar_samples(stream, want, url):
                 started = True
                 yield item
         return

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from artgen.buildfolder import BuildFolder
-from artgen.contract import META, SCHEMA_VERSION, VIEW_KINDS, member
+from artgen.contract import META, SCHEMA_VERSION, VIEW_KINDS, member, meta_problems
 from artgen.shards.tar import read_tar, sample_sha256
 
 
@@ -25,7 +25,8 @@ class Report:
 
 def verify(folder: str | Path) -> Report:
     """Every shard readable, every indexed sample present once with its checksum, all
-    its members and the current schema; nothing in the shards that the index lacks."""
+    its members and the current schema; nothing in the shards that the index lacks; a
+    manifest that says the build is complete."""
     build = BuildFolder(folder)
     report = Report()
     if not build.is_build():
@@ -61,6 +62,13 @@ def verify(folder: str | Path) -> Report:
                 continue
             report.samples += 1
             report.problems += _check_sample(shard, e, members)
+    if build.manifest_path.is_file():
+        manifest = build.manifest()
+        if not manifest.get("complete", True):
+            report.problems.append(
+                f"{build.MANIFEST}: {manifest.get('missing', '?')} of {manifest['planned']} "
+                "planned samples are neither built nor recorded as failed (the build is "
+                "not finished: run it again)")
     return report
 
 
@@ -75,6 +83,9 @@ def _check_sample(shard: str, entry: dict, members: dict[str, bytes]) -> list[st
         meta = json.loads(members[META])
     except ValueError as exc:
         return problems + [f"{where}: {META} is not JSON ({exc})"]
+    bad = meta_problems(meta)
+    if bad:
+        return problems + [f"{where}: {p}" for p in bad]
     if meta.get("schema_version") != SCHEMA_VERSION:
         problems.append(f"{where}: schema_version {meta.get('schema_version')} "
                         f"(expected {SCHEMA_VERSION})")
