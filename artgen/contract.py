@@ -14,7 +14,10 @@ import numpy as np
 
 from artgen.imageio import decode_exr, decode_png
 
-SCHEMA_VERSION = 1
+#: 2: Arrow-typeable metadata (texture records as a list, no mixed-type seed path,
+#: hdri a string); 1 is still read (:func:`upgrade_meta`)
+SCHEMA_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)
 DEPTH_CHANNEL = "Z"
 META = "meta.json"
 #: what every view has; "links" (link-id maps) is optional
@@ -100,6 +103,33 @@ def _view_problem(view) -> str | None:
             and min(size) > 0):
         return "has non-finite or empty camera values"
     return None
+
+
+def texture_records(textures: dict) -> list[dict]:
+    """A variant's texture draw ({material key: texture record or None}) as records of
+    one shape, one per material group, sorted: material, swapped, source ("procedural",
+    "file" or "" when not swapped), look, seed, path."""
+    out = []
+    for material in sorted(textures):
+        t = textures[material] or {}
+        out.append({"material": material, "swapped": bool(t),
+                    "source": t.get("source", ""), "look": t.get("look", ""),
+                    "seed": int(t.get("seed", 0)), "path": t.get("path", "")})
+    return out
+
+
+def upgrade_meta(meta: dict) -> dict:
+    """meta.json of any supported schema version as the current one (in memory)."""
+    if meta.get("schema_version") == 1:
+        meta = dict(meta, schema_version=SCHEMA_VERSION)
+        variant = dict(meta.get("variant", {}))
+        variant.pop("seed_path", None)
+        if isinstance(variant.get("textures"), dict):
+            variant["textures"] = texture_records(variant["textures"])
+        meta["variant"] = variant
+        if isinstance(meta.get("lighting"), dict):
+            meta["lighting"] = dict(meta["lighting"], hdri=meta["lighting"].get("hdri") or "")
+    return meta
 
 
 def joint_record(obj, joint) -> dict:

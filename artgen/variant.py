@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from artgen.assets.articulated import ArticulatedObject
+from artgen.contract import texture_records
 
 #: The "joint" of a static object's variants (no joint moves; keys read object_static_i).
 STATIC = "static"
@@ -43,11 +44,13 @@ class Variant:
         return f"{self.object.name}_{self.joint}_{self.index:03d}"
 
     def record(self) -> dict:
-        """JSON-ready metadata of the variant (the augmentation part of meta.json)."""
+        """JSON-ready metadata of the variant (the augmentation part of meta.json). Its
+        draws come from ``seed_sequence(seed, object, joint, index)``; textures are a
+        list of records of one shape (Arrow-typeable: see contract.texture_records)."""
         return {
             "object": self.object.name, "joint": self.joint, "index": self.index,
-            "seed": self.seed, "seed_path": [self.object.name, self.joint, self.index],
-            "scale": self.scale.tolist(), "scale_range": list(self.scale_range),
-            "textures": self.textures,
+            "seed": self.seed, "scale": self.scale.tolist(),
+            "scale_range": list(self.scale_range),
+            "textures": texture_records(self.textures),
             "normalization": {"centre": self.centre.tolist(), "scale": self.norm_scale},
         }

@@ -143,7 +143,8 @@ def test_a_killed_build_resumes_and_renders_nothing_twice(tmp_path):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:      # kill once some work is finished, not all
         staged = list(out.glob(".partial/*/*.tar"))
-        if (out / "index.jsonl").exists() or len(staged) >= 3:
+        index = out / "index.jsonl"
+        if (index.exists() and index.stat().st_size) or len(staged) >= 3:
             break
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)     # the driver and its workers, no clean-up

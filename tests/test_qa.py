@@ -146,3 +146,23 @@ def test_axis_overlay_draws_through_the_projected_pivot():
     assert len(changed) > 20
     assert (np.abs(changed[:, 1] - u) < 4).mean() > 0.8       # a vertical line at the pivot
     assert drawn[int(v), int(u)].any()
+
+
+def test_schema_1_samples_are_still_read(good):
+    """Shards of the previous metadata schema (texture draws keyed by material, a mixed
+    seed path, hdri null) pass QA and read as the current schema."""
+    from artgen.contract import upgrade_meta
+    key, members = good
+
+    def as_v1(meta):
+        meta["schema_version"] = 1
+        v = meta["variant"]
+        v["seed_path"] = [v["object"], v["joint"], v["index"]]
+        v["textures"] = {t["material"]: ({"source": t["source"], "look": t["look"],
+                                          "seed": t["seed"]} if t["swapped"] else None)
+                         for t in v["textures"]}
+        meta["lighting"]["hdri"] = None
+
+    old = with_meta(members, as_v1)
+    assert not failed(key, old)
+    assert upgrade_meta(json.loads(old["meta.json"])) == json.loads(members["meta.json"])

@@ -6,6 +6,7 @@ from helpers import front_face_depth, oblique_camera
 
 from artgen.assets import load_object
 from artgen.augment import make_variant
+from artgen.contract import SCHEMA_VERSION
 from artgen.render import (
     RenderError,
     get_renderer,
@@ -124,7 +125,7 @@ def test_view_folder_round_trip_and_atomic_writes(box_variant, pyrender_renderer
     np.testing.assert_array_equal(back.depth, views.depth)
     np.testing.assert_array_equal(back.ids, views.ids)
     meta = back.meta
-    assert meta["schema_version"] == 1 and meta["target_joint"]["name"] == "hinge"
+    assert meta["schema_version"] == SCHEMA_VERSION and meta["target_joint"]["name"] == "hinge"
     assert meta["target_joint"]["moves"] == ["lid"] and meta["part_links"] == [1]
     assert meta["renderer"]["name"] == "pyrender" and len(meta["views"]) == 2
     with pytest.raises(FileExistsError):
@@ -198,6 +199,7 @@ RENDER_ONCE = """
 import hashlib, sys
 from artgen.assets import TextureBank, load_object
 from artgen.augment import make_variant
+from artgen.contract import SCHEMA_VERSION
 from artgen.render import get_renderer, plan_views
 from artgen.render.plan import CameraConfig, PlanConfig
 from artgen.render.scene import LightingConfig

@@ -102,6 +102,7 @@ class Build:
     def _run(self, workers: int, executor: str, ray_address: str | None, progress: bool,
              qa: bool) -> BuildSummary:
         plan = self.plan()
+        self.folder.index_path.touch()          # a build folder has an index, even empty
         index = {r["key"]: r for r in read_jsonl(self.folder.index_path, repair=True)}
         failures = {r["key"]: r for r in read_jsonl(self.folder.failures_path, repair=True)}
         object_failures = [{"key": o.name, "object": o.name, "joint": "", "shard": "",

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from artgen.cli.common import folder, print_table
@@ -43,11 +42,9 @@ def cmd_shards_stats(args) -> int:
 
 def cmd_export(args) -> int:
     from artgen.shards.export import export
-    result = export(args.folder, args.format, args.out, args.split)
-    for line in result["warnings"]:
-        print(f"warning: {line}", file=sys.stderr)
-    print(f"exported {result['variants']} variants as {result['format']} to {args.out}; "
-          f"list file {result['list']}")
+    result = export(args.folder, args.format, args.out, args.split, args.overwrite)
+    print(f"exported {result['samples']} samples as {result['folders']} {result['format']} "
+          f"folders to {args.out}; list file {result['list']}")
     return 0
 
 
@@ -94,4 +91,6 @@ def add_parsers(sub) -> None:
     p.add_argument("--format", required=True, choices=["larm", "lvsm"])
     p.add_argument("--out", type=folder, required=True)
     p.add_argument("--split", help="only this split (default: all)")
+    p.add_argument("--overwrite", action="store_true", help="export into a non-empty "
+                   "--out, replacing only the folders and list file this export writes")
     p.set_defaults(func=cmd_export)

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from artgen.cameras import Camera
-from artgen.contract import META, SCHEMA_VERSION, VIEW_KINDS, member, meta_problems
+from artgen.contract import (META, SCHEMA_VERSION, SUPPORTED_VERSIONS, VIEW_KINDS, member,
+                             meta_problems, upgrade_meta)
 from artgen.contract import decode as decode_member
 
 FRONT_REL = 0.005          # "in front" means nearer than the surface by 0.5 % of depth
@@ -65,6 +66,7 @@ def decode(key: str, members: dict[str, bytes]) -> tuple[Sample | None, list[Res
     problems = meta_problems(meta)
     if problems:
         return None, [Result("members", len(problems), 0, False, "; ".join(problems[:5]))]
+    meta = upgrade_meta(meta)
     out = Sample(key, meta, [], [], [], [])
     lists = {"rgb": out.rgb, "depth": out.depth, "fg": out.fg, "part": out.part}
     for i, view in enumerate(meta.get("views", [])):
@@ -81,7 +83,7 @@ def decode(key: str, members: dict[str, bytes]) -> tuple[Sample | None, list[Res
     results = [Result("members", len(problems), 0, not problems, "; ".join(problems[:5]))]
     version = meta.get("schema_version")
     results.append(Result("schema_version", version or 0, SCHEMA_VERSION,
-                          version == SCHEMA_VERSION, f"schema_version {version}"))
+                          version in SUPPORTED_VERSIONS, f"schema_version {version}"))
     return (out if not problems else None), results
 
 

@@ -60,6 +60,10 @@ class CameraConfig:
                                     # as "the part is visible" (knobs are small)
     part_visible_share: float = 0.5 # share of views in which the part must be visible
     max_attempts: int = 50          # per view, camera draws before giving up
+    # per_view: each camera draws its own field of view and principal point; per_variant:
+    # one draw per variant shared by all its cameras (as LARM's renderer does; its loader
+    # reads one K per state); fixed: the middle of fov_deg, principal point centred
+    intrinsics: str = "per_view"
 
     def validate(self) -> None:
         for name, value in asdict(self).items():
@@ -81,17 +85,40 @@ class CameraConfig:
             raise PlanError(f"camera.distance {self.distance} must be positive")
         if self.max_attempts < 1:
             raise PlanError("camera.max_attempts must be at least 1")
+        if self.intrinsics not in INTRINSICS:
+            raise PlanError(f"camera.intrinsics '{self.intrinsics}': expected one of "
+                            f"{', '.join(INTRINSICS)}")
 
 
-def sample_camera(rng: np.random.Generator, config: CameraConfig) -> Camera:
-    """One camera from the configured ranges."""
+INTRINSICS = ("per_view", "per_variant", "fixed")
+#: (vertical fov in degrees, principal point offset x, y as shares of the image size)
+Intrinsics = tuple[float, float, float]
+
+
+def shared_intrinsics(rng: np.random.Generator, config: CameraConfig) -> Intrinsics | None:
+    """What every camera of a variant shares (None for per_view intrinsics)."""
+    if config.intrinsics == "per_view":
+        return None
+    if config.intrinsics == "fixed":
+        return float(np.mean(config.fov_deg)), 0.0, 0.0
+    fov = float(rng.uniform(*config.fov_deg))
+    jx, jy = rng.uniform(-1, 1, 2) * config.principal_jitter
+    return fov, float(jx), float(jy)
+
+
+def sample_camera(rng: np.random.Generator, config: CameraConfig,
+                  shared: Intrinsics | None = None) -> Camera:
+    """One camera from the configured ranges; `shared` intrinsics replace the drawn
+    ones (the draws still happen, so positions do not depend on the mode)."""
     dist = rng.uniform(*config.distance)
     elev = rng.uniform(*config.elevation_deg)
     azim = rng.uniform(*config.azimuth_deg)
     fov = rng.uniform(*config.fov_deg)
     target = rng.uniform(-1, 1, 3) * config.lookat_jitter
-    cam = orbit_camera(azim, elev, dist, fov, config.width, config.height, target)
     jx, jy = rng.uniform(-1, 1, 2) * config.principal_jitter
+    if shared is not None:
+        fov, jx, jy = shared
+    cam = orbit_camera(azim, elev, dist, fov, config.width, config.height, target)
     return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
 
 
@@ -214,6 +241,8 @@ def make_plan(variant, config: PlanConfig | None = None,
         slot_states = [list(map(float, config.states))] * config.views
     rngs = [np.random.default_rng(seed_sequence(*seed_path, "view", i))
             for i in range(config.views)]
+    shared = shared_intrinsics(np.random.default_rng(seed_sequence(*seed_path, "intrinsics")),
+                               cam_cfg)
 
     def measured(cams: list[Camera], states: list[list[float]]):
         if measure is None:
@@ -238,7 +267,7 @@ def make_plan(variant, config: PlanConfig | None = None,
         for i in slots:
             while attempts[i] < cam_cfg.max_attempts:
                 attempts[i] += 1
-                cam = sample_camera(rngs[i], cam_cfg)
+                cam = sample_camera(rngs[i], cam_cfg, shared)
                 if in_frame(cam, swept, margin=cam_cfg.frame_margin):
                     out.append((i, cam))
                     break

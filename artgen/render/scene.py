@@ -72,7 +72,7 @@ class Lighting:
     hdri_rotation_deg: float = 0.0
 
     def record(self) -> dict:
-        return asdict(self)
+        return {**asdict(self), "hdri": self.hdri or ""}     # one type for every sample
 
 
 def _tint(rng: np.random.Generator, amount: float) -> list[float]:

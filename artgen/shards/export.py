@@ -1,106 +1,152 @@
-"""Exports of a build for existing code: the LARM paper's loader and LVSM's.
+"""Exports of a build for other code's readers, which take them as they are.
 
-``larm`` (what ``data/data_mask.py`` of the LARM repository reads), per variant a
-folder ``views_{object}_{joint}_{sx}_{sy}_{sz}_{tex}`` with, per joint state q,
-``meta_{q:.2f}.json`` (``joint_pose``, ``sample_0.intrinsics`` 3x3,
-``sample_0.input_frame_{i}.transform_matrix`` = c2w in Blender camera axes),
-``color_{q:.2f}_in_{ii:02d}.png`` (RGBA, alpha = foreground), ``mask_...`` (part),
-``depth_...exr`` (channel B, planar, background 1e10); and a list file whose lines
-name ``.../opencv_cameras.json`` (the reader swaps that for ``meta_*`` and globs). That
-reader needs states 0 and 1, exactly 32 frames per state, 512-pixel-high images and
-depth within 5 units: a build that breaks one of these is refused with the reason.
+``larm``: what the LARM repository's ``data/data_mask.py`` reads in part mode (as its
+trainer builds it). Per variant a folder ``views_{key}`` with, per joint state q,
+``meta_{q:.2f}.json`` (``joint_pose`` = q; ``sample_0.intrinsics``, one 3x3 K for the
+state; ``sample_0.input_frame_{i}.transform_matrix`` = c2w in Blender camera axes, for
+i < 32), ``color_{q:.2f}_in_{ii:02d}.png`` (RGBA, alpha = foreground),
+``mask_...png`` (part, 0/255) and ``depth_...exr`` (float32 channels R, G, B = planar
+depth, 1e10 where there is no surface); and ``list.txt``, whose lines name
+``.../views_{key}/opencv_cameras.json`` (the reader swaps that for ``meta_*`` and
+globs). That reader needs states 0.00 and 1.00, exactly 32 frames per state that
+share one K, images 512 pixels high (it cannot resize depth), every surface within 5
+units of the camera (it clips depth at 5) and no ``color`` in any path but the file
+name's (it finds masks and depths by replacing it).
 
-``lvsm``: per variant ``{scene}.json`` = ``{scene_name, frames: [{image_path, fxfycxcy,
-w2c}]}`` (OpenCV w2c, RGB images beside it), and ``scenes.txt`` listing the JSONs.
+``lvsm``: what LVSM's ``data/dataset_scene.py`` reads: one static scene per (variant,
+joint state), ``{scene}/{scene}.json`` = ``{scene_name, frames: [{image_path, fxfycxcy,
+w2c, q}]}`` (OpenCV w2c, 3-channel RGB images beside it, paths absolute) with scene
+names ``{key}_q0p50`` (no dots; static samples: ``{key}``), and ``scenes.txt`` listing
+the JSONs. Its windows of frames must come from one state, and its shipped config needs
+at least 27 frames a scene.
+
+Every sample is checked against the reader's constraints before anything is written
+(a refused export writes nothing, not even `out`); every output path is built from a
+sample key checked to be a name; each sample's bytes are checked against the index's
+sha256 as they are read; each folder is written whole into a temporary one and
+renamed. `out` must be new or empty; with `overwrite` only the folders and the list
+file this export writes are replaced, nothing else in `out` is touched.
 """
 from __future__ import annotations
 
 import json
 import os
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from artgen.buildfolder import BuildFolder
 from artgen.cameras import CV_TO_GL, Camera
-from artgen.contract import META, decode, member
-from artgen.errors import ArtgenError
+from artgen.contract import META, decode, member, meta_problems, name_problem, upgrade_meta
+from artgen.errors import ArtgenError, DataError
+from artgen.files import write_bytes
 from artgen.imageio import encode_exr, encode_png
+from artgen.shards.tar import iter_shard, read_tar, sample_sha256
 
 FORMATS = ("larm", "lvsm")
 LARM_FRAMES, LARM_HEIGHT, LARM_MAX_DEPTH, LARM_BACKGROUND = 32, 512, 5.0, 1e10
 LVSM_MIN_FRAMES = 27
+OBJECT_RADIUS = 0.5          # normalized objects lie in this sphere about the origin
+SHOWN = 5                    # problems named in a refusal
 
 
 class ExportError(ArtgenError):
     """A build that the target format's reader cannot use, and why."""
 
 
-def _texture_tag(meta: dict) -> str:
-    swapped = [t for t in meta["variant"]["textures"].values() if t]
-    return "orig" if not swapped else f"tex{meta['variant']['index']:03d}"
+@dataclass
+class Unit:
+    """One folder the export writes: its name and the views (by state) that fill it."""
+    name: str
+    key: str
+    states: dict[float, list[int]] = field(default_factory=dict)
 
 
-def _larm_check(key: str, meta: dict) -> dict[float, list[int]]:
-    by_state: dict[float, list[int]] = {}
+def _by_state(meta: dict) -> dict[float, list[int]]:
+    out: dict[float, list[int]] = {}
     for i, v in enumerate(meta["views"]):
-        by_state.setdefault(round(float(v["q"]), 6), []).append(i)
-    plan = meta["plan"]
-    if plan["mode"] != "paired":
-        raise ExportError(f"{key}: the larm format needs a paired plan (one camera set at "
-                          f"every state); this build used '{plan['mode']}'")
-    if 0.0 not in by_state or 1.0 not in by_state:
-        raise ExportError(f"{key}: the larm format needs states 0 and 1 (has "
-                          f"{sorted(by_state)})")
-    bad = {q: len(ix) for q, ix in by_state.items() if len(ix) != LARM_FRAMES}
+        out.setdefault(round(float(v["q"]), 6), []).append(i)
+    return dict(sorted(out.items()))
+
+
+def _tag(q: float) -> str:
+    return f"{q:.2f}"
+
+
+def _larm_problems(key: str, meta: dict, states: dict[float, list[int]]) -> list[str]:
+    if meta["plan"]["mode"] != "paired":
+        return [f"{key}: the larm format needs a paired plan (one camera set at every "
+                f"state); this build used '{meta['plan']['mode']}'"]
+    out = []
+    if 0.0 not in states or 1.0 not in states:
+        out.append(f"{key}: the LARM loader needs states 0 and 1 (has {sorted(states)})")
+    bad = {q: len(v) for q, v in states.items() if len(v) != LARM_FRAMES}
     if bad:
-        raise ExportError(f"{key}: the LARM loader reads exactly {LARM_FRAMES} frames per "
-                          f"state; this build has {bad} (set plan.views = {LARM_FRAMES})")
-    names = {f"{q:.2f}" for q in by_state}
-    if len(names) != len(by_state):
-        raise ExportError(f"{key}: states {sorted(by_state)} collide when printed with %.2f")
-    heights = {v["height"] for v in meta["views"]}
-    if heights != {LARM_HEIGHT}:
-        raise ExportError(f"{key}: the LARM loader needs images {LARM_HEIGHT} pixels high "
-                          f"(it cannot resize); this build has {sorted(heights)}")
-    return by_state
+        out.append(f"{key}: the LARM loader reads exactly {LARM_FRAMES} frames per state; "
+                   f"this build has {bad} (set plan.views = {LARM_FRAMES})")
+    if len({_tag(q) for q in states}) != len(states):
+        out.append(f"{key}: states {sorted(states)} collide when printed with %.2f")
+    heights = sorted({v["height"] for v in meta["views"]})
+    if heights != [LARM_HEIGHT]:
+        out.append(f"{key}: the LARM loader needs images {LARM_HEIGHT} pixels high (it "
+                   f"cannot resize depth); this build has {heights}")
+    for q, views in states.items():
+        k = [meta["views"][i]["fxfycxcy"] for i in views]
+        differ = next((i for i, x in zip(views, k) if not np.allclose(x, k[0], rtol=1e-9)),
+                      None)
+        if differ is not None:
+            out.append(f"{key}: state {_tag(q)}: frames {views[0]} and {differ} have other "
+                       f"intrinsics (fx fy cx cy {np.round(k[0], 2).tolist()} and "
+                       f"{np.round(k[views.index(differ)], 2).tolist()}); the LARM loader "
+                       "reads one K per state: build with plan.camera.intrinsics = "
+                       "\"per_variant\" or \"fixed\"")
+            break
+    far = max(float(np.linalg.norm(np.asarray(v["c2w"])[:3, 3])) for v in meta["views"])
+    if far + OBJECT_RADIUS >= LARM_MAX_DEPTH:
+        out.append(f"{key}: a camera {far:.2f} units from the centre can see surfaces "
+                   f"beyond {LARM_MAX_DEPTH:g}, where the LARM loader clips depth; "
+                   f"keep plan.camera.distance below {LARM_MAX_DEPTH - OBJECT_RADIUS:g}")
+    return out
 
 
-def export_larm_variant(key: str, members: dict[str, bytes], out: Path) -> Path:
-    meta = json.loads(members[META])
-    by_state = _larm_check(key, meta)
-    v = meta["variant"]
-    sx, sy, sz = (f"{s:.2f}" for s in v["scale"])
-    name = f"views_{meta['object']['id']}_{meta['target_joint']['name']}_{sx}_{sy}_{sz}_" \
-           f"{_texture_tag(meta)}"
-    if "color" in name:
-        raise ExportError(f"{name}: 'color' in a folder name breaks the LARM loader's "
-                          "mask paths")
-    final = out / name
-    tmp = out / f".{name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
-        _write_larm_states(key, meta, members, by_state, tmp)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    return final
+def _lvsm_problems(key: str, states: dict[float, list[int]]) -> list[str]:
+    short = {q: len(v) for q, v in states.items() if len(v) < LVSM_MIN_FRAMES}
+    if short:
+        return [f"{key}: LVSM scenes are single states of at least {LVSM_MIN_FRAMES} "
+                f"frames (its shipped config); states {short} have fewer (build with a "
+                "paired plan, or a static one, of 27 views or more)"]
+    return []
 
 
-def _write_larm_states(key: str, meta: dict, members: dict[str, bytes],
-                       by_state: dict[float, list[int]], tmp: Path) -> None:
-    for q, views in sorted(by_state.items()):
-        tag = f"{q:.2f}"
-        sample = {}
+def _units(fmt: str, key: str, meta: dict) -> tuple[list[Unit], list[str]]:
+    """The folders one sample becomes, or why it cannot be exported."""
+    problem = name_problem(key)
+    if problem:
+        return [], [f"sample key {key!r} {problem}: it cannot name an output folder"]
+    problems = meta_problems(meta)
+    if problems:
+        return [], [f"{key}: {p}" for p in problems]
+    states = _by_state(meta)
+    if fmt == "larm":
+        problems = _larm_problems(key, meta, states)
+        if "color" in key:
+            problems.append(f"{key}: 'color' in a folder name breaks the LARM loader's "
+                            "mask and depth paths")
+        return [Unit(f"views_{key}", key, states)], problems
+    static = meta.get("kind") == "static"
+    units = [Unit(key if static else f"{key}_q{_tag(q).replace('.', 'p')}", key, {q: v})
+             for q, v in states.items()]
+    return units, _lvsm_problems(key, states)
+
+
+def _write_larm(unit: Unit, meta: dict, members: dict[str, bytes], tmp: Path) -> None:
+    for q, views in unit.states.items():
+        tag, sample = _tag(q), {}
         for ii, i in enumerate(views):
             cam = Camera.from_record(meta["views"][i])
-            if ii == 0:
-                sample["intrinsics"] = cam.K.tolist()
+            sample.setdefault("intrinsics", cam.K.tolist())
             sample[f"input_frame_{ii}"] = {"transform_matrix": (cam.c2w @ CV_TO_GL).tolist()}
             rgb, fg = decode(members, i, "rgb"), decode(members, i, "fg")
             (tmp / f"color_{tag}_in_{ii:02d}.png").write_bytes(
@@ -108,58 +154,113 @@ def _write_larm_states(key: str, meta: dict, members: dict[str, bytes],
             (tmp / f"mask_{tag}_in_{ii:02d}.png").write_bytes(members[member(i, "part")])
             depth = decode(members, i, "depth")
             if depth.max(initial=0) >= LARM_MAX_DEPTH:
-                raise ExportError(f"{key}: view {i} has depth {depth.max():.2f}; the LARM "
-                                  f"loader clips at {LARM_MAX_DEPTH}")
+                raise ExportError(f"{unit.key}: view {i} has depth {depth.max():.2f}; the "
+                                  f"LARM loader clips at {LARM_MAX_DEPTH:g}")
             depth = np.where(depth > 0, depth, LARM_BACKGROUND).astype(np.float32)
             (tmp / f"depth_{tag}_in_{ii:02d}.exr").write_bytes(
                 encode_exr({"R": depth, "G": depth, "B": depth}))
         (tmp / f"meta_{tag}.json").write_text(json.dumps(
-            {"joint_pose": q, "key": key, "sample_0": sample}, indent=1))
+            {"joint_pose": q, "key": unit.key, "sample_0": sample}, indent=1))
 
 
-def export_lvsm_variant(key: str, members: dict[str, bytes], out: Path) -> Path:
-    meta = json.loads(members[META])
-    scene = key.replace(".", "_")
-    images = out / scene
-    tmp = out / f".{scene}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+def _write_lvsm(unit: Unit, meta: dict, members: dict[str, bytes], tmp: Path,
+                final: Path) -> None:
     frames = []
-    for i, record in enumerate(meta["views"]):
-        cam = Camera.from_record(record)
-        (tmp / f"{i:03d}.png").write_bytes(members[member(i, "rgb")])   # 3-channel RGB
-        frames.append({"image_path": str((images / f"{i:03d}.png").resolve()),
-                       "fxfycxcy": cam.fxfycxcy, "w2c": cam.w2c.tolist(), "q": record["q"]})
-    if images.exists():
-        shutil.rmtree(images)
-    os.replace(tmp, images)
-    path = out / f"{scene}.json"
-    path.write_text(json.dumps({"scene_name": scene, "frames": frames}))
-    return path
+    for q, views in unit.states.items():
+        for ii, i in enumerate(views):
+            cam = Camera.from_record(meta["views"][i])
+            (tmp / f"{ii:03d}.png").write_bytes(members[member(i, "rgb")])   # RGB, 3 channels
+            frames.append({"image_path": str(final.resolve() / f"{ii:03d}.png"),
+                           "fxfycxcy": cam.fxfycxcy, "w2c": cam.w2c.tolist(), "q": q})
+    (tmp / f"{unit.name}.json").write_text(json.dumps({"scene_name": unit.name,
+                                                       "frames": frames}))
 
 
-def export(folder: str | Path, fmt: str, out: str | Path, split: str | None = None) -> dict:
+def _place(tmp: Path, final: Path) -> None:
+    """Move the finished `tmp` folder to `final`, replacing a folder there."""
+    if final.exists():
+        old = final.with_name(f".{final.name}.old-{os.getpid()}")
+        os.replace(final, old)
+        os.replace(tmp, final)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, final)
+
+
+def _check_out(out: Path, fmt: str, overwrite: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"{out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise ExportError(f"{out} is not empty; choose a new folder or pass --overwrite "
+                          "(which replaces only what this export writes)")
+    if fmt == "larm" and "color" in str(out.resolve()):
+        raise ExportError(f"{out.resolve()}: the LARM loader replaces every 'color' in an "
+                          "image's path to find its mask and depth; choose an --out whose "
+                          "path has no 'color'")
+
+
+def export(folder: str | Path, fmt: str, out: str | Path, split: str | None = None,
+           overwrite: bool = False) -> dict:
     """Export every sample (of `split`, or all) of a build; returns counts and paths."""
-    folder, out = Path(folder), Path(out)
     if fmt not in FORMATS:
         raise ExportError(f"unknown export format '{fmt}' (choose {', '.join(FORMATS)})")
-    out.mkdir(parents=True, exist_ok=True)
-    written, warnings = [], []
-    for key, members in BuildFolder(folder).samples(split):
-        if fmt == "larm":
-            written.append(export_larm_variant(key, members, out))
-        else:
-            path = export_lvsm_variant(key, members, out)
-            n = len(json.loads(members[META])["views"])
-            if n < LVSM_MIN_FRAMES:
-                warnings.append(f"{key}: {n} frames; LVSM's shipped config needs at least "
-                                f"{LVSM_MIN_FRAMES}")
-            written.append(path)
+    build, out = BuildFolder(folder).require(), Path(out)
+    _check_out(out, fmt, overwrite)
+    entries = {e["key"]: e for e in build.index(split)}
+    shards = build.shards(split)
+    plan: dict[str, list[Unit]] = {}
+    problems, names = [], set()
+    for shard in shards:                        # 1) every sample checked, nothing written
+        for key, meta, _ in iter_shard(str(build.shard_path(shard)), lambda k, m: set()):
+            if key not in entries or entries[key]["shard"] != shard:
+                problems.append(f"{shard}: sample {key!r} is not in the index")
+                continue
+            units, bad = _units(fmt, key, upgrade_meta(meta))
+            problems += bad
+            clash = names & {u.name for u in units}
+            if clash:
+                problems.append(f"{key}: output folder {sorted(clash)[0]} twice")
+            names |= {u.name for u in units}
+            plan[key] = units
+    problems += [f"sample {k} of the index is missing from shard {entries[k]['shard']}"
+                 for k in sorted(set(entries) - set(plan))]
+    if problems:
+        more = f" (and {len(problems) - SHOWN} more)" if len(problems) > SHOWN else ""
+        raise ExportError(f"{fmt} export of {build.path} refused: "
+                          + "; ".join(problems[:SHOWN]) + more)
+    out.mkdir(parents=True, exist_ok=True)       # 2) write, checking every sample's bytes
+    written = []
+    for shard in shards:
+        for key, members in read_tar(build.shard_path(shard)).items():
+            if key not in plan:
+                continue
+            if sample_sha256(members) != entries[key]["sha256"]:
+                raise DataError(f"{build.shard_path(shard)}: sample {key} differs from its "
+                                "checksum in the index (corrupt); export stopped")
+            meta = upgrade_meta(json.loads(members[META]))
+            for unit in plan[key]:
+                final = out / unit.name
+                if final.resolve().parent != out.resolve():
+                    raise ExportError(f"{unit.name}: leaves {out}")
+                tmp = out / f".{unit.name}.tmp-{os.getpid()}"
+                shutil.rmtree(tmp, ignore_errors=True)
+                tmp.mkdir()
+                try:
+                    if fmt == "larm":
+                        _write_larm(unit, meta, members, tmp)
+                    else:
+                        _write_lvsm(unit, meta, members, tmp, final)
+                    _place(tmp, final)
+                except BaseException:
+                    shutil.rmtree(tmp, ignore_errors=True)
+                    raise
+                written.append(final)
     if fmt == "larm":
         listing = out / "list.txt"
-        listing.write_text("".join(f"{p.resolve()}/opencv_cameras.json\n" for p in written))
+        text = "".join(f"{p.resolve()}/opencv_cameras.json\n" for p in written)
     else:
         listing = out / "scenes.txt"
-        listing.write_text("".join(f"{p.resolve()}\n" for p in written))
-    return {"format": fmt, "variants": len(written), "list": str(listing),
-            "warnings": warnings}
+        text = "".join(f"{(p / (p.name + '.json')).resolve()}\n" for p in written)
+    write_bytes(listing, text.encode())
+    return {"format": fmt, "samples": len(plan), "folders": len(written),
+            "list": str(listing)}

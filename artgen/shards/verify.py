@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from artgen.buildfolder import BuildFolder
-from artgen.contract import META, SCHEMA_VERSION, VIEW_KINDS, member, meta_problems
+from artgen.contract import META, SUPPORTED_VERSIONS, VIEW_KINDS, member, meta_problems
 from artgen.shards.tar import read_tar, sample_sha256
 
 
@@ -86,9 +86,9 @@ def _check_sample(shard: str, entry: dict, members: dict[str, bytes]) -> list[st
     bad = meta_problems(meta)
     if bad:
         return problems + [f"{where}: {p}" for p in bad]
-    if meta.get("schema_version") != SCHEMA_VERSION:
+    if meta.get("schema_version") not in SUPPORTED_VERSIONS:
         problems.append(f"{where}: schema_version {meta.get('schema_version')} "
-                        f"(expected {SCHEMA_VERSION})")
+                        f"(this artgen reads {', '.join(map(str, SUPPORTED_VERSIONS))})")
     for i in range(len(meta.get("views", []))):
         missing = [member(i, k) for k in VIEW_KINDS if member(i, k) not in members]
         if missing:

@@ -1,0 +1,465 @@
+"""Fault injection: artgen used as a careless, unlucky or hostile user would use it.
+
+Each test is one case of docs/promises.md and asserts the promise itself: the build
+stops on a full disk and finishes on the rerun with nothing recorded as failed; one
+build at a time holds a folder; nothing is written or deleted outside the folder the
+user named; a checkpoint runs no code; a corrupt shard, member or checkpoint is
+named, never trained on; bad input ends in one line naming the file (exit 2), the
+machine's problems in exit 3, and bugs still show their traceback.
+"""
+import json
+import os
+import pickle
+import subprocess
+import sys
+import tarfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from artgen.builder import Build, load_recipe
+from artgen.buildfolder import BuildFolder
+from artgen.cli.main import main
+from artgen.errors import AssetError, DataError, SpecError
+from artgen.shards.tar import read_tar, sample_sha256, write_tar
+
+TINY = """
+name = "faults"
+seed = 1
+[objects]
+source = "procedural"
+specs = {specs}
+[variants]
+per_joint = {per_joint}
+[plan]
+views = 2
+[plan.camera]
+width = 40
+height = 40
+[shards]
+samples_per_shard = 2
+[split]
+test_share = 0.0
+"""
+
+
+def recipe_file(tmp_path, specs=("table",), per_joint=1, extra="") -> Path:
+    path = tmp_path / "r.toml"
+    path.write_text(TINY.format(specs=json.dumps(list(specs)), per_joint=per_joint) + extra)
+    return path
+
+
+@pytest.fixture()
+def build(tmp_path) -> Path:
+    out = tmp_path / "build"
+    Build(load_recipe(recipe_file(tmp_path, ("table", "trash_can"))), out).run(progress=False)
+    return out
+
+
+@pytest.fixture()
+def scene_build(tmp_path) -> Path:
+    """One sample LVSM's export takes: 27 cameras at the one state q=0."""
+    path = recipe_file(tmp_path).read_text().replace(
+        "views = 2", 'mode = "paired"\nviews = 27\nstates = [0.0]')
+    (tmp_path / "s.toml").write_text(path)
+    out = tmp_path / "scenes"
+    Build(load_recipe(tmp_path / "s.toml"), out).run(progress=False)
+    return out
+
+
+def outside_files(root: Path, inside: Path) -> set[Path]:
+    return {p for p in root.rglob("*") if not p.is_relative_to(inside)}
+
+
+def error_of(capsys, argv) -> tuple[int, str]:
+    code = main(argv)
+    return code, capsys.readouterr().err
+
+
+# -- data loss --------------------------------------------------------------------------
+@pytest.fixture()
+def small_disk(tmp_path):
+    """A 400 kB tmpfs at tmp_path/disk (root only: CI runs as root)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0 or subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(disk)],
+            capture_output=True).returncode:
+        pytest.skip("mounting a small tmpfs needs root (the full-disk case)")
+    yield disk
+    subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def test_a_full_disk_stops_the_build_and_the_rerun_finishes_every_sample(
+        small_disk, tmp_path, capsys):
+    path = recipe_file(tmp_path, ("table", "trash_can", "safe", "microwave"), per_joint=3)
+    out = small_disk / "b"
+    code, err = error_of(capsys, ["build", str(path), "--out", str(out), "--no-progress"])
+    assert code == 3 and err.startswith(f"artgen: error: no space left on device: {out}")
+    assert "Traceback" not in err
+    assert BuildFolder(out).failures() == []              # nothing blamed on a variant
+    manifest = out / "manifest.json"
+    assert not manifest.exists() or not json.loads(manifest.read_text())["complete"]
+    subprocess.run(["mount", "-o", "remount,size=64m", str(small_disk)], check=True)
+    assert main(["build", str(path), "--out", str(out), "--no-progress"]) == 0
+    done = json.loads(manifest.read_text())
+    assert done["complete"] and done["missing"] == 0 and done["failures"] == 0
+    assert done["samples"] == done["planned"] == len(BuildFolder(out).index())
+    assert main(["shards", "verify", str(out)]) == 0
+
+
+def test_a_read_only_output_folder_is_named_not_a_traceback(small_disk, tmp_path, capsys):
+    subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
+    code, err = error_of(capsys, ["build", str(recipe_file(tmp_path)), "--out",
+                                  str(small_disk / "b"), "--no-progress"])
+    assert code == 3 and "read-only file system" in err and str(small_disk) in err
+    assert "Traceback" not in err and "TypeError" not in err
+
+
+def test_a_second_build_of_a_folder_is_refused_naming_the_first(tmp_path, capsys):
+    out = tmp_path / "b"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from artgen.buildfolder import BuildFolder\n"
+         "with BuildFolder(sys.argv[1]).lock():\n    print('held', flush=True)\n"
+         "    time.sleep(60)", str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        code, err = error_of(capsys, ["build", str(recipe_file(tmp_path)), "--out", str(out),
+                                      "--no-progress"])
+        assert code == 3 and f"{out} is being built by process {holder.pid}" in err
+        assert not (out / "index.jsonl").exists()          # the second build wrote nothing
+    finally:
+        holder.kill()
+        holder.wait()
+    assert main(["build", str(recipe_file(tmp_path)), "--out", str(out),
+                 "--no-progress"]) == 0                    # the kernel dropped the lock
+
+
+def test_stale_temporaries_of_a_killed_build_are_cleaned_on_the_rerun(build):
+    stale = [build / ".train-000000.tar.tmp-99999", build / ".manifest.json.tmp-99999"]
+    (build / ".partial" / "train-000000.tar").mkdir(parents=True)
+    stale.append(build / ".partial" / "train-000000.tar" / ".x_000.tar.tmp-99999")
+    for p in stale:
+        p.write_bytes(b"half written")
+    Build(load_recipe(build.parent / "r.toml"), build).run(progress=False)
+    assert not any(p.exists() for p in stale)
+
+
+# -- reaching outside --------------------------------------------------------------------
+class Payload:
+    """What a crafted checkpoint pickles: unpickling it would run a command."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+def test_a_checkpoint_that_would_run_code_is_refused_everywhere(build, tmp_path, capsys):
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    with open(evil, "wb") as f:
+        pickle.dump({"model": Payload(marker)}, f)
+    import torch
+    torch.save({"format": "artgen-checkpoint-1", "state": Payload(marker)}, tmp_path / "z.pt")
+    for ckpt in (evil, tmp_path / "z.pt"):
+        code, err = error_of(capsys, ["larm", "infer", str(ckpt), "--build", str(build),
+                                      "--key", BuildFolder(build).index()[0]["key"],
+                                      "--out", str(tmp_path / "o")])
+        assert code == 2 and str(ckpt) in err and "can load safely" in err
+        code, err = error_of(capsys, ["eval", str(build / "objects" / "table-1"),
+                                      "--checkpoint", str(ckpt), "--out", str(tmp_path / "e")])
+        assert code == 2 and "can load safely" in err
+    config = tmp_path / "c.toml"
+    config.write_text('[model]\nwidth = 32\nlayers = 1\nheads = 2\n[data]\nsize = 32\n'
+                      'inputs = 1\ntargets = 1\nworkers = 0\n[optim]\nsteps = 1\n'
+                      'batch_size = 1\n')
+    code, err = error_of(capsys, ["larm", "train", str(config), "--build", str(build),
+                                  "--init-from", str(evil), "--out", str(tmp_path / "r")])
+    assert code == 2 and "can load safely" in err
+    (tmp_path / "r2" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "r2" / "checkpoints" / "step_00000009.pt").write_bytes(evil.read_bytes())
+    code, err = error_of(capsys, ["larm", "train", str(config), "--build", str(build),
+                                  "--out", str(tmp_path / "r2")])
+    assert code == 2 and "none of the 1 checkpoints" in err
+    assert not marker.exists()
+
+
+def test_a_checkpoint_with_flipped_bytes_is_refused_and_resume_falls_back(build, tmp_path,
+                                                                           caplog):
+    from artgen.larm import checkpoint
+    from artgen.larm.config import parse_config
+    from artgen.larm.train import Trainer
+    config = parse_config({"model": {"width": 32, "layers": 1, "heads": 2},
+                           "data": {"build": str(build), "size": 32, "inputs": 1,
+                                    "mode": "pretrain",
+                                    "targets": 1, "workers": 0},
+                           "optim": {"steps": 4, "batch_size": 1},
+                           "log": {"checkpoint_every": 2, "samples_every": 0},
+                           "loss": {"perceptual": 0.0}})
+    Trainer(config, tmp_path / "run").run(progress=False)
+    older, latest = checkpoint.checkpoints(tmp_path / "run" / "checkpoints")[-2:]
+    data = bytearray(latest.read_bytes())
+    data[len(data) // 2] ^= 0xFF                        # inside the tensors' bytes
+    latest.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="does not match its checksum|can load safely"):
+        checkpoint.load(latest)
+    with caplog.at_level("WARNING"):
+        resumed = Trainer(config, tmp_path / "run")
+    assert resumed.step == 2 and str(latest) in caplog.text
+    assert "resuming from the checkpoint before it" in caplog.text and older.exists()
+
+
+def rewritten(build: Path, edit) -> tuple[str, dict]:
+    """The build's first sample rewritten by `edit(key, members) -> (key, members)`,
+    with its index entry (key and sha256) made to match, as a careful forger would."""
+    folder = BuildFolder(build)
+    entry = folder.index()[0]
+    shard = folder.shard_path(entry["shard"])
+    samples = read_tar(shard)
+    members = samples.pop(entry["key"])
+    key, members = edit(entry["key"], members)
+    write_tar(shard, [(key, members), *samples.items()])
+    lines = [json.loads(line) for line in folder.index_path.read_text().splitlines()]
+    lines[0].update(key=key, sha256=sample_sha256(members))
+    folder.index_path.write_text("".join(json.dumps(e) + "\n" for e in lines))
+    return key, members
+
+
+def test_an_export_of_a_hostile_shard_reaches_nothing_outside_out(scene_build, tmp_path,
+                                                                   capsys):
+    out = tmp_path / "export"
+    out.mkdir()
+    (out / "mine.txt").write_text("a user's file")
+    code, err = error_of(capsys, ["export", str(scene_build), "--format", "lvsm", "--out",
+                                  str(out)])
+    assert code == 2 and "not empty" in err                # a non-empty --out is refused
+    # an object id that climbs: folders are named from keys, which are names
+    key, _ = rewritten(scene_build, lambda k, m: (k, {**m, "meta.json": json.dumps(dict(
+        json.loads(m["meta.json"]), object={"id": "../../escaped", "category": "x",
+                                            "source": ""})).encode()}))
+    before = outside_files(tmp_path, out)
+    assert main(["export", str(scene_build), "--format", "lvsm", "--out", str(out),
+                 "--overwrite"]) == 0
+    assert outside_files(tmp_path, out) == before and not (tmp_path / "escaped").exists()
+    assert (out / f"{key}_q0p00" / f"{key}_q0p00.json").is_file()
+    # an empty key (a member named '.meta.json'): refused, nothing deleted
+    rewritten(scene_build, lambda k, m: ("", m))
+    for fmt in ("lvsm", "larm"):
+        code, err = error_of(capsys, ["export", str(scene_build), "--format", fmt, "--out",
+                                      str(out), "--overwrite"])
+        assert code == 2 and "sample key '' is empty" in err
+    assert (out / "mine.txt").read_text() == "a user's file"
+    assert (out / f"{key}_q0p00" / f"{key}_q0p00.json").is_file()
+    assert outside_files(tmp_path, out) == before
+
+
+def test_an_export_of_a_corrupt_sample_stops_naming_it(scene_build, tmp_path):
+    from artgen.shards.export import export
+    shard = next(scene_build.glob("*.tar"))
+    data = bytearray(shard.read_bytes())
+    data[data.index(b"IDAT") + 40] ^= 0xFF              # inside the first PNG's pixels
+    shard.write_bytes(bytes(data))
+    with pytest.raises(DataError, match=rf"{shard}: sample .* differs from its checksum"):
+        export(scene_build, "lvsm", tmp_path / "x")
+
+
+def test_object_ids_that_are_paths_are_recipe_errors(tmp_path):
+    for bad in ("/abs/path", "../up", "a/b"):
+        path = tmp_path / "p.toml"
+        path.write_text(f'[objects]\nsource = "partnet"\ndata_root = "{tmp_path}"\n'
+                        f'ids = ["{bad}"]\n')
+        with pytest.raises(SpecError, match=r"objects\.ids"):
+            load_recipe(path)
+
+
+def test_a_shard_that_crashes_its_worker_the_same_way_ends_as_a_recorded_failure(tmp_path):
+    """A staged sample the worker cannot read kills it in every attempt while writing
+    the shard: after `retries` the shard's variants are recorded, no endless respawn."""
+    path = recipe_file(tmp_path, extra="\n[render]\nretries = 1\n")
+    recipe = load_recipe(path)
+    out = tmp_path / "b"
+    from artgen.builder.plan import plan_build
+    plan = plan_build(recipe, out)
+    shard, jobs = next(iter(plan.shards.items()))
+    staging = BuildFolder(out).partial_dir(shard)
+    staging.mkdir(parents=True)
+    for job in jobs:
+        (staging / f"{job.key}.tar").write_bytes(b"not a tar at all" * 64)
+    started = time.monotonic()
+    summary = Build(recipe, out).run(progress=False)
+    assert time.monotonic() - started < 120
+    failures = BuildFolder(out).failures()
+    assert summary.failures == len(jobs) and {f["key"] for f in failures} == {
+        j.key for j in jobs}
+    assert all("writing the shard" in f["error"] for f in failures)
+
+
+def test_meshes_outside_the_object_folder_are_refused_like_textures(procedural_dir,
+                                                                    tmp_path):
+    import shutil
+
+    from artgen.assets import load_object
+    folder = tmp_path / "obj"
+    shutil.copytree(procedural_dir / "storage_furniture-0", folder)
+    outside = tmp_path / "outside.obj"
+    shutil.copy(folder / "textured_objs" / "original-1.obj", outside)
+    (folder / "textured_objs" / "link.obj").symlink_to(outside)
+    urdf = folder / "mobility.urdf"
+    text = urdf.read_text()
+    names = sorted({line.split('filename="')[1].split('"')[0] for line in
+                    text.splitlines() if 'filename="' in line})
+    assert len(names) >= 4                    # three go outside, the rest stay
+    escapes = ["../outside.obj", str(outside), "textured_objs/link.obj"]
+    for old, new in zip(names, escapes):
+        text = text.replace(f'filename="{old}"', f'filename="{new}"')
+    urdf.write_text(text)
+    obj = load_object(folder)
+    refused = [w for w in obj.warnings if "outside the object folder" in w]
+    assert len(refused) == 3 and all("refused" in w for w in refused)
+    assert {e for e in escapes if any(e in w for w in refused)} == set(escapes)
+    sources = {p.source for link in obj.links.values() for p in link.parts}
+    assert sources and not sources & set(escapes)
+
+
+# -- silent corruption -----------------------------------------------------------------
+def test_the_loader_names_an_empty_cut_or_corrupt_shard_or_skips_and_counts(build):
+    pytest.importorskip("torch")
+    from artgen.shards.loader import LarmShards
+
+    def loader(source, **kw):
+        return LarmShards(source, inputs=1, targets=1, mode="pretrain", **kw)
+
+    shards = sorted(build.glob("train-*.tar"))
+    assert sum(1 for _ in loader(build)) == len(BuildFolder(build).index())
+    empty, cut = build / "empty.tar", build / "cut.tar"
+    empty.write_bytes(b"")
+    cut.write_bytes(shards[0].read_bytes()[: shards[0].stat().st_size // 2])
+    for bad in (empty, cut):
+        with pytest.raises(DataError, match=str(bad)):
+            list(loader([str(bad)]))
+        skipping = loader([str(bad), str(shards[-1])], on_error="skip", shuffle=False)
+        assert len(list(skipping)) >= 1 and skipping.skipped == 1
+    # a member that does not decode: the error names the shard, the sample, the member
+    key, members = next(iter(read_tar(shards[0]).items()))
+    broken = dict(members)
+    for name in broken:
+        if name.endswith(".rgb.png"):
+            broken[name] = b"\x89PNG not really"
+    write_tar(build / "broken.tar", [(key, broken)])
+    with pytest.raises(DataError, match=rf"broken\.tar: sample {key}: "):
+        list(loader([str(build / "broken.tar")]))
+
+
+# -- bad input that hangs or eats the machine ----------------------------------------------
+def test_huge_recipes_are_refused_at_once_with_an_estimate(tmp_path, capsys):
+    for extra, field, says in (
+            ("views = 1000000000\n", "plan", "would need about"),
+            ("[variants]\nper_joint = 1000000000\n", "variants.per_joint", "must lie in")):
+        path = tmp_path / "big.toml"
+        text = TINY.format(specs='["table"]', per_joint=1)
+        if extra.startswith("views"):
+            text = text.replace("views = 2\n", extra)
+        else:
+            text = text.replace("per_joint = 1\n", extra.split("\n")[1] + "\n")
+        path.write_text(text)
+        started = time.monotonic()
+        code, err = error_of(capsys, ["build", str(path), "--dry-run"])
+        assert code == 2 and f"field '{field}'" in err and says in err
+        assert time.monotonic() - started < 60
+    from artgen.builder.plan import MAX_VARIANTS, plan_build
+    recipe = load_recipe(recipe_file(tmp_path, per_joint=100_000))
+    recipe.objects.per_spec = 1 + MAX_VARIANTS // 100_000          # tables of 1 joint
+    with pytest.raises(SpecError, match="more than one build plans"):
+        plan_build(recipe, tmp_path / "p")
+
+
+def test_a_10000_link_chain_loads_and_inspects(tmp_path, capsys):
+    links = ['<link name="l0"><visual><geometry><box size="0.1 0.1 0.1"/></geometry>'
+             '</visual></link>']
+    joints = []
+    for i in range(1, 10_000):
+        links.append(f'<link name="l{i}"/>')
+        joints.append(f'<joint name="j{i}" type="revolute"><parent link="l{i - 1}"/>'
+                      f'<child link="l{i}"/><origin xyz="0 0 0.01"/><axis xyz="0 0 1"/>'
+                      f'<limit lower="0" upper="1"/></joint>')
+    (tmp_path / "mobility.urdf").write_text("<robot name='c'>" + "".join(links + joints)
+                                            + "</robot>")
+    assert main(["assets", "inspect", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert out.count(" revolute ") == 9_999 and "(9999 links)" in out
+
+
+def test_nan_vertices_are_dropped_naming_the_mesh_and_absurd_ranges_refused(
+        procedural_dir, tmp_path):
+    import shutil
+
+    from artgen.assets import load_object
+    folder = tmp_path / "obj"
+    shutil.copytree(procedural_dir / "table-0", folder)
+    mesh = sorted((folder / "textured_objs").glob("*.obj"))[0]
+    lines = mesh.read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("v "))
+    lines[first] = "v nan 0 inf"
+    mesh.write_text("\n".join(lines) + "\n")
+    obj = load_object(folder)
+    assert any(mesh.name in w and "NaN or infinite" in w for w in obj.warnings)
+    assert all(np.isfinite(p.mesh.vertices).all() for link in obj.links.values()
+               for p in link.parts)
+    urdf = folder / "mobility.urdf"
+    text = urdf.read_text()
+    joint = text.split('type="prismatic"')[0].rsplit('name="', 1)[1].split('"')[0]
+    upper = text.split('type="prismatic"')[1].split('upper="')[1].split('"')[0]
+    urdf.write_text(text.replace(f'upper="{upper}"', 'upper="1e300"', 1))
+    with pytest.raises(AssetError, match=rf'<joint name="{joint}">: prismatic limits'):
+        load_object(folder)
+
+
+def test_errors_say_what_and_where(build, tmp_path, capsys, procedural_dir):
+    import shutil
+    # a meta.json without views: QA names the field, no bare KeyError
+    rewritten(build, lambda k, m: (k, {**m, "meta.json": json.dumps(
+        {x: v for x, v in json.loads(m["meta.json"]).items() if x != "views"}).encode()}))
+    code = main(["qa", str(build), "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 1 and "lacks 'views'" in out
+    # semantics.txt that is not UTF-8: repaired, with a warning naming it
+    folder = tmp_path / "obj"
+    shutil.copytree(procedural_dir / "table-0", folder)
+    (folder / "semantics.txt").write_bytes(b"link_0 slider drawer\xff\xfe\n")
+    from artgen.assets import load_object
+    warnings = load_object(folder).warnings
+    assert any("semantics.txt" in w and "not UTF-8" in w for w in warnings)
+    # seed -1, a billion-pixel-wide image, an --out that is a file
+    for old, new, says in (("seed = 1", "seed = -1", "field 'seed'"),
+                           ("width = 40", "width = 1000000000", "beyond 16384 pixels")):
+        (tmp_path / "e.toml").write_text(TINY.format(specs='["table"]', per_joint=1)
+                                         .replace(old, new))
+        code, err = error_of(capsys, ["build", str(tmp_path / "e.toml"), "--dry-run"])
+        assert code == 2 and says in err and "e.toml" in err
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(SystemExit) as exit_:
+        main(["build", str(recipe_file(tmp_path)), "--out", str(tmp_path / "afile")])
+    assert exit_.value.code == 2 and "exists and is not a folder" in capsys.readouterr().err
+
+
+def test_a_bug_is_not_dressed_up_as_a_user_error(monkeypatch):
+    from artgen.cli import data
+    monkeypatch.setattr(data, "cmd_shards_verify", lambda args: {}["a key a bug forgot"])
+    with pytest.raises(KeyError):                         # a traceback, not "error: ..."
+        main(["shards", "verify", "."])
+
+
+def test_the_staged_tar_reader_rejects_a_corrupt_header(build):
+    from artgen.shards.tar import ShardError, iter_shard
+    shard = next(build.glob("*.tar"))
+    data = bytearray(shard.read_bytes())
+    data[10] ^= 0x01                              # the first member header's name
+    bad = build / "hdr.tar"
+    bad.write_bytes(bytes(data))
+    with pytest.raises((ShardError, tarfile.TarError)):
+        list(iter_shard(str(bad)))
