@@ -23,7 +23,7 @@ from artgen.assets.meshes import material_key
 from artgen.assets.textures import TextureBank, TextureEntry
 from artgen.errors import UsageError
 from artgen.seeding import seed_sequence
-from artgen.variant import STATIC, Variant
+from artgen.variant import OTHERS, STATIC, Variant
 
 
 @dataclass
@@ -91,15 +91,30 @@ def swap_textures(obj: ArticulatedObject, bank: TextureBank, rng: np.random.Gene
 
 
 def make_variant(obj: ArticulatedObject, joint: str, index: int, seed: int,
-                 config: AugmentConfig | None = None,
-                 bank: TextureBank | None = None) -> Variant:
-    """Variant `index` of `obj` for target `joint`, drawn from the run `seed`."""
+                 config: AugmentConfig | None = None, bank: TextureBank | None = None,
+                 others: str = "rest", held: dict[str, float] | None = None) -> Variant:
+    """Variant `index` of `obj` for target `joint`, drawn from the run `seed`. The other
+    movable joints are at rest, or (``others="random"``) at states drawn from the
+    child stream ``"others"``; `held` sets some of them to given states (q), as
+    :func:`artgen.render.reveal.reveal` does. Normalization sweeps the target with the
+    others where they are held."""
     config = config or AugmentConfig()
     target = obj.joints.get(joint)
     static = joint == STATIC and target is None
     if not static and (target is None or not target.movable):
         movable = ", ".join(j.name for j in obj.movable_joints()) or "none"
         raise UsageError(f"{obj.name}: '{joint}' is not a movable joint (movable: {movable})")
+    if others not in OTHERS:
+        raise UsageError(f"others '{others}': expected one of {', '.join(OTHERS)}")
+    states: dict[str, float] = {}
+    if others == "random":
+        draw = np.random.default_rng(seed_sequence(seed, obj.name, joint, index, "others"))
+        states = {j.name: float(draw.uniform()) for j in obj.movable_joints()
+                  if j.name != joint}
+    for name, q in (held or {}).items():
+        if name == joint or name not in obj.joints or not obj.joints[name].movable:
+            raise UsageError(f"{obj.name}: cannot hold '{name}' (not another movable joint)")
+        states[name] = float(q)
     rng = np.random.default_rng(seed_sequence(seed, obj.name, joint, index))
     scale = np.ones(3)
     textures: dict[str, dict | None] = {}
@@ -113,7 +128,8 @@ def make_variant(obj: ArticulatedObject, joint: str, index: int, seed: int,
             augmented, textures = swap_textures(obj, bank, rng, config.texture_swap_prob,
                                                 config.texture_size)
         augmented = augmented.transformed(np.diag(scale))
-    centre, s = augmented.normalization(None if static else joint)
+    centre, s = augmented.normalization(None if static else joint, held=states)
     normalized = augmented.transformed(np.eye(3) * s, -s * centre)
     return Variant(normalized, joint, index, seed, scale=scale, textures=textures,
-                   centre=centre, norm_scale=s, scale_range=tuple(config.scale_range))
+                   centre=centre, norm_scale=s, scale_range=tuple(config.scale_range),
+                   held=states, others=others)

@@ -132,19 +132,26 @@ def upgrade_meta(meta: dict) -> dict:
     return meta
 
 
-def joint_record(obj, joint) -> dict:
+def joint_record(obj, joint, parent_pose: np.ndarray | None = None) -> dict:
     """A joint as meta.json stores it: world (normalized) frame, `origin` a point on
-    the axis, physical limits, and the links it moves."""
+    the axis, physical limits, and the links it moves. `parent_pose` is the parent
+    link's displacement in the variant's held configuration (other joints held open
+    move the joints below them); the axis and origin are given there."""
+    axis, origin = np.asarray(joint.axis, float), np.asarray(joint.origin, float)
+    if parent_pose is not None:
+        axis, origin = parent_pose[:3, :3] @ axis, parent_pose[:3, :3] @ origin + \
+            parent_pose[:3, 3]
     return {"name": joint.name, "type": joint.type, "parent": joint.parent,
-            "child": joint.child, "axis": np.asarray(joint.axis).tolist(),
-            "origin": np.asarray(joint.origin).tolist(), "lower": joint.lower,
-            "upper": joint.upper, "limited": joint.limited, "label": joint.label,
-            "rest": joint.rest, "moves": obj.moved_links(joint.name) if joint.movable else []}
+            "child": joint.child, "axis": axis.tolist(), "origin": origin.tolist(),
+            "lower": joint.lower, "upper": joint.upper, "limited": joint.limited,
+            "label": joint.label, "rest": joint.rest,
+            "moves": obj.moved_links(joint.name) if joint.movable else []}
 
 
 def sample_meta(variant, scene, plan, renderer: dict) -> dict:
     """meta.json of a variant rendered with `plan` (see docs/design.md, Shards)."""
     obj = variant.object
+    posed = obj.link_transforms(q=variant.configuration(0.0))     # the target at q=0
     return {
         "schema_version": SCHEMA_VERSION,
         "key": variant.key,
@@ -153,8 +160,8 @@ def sample_meta(variant, scene, plan, renderer: dict) -> dict:
         "variant": variant.record(),
         "kind": "static" if variant.is_static else "articulated",
         "target_joint": None if variant.is_static else joint_record(
-            obj, obj.joints[variant.joint]),
-        "joints": [joint_record(obj, j) for j in obj.joint_order()],
+            obj, obj.joints[variant.joint], posed[obj.joints[variant.joint].parent]),
+        "joints": [joint_record(obj, j, posed[j.parent]) for j in obj.joint_order()],
         "links": scene.link_names,
         "part_links": scene.part_links,
         "lighting": scene.lighting.record(),

@@ -7,6 +7,8 @@ and the contract's `meta` (a rendered ViewSet, a sample decoded by QA).
 """
 from __future__ import annotations
 
+import html
+
 import numpy as np
 from PIL import Image, ImageDraw
 
@@ -58,3 +60,12 @@ def overview(viewsets, columns: int = 8, label_height: int = 14) -> Image.Image:
         sheet.paste(Image.fromarray(tile).resize((w, h)), (x, y + label_height))
         draw.text((x + 2, y + 1), views.meta["key"][:w // 6], fill=(230, 230, 230))
     return sheet
+
+
+def html_page(title: str, body: str) -> str:
+    """A report page (QA, census): the shared head and style around `body`."""
+    return f"""<!doctype html><meta charset=utf-8><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;margin:2em}} td,th{{padding:2px 10px;text-align:left}}
+.bad{{color:#b00}} .ok{{color:#070}} .warn{{color:#a60}} img{{max-width:100%}}
+table{{border-collapse:collapse}} tr:nth-child(even){{background:#f4f4f4}}</style>
+{body}"""

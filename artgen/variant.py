@@ -5,7 +5,7 @@ it as it is. Its `record()` is the ``variant`` part of meta.json.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -14,6 +14,9 @@ from artgen.contract import texture_records
 
 #: The "joint" of a static object's variants (no joint moves; keys read object_static_i).
 STATIC = "static"
+#: How a variant holds the joints that are not its target: at rest (lower limit), at
+#: a random state each, or opened just enough to show the target's part (reveal).
+OTHERS = ("rest", "random", "reveal")
 
 
 @dataclass
@@ -29,6 +32,8 @@ class Variant:
     centre: np.ndarray
     norm_scale: float
     scale_range: tuple[float, float] = (0.5, 2.0)   # what `scale` was drawn from
+    held: dict[str, float] = field(default_factory=dict)   # q of non-target joints not
+    others: str = "rest"            # at rest, and the policy that chose them (OTHERS)
 
     @classmethod
     def as_is(cls, obj: ArticulatedObject, joint: str) -> "Variant":
@@ -38,6 +43,16 @@ class Variant:
     @property
     def is_static(self) -> bool:
         return self.joint == STATIC
+
+    def configuration(self, q: float = 0.0) -> dict[str, float]:
+        """The joint states (q per joint) of the variant with its target at `q`: the
+        held joints at their states, every other joint at rest."""
+        return dict(self.held) if self.is_static else {**self.held, self.joint: float(q)}
+
+    def held_states(self) -> list[dict]:
+        """Every non-target movable joint and the q it is held at (rest included)."""
+        return [{"joint": j.name, "q": float(self.held.get(j.name, j.q(j.rest)))}
+                for j in self.object.movable_joints() if j.name != self.joint]
 
     @property
     def key(self) -> str:
@@ -53,4 +68,5 @@ class Variant:
             "scale_range": list(self.scale_range),
             "textures": texture_records(self.textures),
             "normalization": {"centre": self.centre.tolist(), "scale": self.norm_scale},
+            "others": self.others, "held": self.held_states(),
         }

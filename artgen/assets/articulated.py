@@ -227,16 +227,19 @@ class ArticulatedObject:
         return mesh, np.concatenate(face_link), names
 
     def sweep_points(self, joint: str | None, steps: int | None = None,
-                     q_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+                     q_range: tuple[float, float] = (0.0, 1.0),
+                     held: Mapping[str, float] | None = None) -> np.ndarray:
         """Hull vertices of every link at states sampled over `joint`'s range of q
         (joint None: at rest, for static objects).
 
-        Other joints are at rest. Revolute sweeps are sampled at <= 2 degree steps;
-        prismatic motion is linear, so its two ends bound it. Hull vertices suffice:
-        bounds and farthest-point distances are attained on them.
+        Other joints are at rest, or at the states `held` gives them (q per joint).
+        Revolute sweeps are sampled at <= 2 degree steps; prismatic motion is linear,
+        so its two ends bound it. Hull vertices suffice: bounds and farthest-point
+        distances are attained on them.
         """
+        held = dict(held or {})
         if joint is None:
-            rest = self.link_transforms()
+            rest = self.link_transforms(q=held)
             return np.concatenate([trimesh.transform_points(_hull_points(
                 self.link_vertices(n)), rest[n]) for n in self.links])
         j = self._movable(joint)
@@ -245,11 +248,11 @@ class ArticulatedObject:
             span = np.degrees(abs(j.upper - j.lower) * (q_range[1] - q_range[0]))
             steps = 2 if j.type == "prismatic" else max(2, int(np.ceil(span / 2)) + 1)
         hulls = {n: _hull_points(self.link_vertices(n)) for n in self.links}
-        rest = self.link_transforms()
+        rest = self.link_transforms(q=held)
         points = [trimesh.transform_points(hulls[n], rest[n])
                   for n in self.links if n not in moved]
         for q in np.linspace(q_range[0], q_range[1], steps):
-            posed = self.link_transforms(q={joint: q})
+            posed = self.link_transforms(q={**held, joint: q})
             points += [trimesh.transform_points(hulls[n], posed[n]) for n in moved]
         return np.concatenate(points)
 
@@ -262,13 +265,14 @@ class ArticulatedObject:
             return _aabb(np.concatenate(pts))
         return _aabb(self.sweep_points(joint, q_range=q_range))
 
-    def normalization(self, joint: str | None) -> tuple[np.ndarray, float]:
+    def normalization(self, joint: str | None, held: Mapping[str, float] | None = None
+                      ) -> tuple[np.ndarray, float]:
         """(centre, scale) of the design contract: world = (p - centre) * scale.
 
-        centre is the centre of the box swept over `joint`'s range; scale puts the
-        farthest vertex of the sweep at distance 0.5.
+        centre is the centre of the box swept over `joint`'s range (the other joints
+        at rest or `held`); scale puts the farthest vertex of the sweep at distance 0.5.
         """
-        pts = self.sweep_points(joint)
+        pts = self.sweep_points(joint, held=held)
         box = _aabb(pts)
         centre = box.mean(axis=0)
         radius = float(np.linalg.norm(pts - centre, axis=1).max())

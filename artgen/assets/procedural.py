@@ -12,7 +12,7 @@ give the same bytes.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -226,6 +226,9 @@ class _Builder:
             self.faces[part.name] = {"front": outer, "top": outer}
         elif part.type == "drawer":
             t = self.draw(part.thickness)
+            inset = self.draw(part.inset) if part.inset[1] > 0 else 0.0
+            if inset:                      # behind the face, e.g. behind a closed door
+                face = replace(face.offset(-inset), depth=face.depth - inset)
             depth = 0.92 * face.depth
             wall = 0.012
             front, uv = panel(face, 0, su, 0, sv, 0.0, t)

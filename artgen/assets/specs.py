@@ -38,6 +38,8 @@ class PartSpec:
     material: str = "plastic"
     handle: str = ""                       # doors, drawers: a bar of this look ("" = none)
     continuous: bool = False               # knobs: no limits
+    inset: Range = (0.0, 0.0)              # drawers: how far behind the face (metres),
+                                           # e.g. behind a closed door on the same face
 
 
 @dataclass
@@ -141,6 +143,10 @@ def _part(path, i: int, table: dict, names: set[str]) -> PartSpec:
     if table.get("handle"):
         part.handle = _choice(path, where + "handle", table["handle"], LOOKS)
     part.continuous = bool(table.get("continuous", False))
+    if "inset" in table:
+        part.inset = _range(path, where + "inset", table["inset"])
+        if part.inset[0] < 0 or part.type != "drawer":
+            raise SpecError(path, where + "inset", "drawers only, and not negative")
     if part.type == "drawer" and part.face != "front":
         raise SpecError(path, where + "face", "drawers open from the front face")
     if part.continuous and part.type != "knob":

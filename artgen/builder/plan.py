@@ -117,7 +117,8 @@ def _partnet_objects(recipe: Recipe) -> list[tuple[str, Path]]:
     return [(p.name, p) for p in sorted(root.iterdir()) if (p / "mobility.urdf").is_file()]
 
 
-def _targets(obj, recipe: Recipe) -> list[str]:
+def target_joints(obj, recipe: Recipe) -> list[str]:
+    """The joints of `obj` a recipe targets: of its types, limited (or continuous)."""
     types = set(recipe.joints.types)
     return [j.name for j in obj.movable_joints()
             if j.type in types and (j.limited or j.type == "continuous")]
@@ -182,7 +183,7 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
         if (cats and obj.category not in cats) or obj.category in \
                 recipe.objects.exclude_categories:
             continue
-        joints = [STATIC] if static else _targets(obj, recipe)
+        joints = [STATIC] if static else target_joints(obj, recipe)
         bad = next((j for j in joints if name_problem(j)), None)
         entries.append(ObjectEntry(name, str(folder), obj.category, joints=joints,
                                    error=f"joint name '{bad}' {name_problem(bad)}: it "

@@ -15,6 +15,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from artgen.augment import AugmentConfig
 from artgen.errors import SpecError
+from artgen.variant import OTHERS
 from artgen.render.plan import CameraConfig, PlanConfig, PlanError
 from artgen.tomlconfig import parse_table, read_toml
 
@@ -41,6 +42,7 @@ class ObjectsConfig:
 class JointsConfig:
     types: list = field(default_factory=lambda: ["revolute", "prismatic"])
     continuous_range_deg: tuple = (0.0, 360.0)   # used when "continuous" is in types
+    others: str = "rest"              # the non-target joints: rest | random | reveal
 
 
 @dataclass
@@ -127,6 +129,8 @@ def _check(path: str, r: Recipe) -> None:
     unknown = sorted(set(r.joints.types) - set(JOINT_TYPES))
     if unknown or not r.joints.types:
         bad("joints.types", f"{unknown or 'empty'}: expected some of {', '.join(JOINT_TYPES)}")
+    if r.joints.others not in OTHERS:
+        bad("joints.others", f"'{r.joints.others}': expected one of {', '.join(OTHERS)}")
     lo, hi = r.joints.continuous_range_deg
     if not -7200 <= lo < hi <= 7200:
         bad("joints.continuous_range_deg", f"[{lo}, {hi}]: need -7200 <= lo < hi <= 7200 "

@@ -23,6 +23,7 @@ from artgen.buildfolder import BuildFolder
 from artgen.errors import storage_error
 from artgen.files import write_json
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
+from artgen.variant import STATIC
 
 
 class ShardWorker:
@@ -86,14 +87,20 @@ class ShardWorker:
         """The sample's members; raises with `.stage` set on the exception."""
         from artgen.augment import make_variant
         from artgen.render import plan_views
-        stage = "load"
+        from artgen.render.reveal import reveal
+        stage, r = "load", self.recipe
         try:
             obj = self.obj(job.folder)
             stage = "augment"
-            variant = make_variant(obj, job.joint, job.index, self.recipe.seed,
-                                   self.recipe.variants.augment_config(), self.bank())
-            stage = "plan"
-            plan = plan_views(variant, self.recipe.plan, self.measurer())
+            args = (obj, job.joint, job.index, r.seed, r.variants.augment_config(),
+                    self.bank())
+            if r.joints.others == "reveal" and job.joint != STATIC:
+                stage = "plan"
+                variant, plan = reveal(*args, r.plan, self.measurer())
+            else:
+                variant = make_variant(*args, others=r.joints.others)
+                stage = "plan"
+                plan = plan_views(variant, r.plan, self.measurer())
             stage = "render"
             views = self.renderer().render(variant, plan)
             stage = "encode"

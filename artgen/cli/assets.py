@@ -87,6 +87,27 @@ def cmd_generate(args) -> int:
     return 0
 
 
+def cmd_census(args) -> int:
+    """What a recipe would make of every object under a dataset root."""
+    from artgen.builder import load_recipe
+    from artgen.builder.census import format_table, run_census
+    from artgen.builder.recipe import Recipe
+    if args.recipe:
+        recipe = load_recipe(args.recipe, data_root=args.root)
+    else:
+        recipe = Recipe(name="census")
+        recipe.objects.source, recipe.objects.data_root = "partnet", args.root
+    census = run_census(args.root, recipe, args.out, args.workers, not args.no_plan,
+                        progress=not args.no_progress)
+    if args.json:
+        print(json.dumps(census.record(), indent=1))
+    else:
+        print(format_table(census))
+    if args.out:
+        print(f"\nwrote census.json, census.txt and index.html to {args.out}")
+    return 0
+
+
 def variant_row(v) -> dict:
     j = v.object.joints[v.joint]
     swapped = sum(1 for t in v.textures.values() if t is not None)
@@ -171,6 +192,19 @@ def add_parsers(sub) -> None:
     p.add_argument("path", help="a PartNet-Mobility object folder, or a spec .toml")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=cmd_inspect)
+    p = asub.add_parser("census", help="what a recipe makes of every object under a "
+                        "dataset root: loads/repaired/fatal, joints, plannable targets")
+    p.add_argument("root", help="a PartNet-Mobility root (one folder per object)")
+    p.add_argument("--recipe", help="the recipe whose targets and cameras are checked "
+                   "(default: the recipe defaults)")
+    p.add_argument("--out", type=folder, help="write census.json, census.txt and "
+                   "index.html here (and resume from its census.jsonl)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--no-plan", action="store_true", help="skip the plan of every target "
+                   "joint (only load and count)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_census)
     p = asub.add_parser("generate", help="write procedural objects from specs")
     p.add_argument("specs", nargs="*", help="spec files (default: the built-in ones)")
     p.add_argument("--out", type=folder, required=True, help="output folder")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from artgen import resources
 from artgen.cli.common import folder, print_table
+from artgen.render.plan import human_bytes
 from artgen.errors import UsageError
 
 
@@ -28,25 +29,39 @@ def cmd_build(args) -> int:
 
 
 def dry_run(recipe, plan, workers: int) -> int:
-    """Print the objects, joints, variants and a time estimate of a planned build."""
+    """Print the objects, joints, variants and a time estimate of a planned build; for
+    a PartNet recipe the census of its objects (which target joints can be planned)."""
     from artgen.builder.estimate import seconds_per_view
-    rows = [{"name": o.name, "category": o.category or "-", "split": o.split,
-             "joints": ",".join(o.joints) or "-", "note": o.error[:60] or ""}
-            for o in plan.objects]
-    print_table(rows, [("name", "object"), ("category", "category"), ("split", "split"),
-                       ("joints", "target joints"), ("note", "problem")])
     info = plan.summary()
-    per_split = ", ".join(f"{k} {v}" for k, v in info["variants_per_split"].items())
+    jobs = plan.jobs
+    if recipe.objects.source == "partnet":
+        from artgen.builder.census import format_table, run_census
+        census = run_census(recipe.objects.data_root, recipe, workers=workers,
+                            folders=[o.folder for o in plan.objects], progress=True)
+        print(format_table(census))
+        ok = {(r["id"], p["joint"]) for r in census.rows for p in r["plans"] if p["ok"]}
+        jobs = [j for j in plan.jobs if (j.object, j.joint) in ok]
+        print(f"\n{len(ok)} of {info['joints']} target joints can be planned; the others "
+              "would be recorded as plan failures")
+    else:
+        rows = [{"name": o.name, "category": o.category or "-", "split": o.split,
+                 "joints": ",".join(o.joints) or "-", "note": o.error[:60] or ""}
+                for o in plan.objects]
+        print_table(rows, [("name", "object"), ("category", "category"), ("split", "split"),
+                           ("joints", "target joints"), ("note", "problem")])
+    views = len(jobs) * recipe.plan.total_views
+    per_split = ", ".join(f"{k} {sum(j.split == k for j in jobs)}"
+                          for k in info["variants_per_split"])
     print(f"\n{info['objects']} objects ({info['unusable_objects']} unusable), "
-          f"{info['joints']} target joints, {info['variants']} variants ({per_split}), "
-          f"{info['views']} views of {recipe.plan.camera.width}x"
-          f"{recipe.plan.camera.height} on {recipe.render.backend}, "
-          f"{info['shards']} shards")
-    if plan.jobs:
-        per_view = seconds_per_view(recipe, plan.jobs[0])
-        total = per_view * info["views"] / max(1, workers)
-        print(f"calibration: {per_view:.3f} s/view on this machine -> about "
-              f"{total / 60:.1f} min with {workers} worker(s)")
+          f"{info['joints']} target joints, {len(jobs)} variants ({per_split}), "
+          f"{views} views of {recipe.plan.camera.width}x{recipe.plan.camera.height} on "
+          f"{recipe.render.backend}, {info['shards']} shards")
+    if jobs:
+        per_view, per_view_bytes = seconds_per_view(recipe, jobs[0])
+        total = per_view * views / max(1, workers)
+        print(f"calibration: {per_view:.3f} s/view and {per_view_bytes / 1e3:.0f} kB/view "
+              f"on this machine -> about {total / 60:.1f} min with {workers} worker(s) and "
+              f"{human_bytes(per_view_bytes * views)} of shards")
     return 0
 
 

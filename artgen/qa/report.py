@@ -16,7 +16,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from artgen.cameras import Camera
-from artgen.pictures import contact_sheet
+from artgen.pictures import contact_sheet, html_page
 
 
 def axis_overlay(rgb: np.ndarray, depth: np.ndarray, part: np.ndarray, camera: Camera,
@@ -106,10 +106,7 @@ def write_html(report: dict, plot_files: list[str], sheets: dict[str, str],
             for r in bad)) if bad else "<span class=ok>pass</span>"
         parts.append(f"<h3>{e(key)}</h3><p>{status}</p><img src='{e(sheets[key])}'>")
     failures = report["stats"].get("build_failures", {})
-    path.write_text(f"""<!doctype html><meta charset=utf-8><title>artgen QA</title>
-<style>body{{font-family:sans-serif;margin:2em}} td,th{{padding:2px 10px}}
-.bad{{color:#b00}} .ok{{color:#070}} img{{max-width:100%}}</style>
-<h1>QA of {e(report['folder'])}</h1>
+    path.write_text(html_page("artgen QA", f"""<h1>QA of {e(report['folder'])}</h1>
 <p>{report['samples_checked']} samples checked, {len(report['failing_samples'])} failing.
 Build failures by stage: {e(str(failures) if failures else 'none')}.</p>
 <table><tr><th>check</th><th>passed</th><th>failed</th><th>worst</th><th>tolerance</th></tr>
@@ -117,4 +114,4 @@ Build failures by stage: {e(str(failures) if failures else 'none')}.</p>
 {''.join(f"<p><img src='{e(p)}'></p>" for p in plot_files)}
 <h2>Samples (failing first)</h2>
 {''.join(parts)}
-""")
+"""))

@@ -231,7 +231,8 @@ def make_plan(variant, config: PlanConfig | None = None,
     obj = variant.object
     seed_path = (variant.seed, obj.name, variant.joint, variant.index)
     static = getattr(variant, "is_static", False)
-    swept = obj.sweep_points(None if static else variant.joint)
+    swept = obj.sweep_points(None if static else variant.joint,
+                             held=getattr(variant, "held", None))
     if static:                                   # no joint state: every view at q = 0
         slot_states = [[0.0]] * config.views
     elif config.mode == "mixed":

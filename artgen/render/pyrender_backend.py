@@ -185,8 +185,11 @@ class PyrenderRenderer(Renderer):
         """(H, W, 3) uint8 from the lit, multisampled colour pass."""
         return self._target(width, height).render(prs, flags=self._pr.RenderFlags.NONE)[0]
 
-    def labels(self, prs, labels, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-        """(ids uint16, planar depth float32) from the single-sample SEG pass."""
+    def labels(self, prs, labels, width: int, height: int, only: set[int] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(ids uint16, planar depth float32) from the single-sample SEG pass (of the
+        links whose ids are in `only`, when given)."""
+        labels = [(node, k) for node, k in labels if only is None or k in only]
         seg_map = {node: (k & 255, k >> 8, 0) for node, k in labels}
         for node, _ in labels:
             node.mesh.is_visible = True
@@ -230,6 +233,23 @@ class PyrenderRenderer(Renderer):
             fg.append(float((ids > 0).mean()))
             part.append(float(np.isin(ids, part_ids).mean()))
         return np.array(fg), np.array(part)
+
+    def occlusion(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
+                  size: int = 256) -> np.ndarray:
+        """(L,) for each link, how many pixels of the part it hides over the views:
+        the label pass of the part's links alone against that of the whole scene."""
+        prs, nodes, labels = self._upload(scene)
+        part_ids = {k + 1 for k in scene.part_links}
+        hidden, poses = np.zeros(len(scene.link_names) + 1, np.int64), {}
+        for cam, q in zip(cameras, states):
+            s = min(1.0, size / max(cam.width, cam.height))
+            small = cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
+            self._place(prs, nodes, scene, small, q, poses)
+            alone, _ = self.labels(prs, labels, small.width, small.height, only=part_ids)
+            ids, _ = self.labels(prs, labels, small.width, small.height)
+            covered = ids[(alone > 0) & ~np.isin(ids, list(part_ids))]
+            hidden += np.bincount(covered, minlength=len(hidden))
+        return hidden[1:]
 
     def close(self) -> None:
         self._cached = None   # the GL context stays for the process (see _offscreen)

@@ -128,11 +128,13 @@ class Scene:
     joint: str
     render_seed: int                 # seeds a backend's own sampling (Cycles)
     background: tuple[int, int, int] = (255, 255, 255)
+    held: dict[str, float] = field(default_factory=dict)   # q of the held other joints
 
     def poses(self, q: float) -> np.ndarray:
-        """(L, 4, 4) world displacement of each link with the target joint at q."""
-        transforms = self.object.link_transforms(
-            q=None if self.joint not in self.object.joints else {self.joint: float(q)})
+        """(L, 4, 4) world displacement of each link with the target joint at q (the
+        other joints held where the variant holds them)."""
+        target = {} if self.joint not in self.object.joints else {self.joint: float(q)}
+        transforms = self.object.link_transforms(q={**self.held, **target})
         return np.stack([transforms[name] for name in self.link_names])
 
 
@@ -182,4 +184,4 @@ def build_scene(variant, lighting: LightingConfig | None = None,
     render_seed = int(seed_sequence(*path, "render").generate_state(1)[0] % 2**31)
     return Scene(variant.key, names, parts, [k for k, n in enumerate(names) if n in moved],
                  sample_lighting(rng, lighting or LightingConfig()), obj, variant.joint,
-                 render_seed, tuple(background))
+                 render_seed, tuple(background), dict(getattr(variant, "held", {})))

@@ -118,6 +118,8 @@ def _ustar_samples(stream, want: Want, url: str = "<stream>"):
                 except ValueError as exc:
                     raise ShardError(f"{url}: {name} is not JSON ({exc})") from None
                 wanted = want(k, meta)
+                if wanted is True:       # a whole sample: its meta.json bytes too
+                    members[member] = data
             else:
                 members[member] = data
         else:

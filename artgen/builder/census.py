@@ -1,0 +1,266 @@
+"""A dataset census: what a recipe would make of every object under a root, before a
+build (`artgen assets census ROOT`, and the numbers `artgen build --dry-run` uses).
+
+Per object: whether it loads as it is, loads repaired (with the repairs) or not at all
+(with the error); its joints by type; which joints the recipe targets and, for each,
+whether a plan can be drawn at the recipe's camera ranges and resolution (and, if
+not, the planner's reason: the part visible in too few camera slots, no camera
+covering the object, ...); faces, texture images and size on disk. Objects are checked
+in parallel worker processes (each with one pyrender renderer for the plans), and
+every finished object is appended to ``census.jsonl`` in the output folder at once,
+so a stopped census resumes where it was (for the same recipe).
+"""
+from __future__ import annotations
+
+import hashlib
+import html
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from artgen.builder.plan import load_entry, target_joints
+from artgen.builder.recipe import Recipe
+from artgen.files import append_jsonl, read_jsonl, write_bytes, write_json
+from artgen.pictures import html_page
+
+JOINT_TYPES = ("revolute", "prismatic", "continuous", "fixed")
+STATUSES = ("loads", "repaired", "fatal")
+
+
+@dataclass
+class Census:
+    rows: list[dict]                   # one per object, sorted by id
+    categories: dict[str, dict]        # per category totals, and "all"
+
+    def record(self) -> dict:
+        return {"objects": self.rows, "categories": self.categories}
+
+
+def object_folders(root: str | Path) -> list[Path]:
+    """Every PartNet-format object folder directly under `root`, sorted by name."""
+    return sorted(p for p in Path(root).iterdir() if (p / "mobility.urdf").is_file())
+
+
+def _disk_bytes(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
+def census_object(folder: Path, recipe: Recipe, measurer=None) -> dict:
+    """One object's row; with a `measurer` (a renderer that measures), a plan is drawn
+    for variant 0 of every target joint."""
+    started = time.perf_counter()
+    row = {"id": folder.name, "category": "", "status": "fatal", "error": "",
+           "repairs": [], "joints": {t: 0 for t in JOINT_TYPES}, "targets": [],
+           "plans": [], "faces": 0, "textures": 0, "bytes": _disk_bytes(folder)}
+    try:
+        obj = load_entry(folder, recipe)
+    except Exception as exc:                # a broken object is a row, not a stop
+        text = str(exc)
+        row["error"] = text.splitlines()[0] if text else type(exc).__name__
+        row["seconds"] = time.perf_counter() - started
+        return row
+    from artgen.assets.meshes import has_texture, material_key
+    pieces = [p for link in obj.links.values() for p in link.parts]
+    row.update(category=obj.category, status="repaired" if obj.warnings else "loads",
+               repairs=list(obj.warnings), faces=int(sum(len(p.mesh.faces) for p in pieces)),
+               textures=len({material_key(p.mesh) for p in pieces if has_texture(p.mesh)}))
+    for j in obj.joints.values():
+        row["joints"][j.type] = row["joints"].get(j.type, 0) + 1
+    row["targets"] = target_joints(obj, recipe)
+    if measurer is not None:
+        row["plans"] = [{"joint": j, **_plannable(obj, j, recipe, measurer)}
+                        for j in row["targets"]]
+    row["seconds"] = time.perf_counter() - started
+    return row
+
+
+def _plannable(obj, joint: str, recipe: Recipe, measurer) -> dict:
+    """Whether the build could plan variant 0 of `joint` (as its worker would)."""
+    from artgen.augment import make_variant
+    from artgen.render import plan_views
+    from artgen.render.plan import PlanError
+    from artgen.render.reveal import reveal
+    args = (obj, joint, 0, recipe.seed, recipe.variants.augment_config(), None)
+    try:
+        if recipe.joints.others == "reveal":
+            variant, _ = reveal(*args, recipe.plan, measurer)
+        else:
+            variant = make_variant(*args, others=recipe.joints.others)
+            plan_views(variant, recipe.plan, measurer)
+    except PlanError as exc:
+        return {"ok": False, "why": str(exc).split(": ", 1)[-1]}
+    held = {h["joint"]: round(h["q"], 3) for h in variant.held_states() if h["q"] > 0}
+    return {"ok": True, "why": "", "held": held}
+
+
+# -- workers --------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _start_worker(recipe: Recipe, plan: bool) -> None:
+    from artgen.render import get_renderer
+    _WORKER["recipe"] = recipe
+    _WORKER["measurer"] = get_renderer("pyrender") if plan else None
+
+
+def _work(folder: str) -> dict:
+    return census_object(Path(folder), _WORKER["recipe"], _WORKER["measurer"])
+
+
+def _recipe_hash(recipe: Recipe, plan: bool) -> str:
+    record = json.dumps({"recipe": recipe.record(), "plan": plan}, sort_keys=True)
+    return hashlib.sha256(record.encode()).hexdigest()[:16]
+
+
+def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
+               workers: int = 1, plan: bool = True, progress: bool = False,
+               folders: list[Path] | None = None) -> Census:
+    """The census of every object under `root` (or of `folders`), resumed from
+    `out`/census.jsonl when it was made for the same recipe; writes census.json,
+    census.txt and index.html to `out` when given."""
+    from tqdm import tqdm
+    folders = object_folders(root) if folders is None else sorted(map(Path, folders))
+    tag = _recipe_hash(recipe, plan)
+    done: dict[str, dict] = {}
+    log = None
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        log = out / "census.jsonl"
+        done = {r["id"]: r for r in read_jsonl(log, repair=True) if r.get("tag") == tag}
+    todo = [str(f) for f in folders if f.name not in done]
+    bar = tqdm(total=len(folders), initial=len(folders) - len(todo), unit="object",
+               desc="census", disable=not progress)
+    rows = dict(done)
+
+    def keep(row: dict) -> None:
+        rows[row["id"]] = row
+        if log is not None:
+            append_jsonl(log, [{**row, "tag": tag}])
+        bar.update(1)
+
+    try:
+        if workers > 1 and len(todo) > 1:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, _start_worker, (recipe, plan)) as pool:
+                for row in pool.imap_unordered(_work, todo):
+                    keep(row)
+        else:
+            _start_worker(recipe, plan)
+            for folder in todo:
+                keep(_work(folder))
+    finally:
+        bar.close()
+    census = Census(sorted(({k: v for k, v in r.items() if k != "tag"}
+                            for r in rows.values()), key=lambda r: r["id"]), {})
+    census.categories = summarize(census.rows)
+    if out is not None:
+        write_json(out / "census.json", census.record())
+        write_bytes(out / "census.txt", (format_table(census) + "\n").encode())
+        write_bytes(out / "index.html", html_report(census, str(root)).encode())
+    return census
+
+
+# -- summaries ------------------------------------------------------------------------
+def summarize(rows: list[dict]) -> dict[str, dict]:
+    """Totals per category and over all objects ("all")."""
+    out: dict[str, dict] = {}
+    for group, items in [*_by_category(rows).items(), ("all", rows)]:
+        plans = [p for r in items for p in r["plans"]]
+        out[group] = {
+            "objects": len(items),
+            **{s: sum(r["status"] == s for r in items) for s in STATUSES},
+            "joints": {t: sum(r["joints"].get(t, 0) for r in items) for t in JOINT_TYPES},
+            "targets": sum(len(r["targets"]) for r in items),
+            "plannable": sum(p["ok"] for p in plans), "checked": len(plans),
+            "faces": sum(r["faces"] for r in items),
+            "bytes": sum(r["bytes"] for r in items)}
+    return out
+
+
+def _by_category(rows: list[dict]) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    for r in rows:
+        out.setdefault(r["category"] or "?", []).append(r)
+    return dict(sorted(out.items()))
+
+
+def _plans_text(row: dict) -> str:
+    if not row["plans"]:
+        return "-" if not row["targets"] else "not checked"
+    return f"{sum(p['ok'] for p in row['plans'])}/{len(row['plans'])}"
+
+
+def _note(row: dict) -> str:
+    if row["status"] == "fatal":
+        return row["error"]
+    bad = [f"{p['joint']}: {p['why']}" for p in row["plans"] if not p["ok"]]
+    opened = [f"{p['joint']} revealed ({', '.join(f'{j}={q}' for j, q in p['held'].items())})"
+              for p in row["plans"] if p["ok"] and p.get("held")]
+    repairs = f"{len(row['repairs'])} repairs" if row["repairs"] else ""
+    return "; ".join([x for x in [repairs] if x] + opened + bad)
+
+
+def format_table(census: Census) -> str:
+    """The per-object and per-category tables, as `artgen assets census` prints them."""
+    head = ("object", "category", "status", "rev", "pri", "cont", "fixed", "targets",
+            "planned", "faces", "tex", "MB", "notes")
+    lines = [head]
+    for r in census.rows:
+        j = r["joints"]
+        lines.append((r["id"], r["category"] or "?", r["status"], str(j["revolute"]),
+                      str(j["prismatic"]), str(j["continuous"]), str(j["fixed"]),
+                      ",".join(r["targets"]) or "-", _plans_text(r), str(r["faces"]),
+                      str(r["textures"]), f"{r['bytes'] / 1e6:.1f}", _note(r)[:120]))
+    widths = [max(len(line[i]) for line in lines) for i in range(len(head) - 1)]
+    text = ["  ".join(c.ljust(w) for c, w in zip(line, widths)) + "  " + line[-1]
+            for line in lines]
+    text.append("")
+    chead = ("category", "objects", "loads", "repaired", "fatal", "rev", "pri", "cont",
+             "targets", "planned", "MB")
+    clines = [chead]
+    for name, c in census.categories.items():
+        clines.append((name, str(c["objects"]), str(c["loads"]), str(c["repaired"]),
+                       str(c["fatal"]), str(c["joints"]["revolute"]),
+                       str(c["joints"]["prismatic"]), str(c["joints"]["continuous"]),
+                       str(c["targets"]),
+                       f"{c['plannable']}/{c['checked']}" if c["checked"] else "-",
+                       f"{c['bytes'] / 1e6:.1f}"))
+    cw = [max(len(line[i]) for line in clines) for i in range(len(chead))]
+    text += ["  ".join(c.ljust(w) for c, w in zip(line, cw)) for line in clines]
+    return "\n".join(text)
+
+
+def html_report(census: Census, root: str) -> str:
+    e = html.escape
+    rows = []
+    for r in census.rows:
+        status = {"loads": "ok", "repaired": "warn", "fatal": "bad"}[r["status"]]
+        plans = "".join(f"<li class={'ok' if p['ok'] else 'bad'}>{e(p['joint'])}: "
+                        f"{'plannable' if p['ok'] else e(p['why'])}"
+                        f"{' (' + e(str(p['held'])) + ')' if p.get('held') else ''}</li>"
+                        for p in r["plans"])
+        repairs = "".join(f"<li>{e(w)}</li>" for w in r["repairs"][:20])
+        j = r["joints"]
+        rows.append(
+            f"<tr><td>{e(r['id'])}</td><td>{e(r['category'] or '?')}</td>"
+            f"<td class={status}>{r['status']}{'<br>' + e(r['error']) if r['error'] else ''}"
+            f"</td><td>{j['revolute']}/{j['prismatic']}/{j['continuous']}/{j['fixed']}</td>"
+            f"<td><ul>{plans}</ul></td><td>{r['faces']}</td><td>{r['textures']}</td>"
+            f"<td>{r['bytes'] / 1e6:.1f}</td><td><ul>{repairs}</ul></td></tr>")
+    cats = "".join(
+        f"<tr><td>{e(name)}</td><td>{c['objects']}</td><td>{c['loads']}</td>"
+        f"<td>{c['repaired']}</td><td>{c['fatal']}</td><td>{c['targets']}</td>"
+        f"<td>{c['plannable']}/{c['checked']}</td><td>{c['bytes'] / 1e6:.1f}</td></tr>"
+        for name, c in census.categories.items())
+    return html_page("artgen census", f"""<h1>Census of {e(root)}</h1>
+<table><tr><th>category</th><th>objects</th><th>loads</th><th>repaired</th><th>fatal</th>
+<th>targets</th><th>plannable</th><th>MB</th></tr>{cats}</table>
+<h2>Objects</h2>
+<table><tr><th>object</th><th>category</th><th>status</th><th>rev/pri/cont/fixed</th>
+<th>target joints</th><th>faces</th><th>textures</th><th>MB</th><th>repairs</th></tr>
+{''.join(rows)}</table>
+""")
+

@@ -1,0 +1,91 @@
+"""The dataset census: every object of a root with its status, joints counted from the
+URDF itself, the recipe's targets and whether they can be planned; resumed from its
+log; the numbers a dry run uses."""
+import json
+import shutil
+
+import pytest
+from lxml import etree
+
+from artgen.builder.census import run_census
+from artgen.builder.recipe import parse_recipe
+from artgen.cli.main import main
+
+SMALL = {"objects": {"source": "partnet"}, "plan": {"views": 4, "camera": {
+    "width": 64, "height": 64, "max_attempts": 10}}}
+
+
+def urdf_joint_types(folder) -> dict[str, int]:
+    """Joint types counted from the XML (comments are not joints), not by artgen."""
+    out = {"revolute": 0, "prismatic": 0, "continuous": 0, "fixed": 0}
+    for joint in etree.parse(str(folder / "mobility.urdf")).getroot().iter("joint"):
+        out[joint.get("type")] += 1
+    return out
+
+
+@pytest.fixture(scope="module")
+def census(partnet_root, tmp_path_factory):
+    recipe = parse_recipe(SMALL, "small.toml")
+    recipe.objects.data_root = str(partnet_root)
+    out = tmp_path_factory.mktemp("census")
+    return run_census(partnet_root, recipe, out, workers=2), out, recipe
+
+
+def test_every_shared_object_appears_with_its_joints_and_targets(census, partnet_root):
+    result, out, _ = census
+    folders = sorted(p for p in partnet_root.iterdir() if (p / "mobility.urdf").is_file())
+    assert [r["id"] for r in result.rows] == [p.name for p in folders] and len(folders) == 12
+    for row, folder in zip(result.rows, folders):
+        assert row["status"] in ("loads", "repaired") and row["faces"] > 0
+        assert row["joints"] == urdf_joint_types(folder), row["id"]
+        meta = json.loads((folder / "meta.json").read_text())
+        assert row["category"] == meta["model_cat"]
+        # the recipe's defaults target limited revolute and prismatic joints
+        assert len(row["targets"]) == row["joints"]["revolute"] + row["joints"]["prismatic"]
+        assert [p["joint"] for p in row["plans"]] == row["targets"]
+    by_id = {r["id"]: r for r in result.rows}
+    assert by_id["7128"]["joints"]["continuous"] == 3 and by_id["7128"]["targets"] == [
+        "joint_0", "joint_1"]
+    assert result.categories["all"]["objects"] == 12
+    assert result.categories["Table"]["objects"] == 2
+    for name in ("census.json", "census.txt", "index.html"):
+        assert (out / name).is_file()
+    assert "7128" in (out / "index.html").read_text()
+
+
+def test_a_census_resumes_and_names_what_does_not_load(census, partnet_root, tmp_path,
+                                                       monkeypatch):
+    result, out, recipe = census
+    import artgen.builder.census as module
+
+    def refuse(*args):
+        raise AssertionError("a finished object was checked again")
+
+    monkeypatch.setattr(module, "census_object", refuse)
+    again = run_census(partnet_root, recipe, out)             # everything from the log
+    assert again.rows == result.rows
+    monkeypatch.undo()
+    root = tmp_path / "root"
+    root.mkdir()
+    shutil.copytree(partnet_root / "8877", root / "8877")
+    shutil.copytree(partnet_root / "8877", root / "broken")
+    (root / "broken" / "mobility.urdf").write_text("<robot><link name='a'></robot>")
+    rows = {r["id"]: r for r in run_census(root, recipe, plan=False).rows}
+    assert rows["broken"]["status"] == "fatal" and "malformed XML" in rows["broken"]["error"]
+    assert rows["8877"]["status"] == "loads" and rows["8877"]["plans"] == []
+
+
+def test_the_census_command_and_a_dry_run_use_it(partnet_root, tmp_path, capsys):
+    root = tmp_path / "root"
+    root.mkdir()
+    for pid in ("40147", "8877"):
+        shutil.copytree(partnet_root / pid, root / pid)
+    assert main(["assets", "census", str(root), "--no-progress", "--no-plan"]) == 0
+    out = capsys.readouterr().out
+    assert "40147" in out and "StorageFurniture" in out and "all" in out
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[objects]\nsource = "partnet"\n[plan]\nviews = 4\n'
+                      '[plan.camera]\nwidth = 64\nheight = 64\n')
+    assert main(["build", str(recipe), "--data-root", str(root), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "3 of 3 target joints can be planned" in out and "calibration" in out
