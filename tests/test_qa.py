@@ -166,3 +166,24 @@ def test_schema_1_samples_are_still_read(good):
     old = with_meta(members, as_v1)
     assert not failed(key, old)
     assert upgrade_meta(json.loads(old["meta.json"])) == json.loads(members["meta.json"])
+
+
+@pytest.mark.slow
+def test_a_clean_build_of_every_shared_real_object_passes(partnet_root, tmp_path):
+    """No false alarms on real objects, the refrigerator whose door swings 180 degrees
+    (seen edge-on: its points once landed "in front" of what that view shows) among
+    them; the labels themselves are exact (tests/test_render_pyrender.py)."""
+    from artgen.builder import Build, load_recipe
+    from artgen.qa.run import run_qa
+    for name, extra in (("all", ""), ("fridge", 'ids = ["11231"]\n')):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(f'name = "{name}"\n[objects]\nsource = "partnet"\n'
+                        f'data_root = "{partnet_root}"\n{extra}[variants]\n'
+                        f'per_joint = {8 if extra else 1}\n[plan]\nviews = 16\n'
+                        '[plan.camera]\nwidth = 128\nheight = 128\n')
+        out = tmp_path / name
+        Build(load_recipe(path), out).run(workers=2, progress=False)
+        report = run_qa(out)
+        assert report["samples_checked"] >= 8 and report["failing_samples"] == [], \
+            {k: [r for r in report["samples"][k] if not r["passed"]]
+             for k in report["failing_samples"]}

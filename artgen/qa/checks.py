@@ -20,13 +20,15 @@ from artgen.contract import (META, SCHEMA_VERSION, SUPPORTED_VERSIONS, VIEW_KIND
 from artgen.contract import decode as decode_member
 
 FRONT_REL = 0.005          # "in front" means nearer than the surface by 0.5 % of depth
-FRONT_SHARE_TOL = 0.10     # share allowed in front: thin walls seen edge-on miss pixel
-                           # centres (up to 6.5 % on the demo build); faults give 15-97 %
+FRONT_SHARE_TOL = 0.07     # share allowed in front (clean builds: up to 5 % on real objects
+                           # at 128 px; faults give 9-97 %), see docs/qa.md
 RIGID_TOL = 1e-6
 BORDER_TOL = 0.005         # share of border pixels that may be object (plans keep a margin)
 MIN_POINTS = 50            # fewer landing points: the pair says nothing
 SPHERE_TOL = 0.02          # unprojected points may exceed radius 0.5 by this share
 NEIGHBOURHOOD = 3          # pixels searched around a landing point for its surface
+SURFACE_REL = 0.02         # neighbouring pixels this close in depth are one surface
+RESOLVE = 1.5              # pixels a surface must span in a view to be sure to show
 
 
 @dataclass
@@ -150,13 +152,61 @@ def _near(depth: np.ndarray) -> np.ndarray:
                           mode="nearest")
 
 
+def _interior(depth: np.ndarray) -> np.ndarray:
+    """Pixels whose 8 neighbours lie on their own surface (within SURFACE_REL in depth):
+    not on a silhouette or a crease."""
+    d = np.pad(depth, 1)
+    out = depth > 0
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            n = d[1 + dv:d.shape[0] - 1 + dv, 1 + du:d.shape[1] - 1 + du]
+            out &= np.abs(n - depth) < SURFACE_REL * depth
+    return out
+
+
+def _patches(s: Sample, i: int, region: np.ndarray) -> np.ndarray:
+    """(H, W, 2, 3): per pixel of `region`, the half-extents (world vectors along the
+    image's u and v) of the surface patch around it: one pixel's step on the surface
+    times the distance, in pixels, to the edge of its surface within `region`."""
+    from scipy.ndimage import distance_transform_edt
+    depth, cam = s.depth[i], s.camera(i)
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    p = cam.unproject_pixels(u.ravel(), v.ravel(), depth.ravel()).reshape(h, w, 3)
+    step = np.zeros((h, w, 2, 3))
+    step[:, :-1, 0], step[:-1, :, 1] = p[:, 1:] - p[:, :-1], p[1:] - p[:-1]
+    reach = distance_transform_edt(region & _interior(depth))
+    return step * reach[..., None, None]
+
+
+def _resolved(points: np.ndarray, patches: np.ndarray, cam: Camera) -> np.ndarray:
+    """Whether each point's surface patch is at least RESOLVE pixels wide in `cam`'s
+    image: a narrower one (a thin door edge, a surface seen edge-on) can cover no pixel
+    centre at all, and what lies behind it shows through its pixels."""
+    r, t = cam.w2c[:3, :3], cam.w2c[:3, 3]
+    x = points @ r.T + t
+    z = x[:, 2]
+    jac = np.zeros((len(points), 2, 3))
+    jac[:, 0, 0], jac[:, 1, 1] = cam.fx / z, cam.fy / z
+    jac[:, 0, 2], jac[:, 1, 2] = -cam.fx * x[:, 0] / z**2, -cam.fy * x[:, 1] / z**2
+    a = np.einsum("nij,jk,nmk->nim", jac, r, patches)       # (N, 2, 2) in pixels
+    tr = np.sum(a * a, axis=(1, 2))
+    det = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
+    smallest = np.sqrt(np.maximum(tr - np.sqrt(np.maximum(tr**2 - 4 * det**2, 0)), 0) / 2)
+    return 2 * smallest >= RESOLVE
+
+
 def _front_share(points: np.ndarray, cam: Camera, depth: np.ndarray,
-                 near: np.ndarray | None = None) -> tuple[float, int]:
+                 near: np.ndarray | None = None,
+                 patches: np.ndarray | None = None) -> tuple[float, int]:
     """Share of `points` landing on a surface of `depth` that lie measurably in front
-    of every surface around where they land."""
+    of every surface around where they land; with their surface `patches`, only the
+    points whose surface this camera can resolve (see :func:`_resolved`)."""
     uv, z = cam.project(points)
     u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
     inside = (z > 0) & (u >= 0) & (v >= 0) & (u < cam.width) & (v < cam.height)
+    if patches is not None:
+        inside &= _resolved(points, patches, cam)
     u, v, z = u[inside], v[inside], z[inside]
     on = depth[v, u] > 0
     if on.sum() < MIN_POINTS:
@@ -167,12 +217,16 @@ def _front_share(points: np.ndarray, cam: Camera, depth: np.ndarray,
 
 
 def _points(s: Sample, i: int, mask: np.ndarray | None = None, limit: int = 4000,
-            rng=None) -> np.ndarray:
-    depth = s.depth[i] if mask is None else np.where(mask, s.depth[i], 0)
-    pts = s.camera(i).unproject(depth)
-    if len(pts) > limit:
-        pts = pts[(rng or np.random.default_rng(0)).choice(len(pts), limit, replace=False)]
-    return pts
+            rng=None) -> tuple[np.ndarray, np.ndarray]:
+    """World points of view i's depth (in `mask`), at most `limit` drawn from `rng`,
+    and their surface patches (:func:`_patches`)."""
+    region = s.depth[i] > 0 if mask is None else mask & (s.depth[i] > 0)
+    v, u = np.nonzero(region)
+    if len(u) > limit:
+        pick = (rng or np.random.default_rng(0)).choice(len(u), limit, replace=False)
+        u, v = u[pick], v[pick]
+    return (s.camera(i).unproject_pixels(u, v, s.depth[i][v, u]),
+            _patches(s, i, region)[v, u])
 
 
 def _pairs(groups: dict, limit: int) -> list[tuple[int, int]]:
@@ -187,7 +241,7 @@ def check_bounds(s: Sample) -> list[Result]:
     sphere of radius 0.5 (catches flipped or misplaced cameras, scaled depth)."""
     worst, where = 0.0, ""
     for i in range(len(s.depth)):
-        pts = _points(s, i)
+        pts, _ = _points(s, i)
         if len(pts):
             r = float(np.linalg.norm(pts, axis=1).max())
             if r > worst:
@@ -205,7 +259,8 @@ def check_multiview(s: Sample, pairs: int = 12) -> list[Result]:
         groups.setdefault(v["q"], []).append(i)
     worst, detail, used = 0.0, "", 0
     for a, b in _pairs(groups, pairs):
-        share, n = _front_share(_points(s, a), s.camera(b), s.depth[b])
+        points, patches = _points(s, a)
+        share, n = _front_share(points, s.camera(b), s.depth[b], patches=patches)
         if n >= MIN_POINTS:
             used += 1
             if share > worst:
@@ -233,14 +288,15 @@ def check_articulation(s: Sample, pairs: int = 12) -> list[Result]:
     for a, b in picked:
         delta = (views[b]["q"] - views[a]["q"]) * (j["upper"] - j["lower"])
         motion = joint_motion(j["type"], j["axis"], j["origin"], delta)
-        part = _points(s, a, s.part[a] > 0, rng=rng)
+        part, patches = _points(s, a, s.part[a] > 0, rng=rng)
         if len(part):
             moved = part @ motion[:3, :3].T + motion[:3, 3]
-            share, n = _front_share(moved, s.camera(b), s.depth[b])
+            share, n = _front_share(moved, s.camera(b), s.depth[b],
+                                    patches=patches @ motion[:3, :3].T)
             if n >= MIN_POINTS and share > worst_part:
                 worst_part, part_detail = share, f"views {a}->{b}: {share:.1%} of {n}"
-        static = _points(s, a, (s.fg[a] > 0) & (s.part[a] == 0), rng=rng)
-        share, n = _front_share(static, s.camera(b), s.depth[b])
+        static, patches = _points(s, a, (s.fg[a] > 0) & (s.part[a] == 0), rng=rng)
+        share, n = _front_share(static, s.camera(b), s.depth[b], patches=patches)
         if n >= MIN_POINTS and share > worst_static:
             worst_static, static_detail = share, f"views {a}->{b}: {share:.1%} of {n}"
     return [Result("articulation_part", worst_part, FRONT_SHARE_TOL,
