@@ -211,7 +211,8 @@ def test_normals_and_texture_of_an_analytic_plane():
 
 # -- joint estimation from the oracle --------------------------------------------------
 CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("40147", "joint_0"), ("40147", "joint_1"),
-         ("microwave", "joint_0"), ("oven", "joint_0"), ("oven", "joint_2"),
+         ("microwave", "joint_0"), ("oven", "joint_0"), ("oven", "joint_1"),
+         ("oven", "joint_2"),
          ("refrigerator", "joint_1"),
          ("safe", "joint_0"), ("storage_furniture", "joint_1"), ("table", "joint_0"),
          ("trash_can", "joint_0")]
@@ -220,15 +221,37 @@ CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("40147", "joint_0"), ("40147
 @pytest.mark.slow
 @pytest.mark.parametrize("name,joint", CASES)
 def test_oracle_joints_within_2_degrees_and_0_02(objects, pyrender_renderer, name, joint):
+    """The joint's type, axis, origin and range from the views alone (type not given)."""
     v = variant(objects, name, joint)
     j = v.object.joints[joint]
-    est = estimate_joint(OracleSource(v, pyrender_renderer), j.type)
+    est = estimate_joint(OracleSource(v, pyrender_renderer), "auto")
+    assert est.type == j.type, est.details["type_choice"]
     assert axis_angle_error(est.axis, j.axis) < math.radians(2)
     assert est.axis @ j.axis > 0                                   # signed like the URDF
     if j.type == "revolute":
         assert line_distance(est.origin, est.axis, j.origin, j.axis, within=0.5) < 0.02
     assert est.range == pytest.approx(j.upper - j.lower, rel=0.05)
     assert est.details["motion_px"] > 3
+
+
+@pytest.mark.slow
+def test_the_joint_type_of_every_limited_joint_is_told_from_the_views(
+        objects, partnet_root, pyrender_renderer):
+    """Revolute or prismatic, for every limited joint of the shared real objects and of
+    the procedural ones: those the accuracy test above leaves out, from quicker
+    estimates (no part-aimed views)."""
+    real = {p.name: load_object(p) for p in sorted(partnet_root.iterdir())
+            if (p / "mobility.urdf").is_file()}
+    wrong, checked = [], 0
+    for name, obj in {**real, **objects}.items():
+        for v in variants_of(obj):
+            if (name, v.joint) in CASES:
+                continue
+            checked += 1
+            est = estimate_joint(OracleSource(v, pyrender_renderer), "auto", zoom=False)
+            if est.type != v.object.joints[v.joint].type:
+                wrong.append((name, v.joint, est.details["type_choice"]))
+    assert checked >= 12 and not wrong
 
 
 def test_bad_estimation_input_is_refused(objects, pyrender_renderer):

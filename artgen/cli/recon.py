@@ -19,9 +19,12 @@ average) and writes OUT/results.json and OUT/<object>_<joint>/asset/."""
 
 def _report(row: dict) -> None:
     for part in row["parts"]:
-        e = part["joint_errors"]
-        print(f"{row['object']} {part['joint']}: axis {np.degrees(e['axis_angle']):.2f} deg, "
-              f"origin {e.get('axis_origin', float('nan')):.4f}", flush=True)
+        e, t = part["joint_errors"], part["type"]
+        kind = t["estimated"] + ("" if t["estimated"] == t["true"] else
+                                 f" (WRONG: it is {t['true']})")
+        print(f"{row['object']} {part['joint']}: {kind}, axis "
+              f"{np.degrees(e['axis_angle']):.2f} deg, origin "
+              f"{e.get('axis_origin', float('nan')):.4f}", flush=True)
         if "warning" in part["estimate"]["details"]:
             print(f"  warning: {part['estimate']['details']['warning']}")
     print(f"{row['object']} {row['joint']}: CD {row['chamfer_all']:.4f}, F "
@@ -74,7 +77,8 @@ def cmd_eval(args) -> int:
                     source = OracleSource(variant, renderer)
                 sources.append(source)
             config = EvalConfig(states=args.states, matcher=args.matcher, points=args.points,
-                                size=size, seed=args.seed, fusion=FusionConfig(size=size))
+                                size=size, seed=args.seed, joint_type=args.joint_type,
+                                fusion=FusionConfig(size=size))
             name = variants[0].key if len(variants) == 1 else f"{variants[0].object.name}_multi"
             row = evaluate_parts(variants, sources, out / name, config, renderer,
                                  lpips=lpips, clip=clip)
@@ -109,6 +113,9 @@ def add_parsers(sub) -> None:
                    "with all movable parts removed)")
     p.add_argument("--states", type=int, default=5, help="joint states queried (paper: 5)")
     p.add_argument("--matcher", default="flow", choices=["flow", "sift"])
+    p.add_argument("--joint-type", default="auto", choices=["auto", "given"],
+                   help="auto: revolute or prismatic as the views show it (type accuracy "
+                   "is reported); given: the true type, as the paper assumes")
     p.add_argument("--points", type=int, default=100_000, help="points per mesh")
     p.add_argument("--size", type=int, default=256, help="view size (oracle source)")
     p.add_argument("--lpips-backbone", metavar="PTH", help="torchvision vgg16 weights "

@@ -54,6 +54,7 @@ class EvalConfig:
     appearance_views: int = 8         # random cameras per state
     size: int = 256
     seed: int = 0
+    joint_type: str = "auto"          # auto: estimated from the views; given: the truth's
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
 
@@ -96,9 +97,11 @@ def reconstruction_variant(folder: Path, joint: str = "joint_0") -> Variant:
 
 
 def _estimate(source: ViewSource, kind: str, c: EvalConfig) -> JointEstimate:
+    """The joint estimated from `source`: of the true type `kind` (the paper's setup,
+    ``joint_type = "given"``) or of the type the views show (``"auto"``)."""
     try:
-        return estimate_joint(source, kind, states=c.states, matcher=c.matcher,
-                              seed=c.seed, size=c.size)
+        return estimate_joint(source, kind if c.joint_type == "given" else "auto",
+                              states=c.states, matcher=c.matcher, seed=c.seed, size=c.size)
     except EstimationError as exc:     # scored as what it is: no motion found
         return JointEstimate(kind, np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0,
                              details={"warning": f"joint estimation failed: {exc}",
@@ -154,8 +157,14 @@ def score_joints(variants: list[Variant], estimates: list[JointEstimate],
         errors = joint_errors(est, _truth(v), sample_points(gt_part, 10_000, c.seed))
         if est.details.get("failed"):       # a stand-in joint is no estimate at all
             errors = {k: float("inf") for k in errors}
+        right_type = est.type == _truth(v).type and not est.details.get("failed")
+        success = successes(errors)
+        if not right_type:                  # a motion of another kind succeeds at nothing
+            success = {k: False for k in success}
         out.append({"joint": v.joint, "estimate": est.record(), "joint_errors": errors,
-                    "joint_success": successes(errors)})
+                    "joint_success": {**success, "joint_type": right_type},
+                    "type": {"true": _truth(v).type, "estimated": est.type,
+                             "source": c.joint_type}})
     return out
 
 
@@ -279,6 +288,7 @@ COLUMNS = [("nvs_psnr", "PSNR", "{:.2f}"), ("nvs_lpips", "LPIPS", "{:.3f}"),
            ("fscore_all", "F@0.05", "{:.3f}"), ("chamfer_visible", "CD vis", "{:.4f}"),
            ("fscore_visible", "F vis", "{:.3f}"), ("appearance_psnr", "App PSNR", "{:.2f}"),
            ("appearance_clip", "CLIP", "{:.3f}"),
+           ("type_accuracy", "Type", "{:.2f}"),
            ("axis_angle", "Ang(rad)", "{:.4f}"), ("axis_origin", "Orig", "{:.4f}"),
            ("motion_range", "Mr", "{:.3f}"), ("motion_direction", "Md", "{:.3f}")]
 
@@ -289,6 +299,10 @@ def summary(rows: list[dict]) -> dict:
         errors = [p["joint_errors"] for p in r["parts"]]
         mean = {k: float(np.mean([e[k] for e in errors if k in e]))
                 for k in {k for e in errors for k in e}}
+        types = [p["joint_success"]["joint_type"] for p in r["parts"]
+                 if "joint_type" in p["joint_success"]]
+        if types:
+            mean["type_accuracy"] = float(np.mean(types))
         return {**{k: r[k] for k, _, _ in COLUMNS if k in r}, **mean}
     by_cat: dict[str, list[dict]] = {}
     for r in rows:

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
 from scipy.spatial.transform import Rotation
 
 from artgen.assets.articulated import joint_motion
@@ -442,6 +442,55 @@ def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.nda
                         "replaced": replaced}}
 
 
+def refine_joint(rows: list[list[Observation]], axis: np.ndarray, origin: np.ndarray,
+                 k: float, rng: np.random.Generator, px_tol: float, samples: int = 600,
+                 ) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    """Refine a revolute fit (axis direction, axis point, angle per unit q) by render
+    and compare: a local search (Nelder-Mead) for the joint whose motions carry each
+    camera's part at one state onto its depth at the next best (:func:`agreement`).
+    Matches fix the joint well enough to start from, but a knob's large turns leave
+    its axis a few degrees off; its own surface then decides."""
+    sets = []
+    for row in rows:
+        for a, b in zip(row, row[1:]):
+            points = _part_points(a)
+            if len(points) >= 10:
+                pick = rng.choice(len(points), min(samples, len(points)), replace=False)
+                sets.append((a, b, points[pick], px_tol * _footprint(a.camera, points)))
+    if not sets:
+        return axis, origin, k, {}
+    e1 = np.cross(axis, [1.0, 0, 0] if abs(axis[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    scale = float(np.median([np.linalg.norm(p - origin, axis=1).mean() for *_, p, _ in sets]))
+
+    def joint(x):
+        a = axis + x[0] * e1 + x[1] * e2
+        a /= np.linalg.norm(a)
+        return a, origin + scale * (x[2] * e1 + x[3] * e2), k * (1 + x[4])
+
+    def score(x) -> float:
+        a, c, kk = joint(x)
+        total = 0.0
+        for obs_a, obs_b, points, tol in sets:
+            m = np.eye(4)
+            m[:3, :3] = Rotation.from_rotvec(kk * (obs_b.q - obs_a.q) * a).as_matrix()
+            m[:3, 3] = c - m[:3, :3] @ c
+            total += agreement(obs_a, obs_b, points, m[None], tol)[0]
+        return total / len(sets)
+
+    start = score(np.zeros(5))
+    result = minimize(lambda x: -score(x), np.zeros(5), method="Nelder-Mead",
+                      options={"initial_simplex": np.vstack([np.zeros(5), 0.05 * np.eye(5)]),
+                               "xatol": 1e-4, "fatol": 1e-4, "maxfev": 400})
+    if -result.fun <= start:
+        return axis, origin, k, {"joint_check": {"start": start, "refined": start,
+                                                 "moved": False}}
+    a, c, kk = joint(result.x)
+    return a, c, float(kk), {"joint_check": {"start": start, "refined": float(-result.fun),
+                                             "moved": True}}
+
+
 def part_cameras(obs: list[Observation], count: int = 8, fill: float = 0.6
                  ) -> list[Camera]:
     """Cameras aimed at the part seen in `obs` (its centre and extent over all views),
@@ -464,14 +513,79 @@ def part_cameras(obs: list[Observation], count: int = 8, fill: float = 0.6
             for e in (15.0, 40.0) for a in np.linspace(-45, 45, count // 2)]
 
 
+AXIS_FAR = 1.0        # a rotation about an axis this far from the centre is a translation
+TYPE_MARGIN = 0.05    # a revolute fit must agree this much better to be chosen
+
+
+def _motion(kind: str, axis, origin, k: float, dq: float) -> np.ndarray:
+    return joint_motion(kind, axis, origin, k * dq)
+
+
+def _fit(kind: str, pairs: Pairs, dq: np.ndarray, tol: np.ndarray,
+         rows: list[list[Observation]], zoomed: bool, rng: np.random.Generator,
+         px_tol: float) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    """(axis, origin, range, details) of a `kind` joint fitted to the pooled pairs; a
+    revolute fit's angle (and, with part-aimed views, the whole joint) is then checked
+    by render and compare."""
+    if kind == "prismatic":
+        axis, k, _ = fit_prismatic(pairs.p, pairs.q, dq, pairs.sqrt_w)
+        return axis, pairs.p.mean(0), k, {}
+    axis, origin, k, _ = fit_revolute(pairs.p, pairs.q, dq, float(np.median(tol)) / 2,
+                                      pairs.sqrt_w)
+    # twice the match tolerance: the axis and origin it turns about are fitted too
+    k, checked = refine_angle(rows, axis, origin, k, rng, 2 * px_tol)
+    if zoomed:
+        axis, origin, k, refined = refine_joint(rows, axis, origin, k, rng, px_tol)
+        checked.update(refined)
+    return axis, origin, k, checked
+
+
+def _score(kind: str, axis, origin, k: float, rows: list[list[Observation]],
+           rng: np.random.Generator, px_tol: float, samples: int = 600) -> float:
+    """Mean render-and-compare agreement of a fitted joint over consecutive states."""
+    values = []
+    for row in rows:
+        for a, b in zip(row, row[1:]):
+            points = _part_points(a)
+            if len(points) < 10:
+                continue
+            points = points[rng.choice(len(points), min(samples, len(points)), replace=False)]
+            m = _motion(kind, axis, origin, k, b.q - a.q)[None]
+            values.append(agreement(a, b, points, m, px_tol * _footprint(a.camera, points))[0])
+    return float(np.mean(values)) if values else 0.0
+
+
+def choose_type(fits: dict[str, tuple], rows, rng, px_tol: float) -> tuple[str, dict]:
+    """Revolute or prismatic, from two fits to the same matches: a revolute axis far
+    outside the object is a translation; otherwise the revolute fit must carry the
+    part onto its next state (render and compare) clearly better than the prismatic
+    one, which is the simpler motion and wins ties (a drawer fits a huge circle)."""
+    axis, origin, _, _ = fits["revolute"]
+    closest = origin - (origin @ axis) * axis
+    far = float(np.linalg.norm(closest))
+    scores = {t: _score(t, *fits[t][:3], rows, rng, px_tol) for t in fits}
+    if far > AXIS_FAR:
+        kind = "prismatic"
+    else:
+        kind = ("revolute" if scores["revolute"] > (1 + TYPE_MARGIN) * scores["prismatic"]
+                else "prismatic")
+    return kind, {"type_choice": {"chosen": kind, "axis_distance": far, **{
+        f"{t}_agreement": v for t, v in scores.items()}}}
+
+
 def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None = None,
                    states: int = 5, matcher: str = "flow", seed: int = 0,
                    size: int = 256, px_tol: float = 2.0,
-                   zoom: bool = True, weights: str = "") -> JointEstimate:
-    """Fit a `kind` joint (revolute | prismatic) from `states` states x `cameras`, and
-    (with `zoom`) from cameras aimed at the part found in the first pass."""
-    if kind not in ("revolute", "prismatic"):
-        raise UsageError(f"joint type '{kind}': expected revolute or prismatic")
+                   zoom: bool = True, weights: str = "",
+                   zoom_states: int | None = None) -> JointEstimate:
+    """Fit a `kind` joint (revolute | prismatic, or auto: both, and choose with
+    :func:`choose_type`) from `states` states x `cameras`, and (with `zoom`) from
+    cameras aimed at the part found in the first pass, at `zoom_states` states
+    (default: steps half as large, so a small knob's big turns split into steps a
+    matcher follows); a revolute fit is then checked and refined by render and
+    compare there (:func:`refine_angle`, :func:`refine_joint`)."""
+    if kind not in ("revolute", "prismatic", "auto"):
+        raise UsageError(f"joint type '{kind}': expected revolute, prismatic or auto")
     if matcher not in MATCHERS:
         raise UsageError(f"matcher '{matcher}': expected one of {', '.join(MATCHERS)}")
     rng = np.random.default_rng(seed)
@@ -481,35 +595,38 @@ def estimate_joint(source: ViewSource, kind: str, cameras: list[Camera] | None =
     obs = _pairs(source, cameras, qs, matcher, rng, px_tol, found, weights)
     close = part_cameras([o for o in obs if o.q == 0.0]) if zoom else []
     if close:       # the part-aimed views also check a revolute fit's angle
-        obs = _pairs(source, close, qs, matcher, rng, px_tol, found, weights)
+        states = zoom_states or 2 * (states - 1) + 1
+        obs = _pairs(source, close, np.linspace(0.0, 1.0, states), matcher, rng, px_tol,
+                     found, weights)
     if not found["sets"]:
         raise EstimationError("no camera and state pair gave enough part correspondences "
-                         "(is the part visible and moving?)")
+                              "(is the part visible and moving?)")
     pairs = Pairs(*(np.concatenate([getattr(s, f) for s in found["sets"]])
                     for f in ("p", "q", "normal", "along")))
-    p, sqrt_w = pairs.p, pairs.sqrt_w
     dq, tol = np.concatenate(found["dq"]), np.concatenate(found["tol"])
-    checked = {}
-    if kind == "revolute":
-        axis, origin, k, res = fit_revolute(p, pairs.q, dq, float(np.median(tol)) / 2, sqrt_w)
-        rows = [obs[i:i + states] for i in range(0, len(obs), states)]
-        # twice the match tolerance: the axis and origin it turns about are fitted too
-        k, checked = refine_angle(rows, axis, origin, k, rng, 2 * px_tol)
-    else:
-        axis, k, res = fit_prismatic(p, pairs.q, dq, sqrt_w)
-        origin = p.mean(0)
+    rows = [obs[i:i + states] for i in range(0, len(obs), states)]
+    kinds = ("revolute", "prismatic") if kind == "auto" else (kind,)
+    fits = {t: _fit(t, pairs, dq, tol, rows, bool(close), rng, px_tol) for t in kinds}
+    chose = {}
+    if kind == "auto":
+        kind, chose = choose_type(fits, rows, rng, px_tol)
+    axis, origin, k, checked = fits[kind]
     if k < 0:
         axis, k = -axis, -k
     # the point of the axis line closest to the object centre (the origin)
     origin = origin - (origin @ axis) * axis
-    dist = weighted_norm(sqrt_w, res)
+    p = pairs.p
+    m = _motion(kind, axis, origin, k, 1.0)
+    moved = np.stack([_motion(kind, axis, origin, k, d) for d in np.unique(dq)])
+    which = np.searchsorted(np.unique(dq), dq)
+    res = np.einsum("nij,nj->ni", moved[which, :3, :3], p) + moved[which, :3, 3] - pairs.q
+    dist = weighted_norm(pairs.sqrt_w, res)
     kept = dist < tol
     est = JointEstimate(kind, axis, origin, float(k), len(p), int(kept.sum()),
                         float(np.sqrt((dist[kept] ** 2).mean())) if kept.any() else 0.0,
                         {"pairs": found["pairs"], "matcher": matcher, "states": states,
-                         "cameras": len(cameras) + len(close), **checked})
+                         "cameras": len(cameras) + len(close), **checked, **chose})
     # how far the fitted motion from q=0 to q=1 carries the matched points, in pixels
-    m = joint_motion(kind, axis, origin, k)
     travel = np.linalg.norm(p @ m[:3, :3].T + m[:3, 3] - p, axis=1).mean()
     est.details["motion_px"] = float(travel / (np.median(tol) / px_tol))
     return est
