@@ -62,6 +62,23 @@ def overview(viewsets, columns: int = 8, label_height: int = 14) -> Image.Image:
     return sheet
 
 
+def label_rows(rows: dict[str, np.ndarray], header: str = "", label_width: int = 96,
+               label_height: int = 14) -> np.ndarray:
+    """Image rows (H_i, W_i, 3) stacked on a dark sheet, each named at its left, under a
+    one-line `header`; (H, W, 3) uint8."""
+    width = label_width + max(r.shape[1] for r in rows.values())
+    height = label_height + sum(r.shape[0] for r in rows.values())
+    sheet = Image.new("RGB", (width, height), (40, 40, 40))
+    draw = ImageDraw.Draw(sheet)
+    draw.text((label_width + 2, 1), header, fill=(230, 230, 230))
+    y = label_height
+    for name, row in rows.items():
+        sheet.paste(Image.fromarray(row.astype(np.uint8)), (label_width, y))
+        draw.text((2, y + row.shape[0] // 2 - 5), name[:label_width // 6], fill=(230, 230, 230))
+        y += row.shape[0]
+    return np.asarray(sheet)
+
+
 def html_page(title: str, body: str) -> str:
     """A report page (QA, census): the shared head and style around `body`."""
     return f"""<!doctype html><meta charset=utf-8><title>{html.escape(title)}</title>

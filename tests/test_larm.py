@@ -355,7 +355,8 @@ def test_ddp_ranks_read_different_samples_and_stay_in_step(build, tmp_path):
     init = f"file://{tmp_path / 'init'}"
     mp.spawn(_ddp_rank, args=(config, tmp_path / "run", init, str(tmp_path / "r")), nprocs=2)
     a, b = (torch.load(tmp_path / f"r.{i}") for i in (0, 1))
-    torch.testing.assert_close(a["params"], b["params"], rtol=0, atol=0)
+    # identical up to float summation order in gloo's all-reduce
+    torch.testing.assert_close(a["params"], b["params"], rtol=0, atol=1e-6)
     assert not set(a["keys"]) & set(b["keys"])
 
 
@@ -397,6 +398,91 @@ def test_cli_trains_then_infers_from_a_build_and_from_posed_images(build, tmp_pa
     (folder / "cameras.json").write_text(json.dumps({"views": [{"image": "0.png"}]}))
     with pytest.raises(DataError, match=r"cameras.json: views\[0\]"):
         inputs_from_folder(folder)
+
+
+@pytest.fixture(scope="module")
+def paired(tmp_path_factory):
+    """One refrigerator variant, 8 cameras at q = 0, 0.25, 0.5, 0.75, 1, 64 px."""
+    table = tomllib.loads((REPO / "asset_specs" / "demo.toml").read_text())
+    table["objects"]["specs"] = ["refrigerator"]
+    table["joints"] = {"types": ["revolute"]}
+    table["variants"]["per_joint"] = 1
+    table["plan"] = {"mode": "paired", "views": 8, "camera": {"width": 64, "height": 64}}
+    table["split"] = {"test_share": 0.0}
+    out = tmp_path_factory.mktemp("paired") / "build"
+    Build(parse_recipe(table, "paired.toml"), out).run(workers=1, progress=False)
+    return out
+
+
+class Oracle:
+    """A predictor that answers every target with the stored truth of its view."""
+    state = {"config": {"data": {"size": 64}}}
+
+    def __call__(self, given, cameras, qs):
+        every = given.sample
+        out = []
+        for cam, q in zip(cameras, qs):
+            i = next(i for i, c in enumerate(every["cameras"])
+                     if np.allclose(c.c2w, cam.c2w) and abs(float(every["q"][i]) - q) < 1e-6)
+            fg = every["fg"][i, 0].numpy()
+            out.append({"rgb": every["rgb"][i].permute(1, 2, 0).numpy(),
+                        "depth": every["depth"][i, 0].numpy() * fg, "fg": fg.astype(np.float32),
+                        "part": every["part"][i, 0].numpy().astype(np.float32)})
+        return out
+
+
+def test_heldout_scores_every_non_input_view_in_its_group(paired):
+    from artgen.buildfolder import BuildFolder
+    from artgen.larm.heldout import NEAREST, evaluate, nearest_input, sample_views
+    result = evaluate({"oracle": Oracle()}, str(paired), "train", samples=1)
+    meta = BuildFolder(paired).sample(BuildFolder(paired).index()[0]["key"])[0]
+    qs = [v["q"] for v in meta["views"]]
+    ends = sum(q in (0.0, 1.0) for q in qs)
+    groups = result["groups"]
+    assert groups["input_state"]["targets"] == ends - 6 == 10
+    assert groups["intermediate"]["targets"] == len(qs) - ends == 24
+    for g in groups.values():
+        assert g["oracle"] == {"psnr": 100.0, "ssim": pytest.approx(1.0), "depth_err": 0.0,
+                               "fg_iou": 1.0, "part_iou": 1.0}
+        assert 10 < g[NEAREST]["psnr"] < 40 and g[NEAREST]["fg_iou"] < 1
+    # the baseline takes an input of the target's own camera where one is at its state
+    given, targets = sample_views(str(paired), meta["key"])
+    camera_of = [v["camera_index"] for v in meta["views"]]
+    inputs = given.sample["inputs"]
+    same = 0
+    for t in targets:
+        state = 0.0 if t.q <= 0.5 else 1.0
+        own = [i for i in inputs if camera_of[i] == camera_of[t.view] and qs[i] == state]
+        if own:
+            assert nearest_input(given, t) == own[0]
+            same += 1
+    assert same >= 3
+
+
+def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path, capsys):
+    from PIL import Image
+
+    from artgen.cli.main import main
+    from artgen.larm.train import Trainer
+    config = train_config(paired, data={"keys": []}, loss={"perceptual": 0.0},
+                          optim={"steps": 2})
+    Trainer(config, tmp_path / "tiny").run()
+    ckpt = str(tmp_path / "tiny" / "checkpoints" / "step_00000002.pt")
+    out = tmp_path / "test"
+    assert main(["larm", "test", ckpt, ckpt, "--build", str(paired), "--split", "train",
+                 "--strips", "1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "intermediate" in printed and "nearest input" in printed and "tiny-2" in printed
+    result = json.loads((out / "heldout.json").read_text())
+    rows = result["groups"]["intermediate"]
+    assert set(rows) == {"targets", "tiny", "tiny-2", "nearest input"}
+    assert rows["tiny"] == rows["tiny-2"]            # the same checkpoint twice
+    assert result["checkpoints"]["tiny"]["step"] == 2
+    strip = Image.open(next((out / "strips").glob("*.png")))
+    # inputs, two models, truth: 4 rows of 64 px under a 14 px header; 6 inputs wide
+    assert strip.size == (96 + 6 * 64, 14 + 4 * 64)
+    assert main(["larm", "test", ckpt, "--build", str(paired), "--out", str(tmp_path / "x")]) == 2
+    assert "no samples in split 'test'" in capsys.readouterr().err
 
 
 @pytest.mark.slow

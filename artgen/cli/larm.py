@@ -1,4 +1,5 @@
-"""`artgen larm train|infer`: training LARM on shards and predicting with it."""
+"""`artgen larm train|infer|test`: training LARM on shards, predicting with it, and
+scoring it on held-out samples."""
 from __future__ import annotations
 
 import argparse
@@ -91,6 +92,58 @@ def cmd_infer(args) -> int:
     return 0
 
 
+TEST_HELP = """Score checkpoints on a build's held-out split: every view that is not one
+of the 6 inputs (3 at q=0, 3 at q=1) is a target, reported in two groups: at an input
+state (q = 0 or 1, a novel view) and at an intermediate state (a novel view and state).
+PSNR and SSIM of RGB, depth error (mean |pred - true| inside the true foreground),
+foreground and part IoU, for each checkpoint and for the nearest input view (the input
+whose camera is nearest the target's, at the nearer input state). Writes heldout.json
+and heldout.txt to --out, and with --strips N pictures of N paired samples."""
+
+
+def _label(path: str, taken: set) -> str:
+    """A checkpoint's label in the table: its run folder's name (…/RUN/checkpoints/x.pt)."""
+    p = Path(path)
+    name = p.parent.parent.name if p.parent.name == "checkpoints" else p.stem
+    label, k = name, 2
+    while label in taken:
+        label, k = f"{name}-{k}", k + 1
+    return label
+
+
+def cmd_test(args) -> int:
+    from PIL import Image
+
+    from artgen.files import write_bytes, write_json
+    from artgen.larm.heldout import evaluate, format_table, paired_keys, strip
+    from artgen.larm.infer import Predictor
+    models: dict = {}
+    for path in args.checkpoints:
+        models[_label(path, set(models))] = Predictor(path, args.device)
+    result = evaluate(models, args.build, args.split, args.samples, args.seed)
+    result["checkpoints"] = {label: {"path": str(path), "step": p.state["step"]}
+                             for (label, p), path in zip(models.items(), args.checkpoints)}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = format_table(result)
+    print(table)
+    write_json(out / "heldout.json", result)
+    write_bytes(out / "heldout.txt", (table + "\n").encode())
+    if args.strips:
+        keys = paired_keys(args.strips_build or args.build, args.split)[:args.strips]
+        if not keys:
+            raise UsageError(f"{args.strips_build or args.build}: no paired sample in split "
+                             f"'{args.split}' for strips (a paired plan with q = 0 and 1)")
+        for key in keys:
+            picture = strip(models, args.strips_build or args.build, key, seed=args.seed)
+            path = out / "strips" / f"{key}.png"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            Image.fromarray(picture).save(path)
+        print(f"{len(keys)} strips in {out / 'strips'}")
+    print(f"table in {out / 'heldout.txt'}, numbers in {out / 'heldout.json'}")
+    return 0
+
+
 def add_parsers(sub) -> None:
     larm = sub.add_parser("larm", help="train the LARM model on shards, predict with it")
     lsub = larm.add_subparsers(dest="larm_command", metavar="COMMAND", required=True)
@@ -124,3 +177,20 @@ def add_parsers(sub) -> None:
     p.add_argument("--device")
     p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_infer)
+
+    p = lsub.add_parser("test", help="held-out table: checkpoints against the nearest input",
+                        description=TEST_HELP,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoints", nargs="*", metavar="CKPT",
+                   help="checkpoints to score (none: only the baseline)")
+    p.add_argument("--build", required=True, help="a build folder")
+    p.add_argument("--split", default="test", help="split to score (default test)")
+    p.add_argument("--samples", type=int, help="only the first N samples of the split")
+    p.add_argument("--seed", type=int, default=0, help="draws the inputs (default 0)")
+    p.add_argument("--strips", type=int, default=0, metavar="N",
+                   help="pictures of N paired samples: inputs, predictions at q = 0, "
+                   "0.25, 0.5, 0.75, 1 and the truth")
+    p.add_argument("--strips-build", help="take the strips' samples from this paired build")
+    p.add_argument("--device")
+    p.add_argument("--out", type=folder, required=True)
+    p.set_defaults(func=cmd_test)

@@ -78,6 +78,9 @@ class LogConfig:
     samples_every: int = 500      # sample grid image every N steps (0 = never)
     checkpoint_every: int = 1000
     keep_checkpoints: int = 3
+    eval_every: int = 0           # held-out target PSNR every N steps (0 = never) ...
+    eval_split: str = "test"      # ... on the first `eval_samples` samples of this split
+    eval_samples: int = 8
 
 
 @dataclass
@@ -135,6 +138,8 @@ def _check(path: str, c: TrainConfig) -> None:
             bad(f"loss.{name}", "must be >= 0")
     if c.log.every < 1 or c.log.checkpoint_every < 1 or c.log.keep_checkpoints < 1:
         bad("log", "every, checkpoint_every and keep_checkpoints must be at least 1")
+    if c.log.eval_every < 0 or c.log.eval_samples < 1:
+        bad("log", "eval_every must be >= 0 and eval_samples >= 1")
 
 
 def parse_config(table: dict, path: str = "<config>") -> TrainConfig:

@@ -228,6 +228,27 @@ class Trainer:
         self.model.train()
         return float(psnr(pred["target"]["rgb"], truth["target"]["rgb"]))
 
+    def heldout_batches(self) -> list[dict]:
+        """The first `log.eval_samples` samples of `log.eval_split` (fixed views), for
+        the held-out PSNR logged every `log.eval_every` steps; [] without that split."""
+        if not self.config.log.eval_every:
+            return []
+        d, c = self.config.data, self.config.log
+        try:
+            data = LarmShards(d.build, c.eval_split, d.inputs, d.targets, d.size,
+                              shuffle=False, seed=self.config.seed, rank=0, world_size=1,
+                              mode=d.mode)
+        except DataError as exc:
+            log.warning("no held-out PSNR: %s", exc)
+            return []
+        out = []
+        for sample in data:
+            out.append({k: (v[None] if torch.is_tensor(v) else [v]) for k, v in
+                        sample.items() if k != "joint"})
+            if len(out) == c.eval_samples:
+                break
+        return out
+
     def train_step(self, batch: dict) -> dict:
         self.model.train()
         loss, terms, pred, truth = self.forward(batch)
@@ -268,12 +289,15 @@ class Trainer:
             bar = tqdm(total=steps, initial=self.step, unit="step", dynamic_ncols=True)
         start, since = time.perf_counter(), self.step
         batches = self.batches()
+        heldout = self.heldout_batches() if self.rank == 0 else []
         while self.step < steps:
             record = self.train_step(next(batches))
+            if heldout and self.step % c.eval_every == 0:
+                record["heldout_psnr"] = float(np.mean([self.evaluate(b) for b in heldout]))
             if bar:
                 bar.update(1)
                 bar.set_postfix(loss=f"{record['loss']:.4f}", psnr=f"{record['psnr']:.2f}")
-            if self.step % c.every == 0 or self.step == steps:
+            if self.step % c.every == 0 or self.step == steps or "heldout_psnr" in record:
                 elapsed = (time.perf_counter() - start) / (self.step - since)
                 record.update(step_s=elapsed, tokens_s=tokens / elapsed,
                               samples_s=self.config.optim.batch_size * self.world / elapsed)

@@ -1,0 +1,184 @@
+"""Held-out evaluation of a checkpoint (`artgen larm test`): novel views at novel joint
+states of samples the model never saw, against the simplest baseline there is.
+
+For every sample of a build's split: the inputs are the loader's (3 views at q=0 and
+3 at q=1, drawn from `seed`), the targets every other view. Each target is predicted
+and scored (PSNR and SSIM of RGB, mean absolute depth error inside the true foreground,
+foreground IoU, part IoU), in two groups: targets at an input state (q = 0 or 1: a
+novel view) and at an intermediate one (0 < q < 1: a novel view and state). The
+baseline answers every target with the input view whose camera is nearest to the
+target's, at the input state nearest to the target's q, as it is.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from artgen.buildfolder import BuildFolder
+from artgen.cameras import Camera
+from artgen.errors import DataError
+from artgen.larm.infer import Inputs, Predictor, inputs_from_build
+from artgen.larm.losses import ssim
+
+GROUPS = ("input_state", "intermediate")
+METRICS = ("psnr", "ssim", "depth_err", "fg_iou", "part_iou")
+NEAREST = "nearest input"
+STRIP_STATES = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+@dataclass
+class Target:
+    """What one target view is scored against, and where it came from."""
+    key: str
+    view: int
+    q: float
+    camera: Camera
+    rgb: np.ndarray          # (H, W, 3) uint8
+    depth: np.ndarray        # (H, W) float32
+    fg: np.ndarray           # (H, W) bool
+    part: np.ndarray         # (H, W) bool
+
+
+def group_of(q: float) -> str:
+    return "input_state" if q in (0.0, 1.0) else "intermediate"
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = (a | b).sum()
+    return float((a & b).sum() / union) if union else 1.0
+
+
+def scores(rgb: np.ndarray, depth: np.ndarray, fg: np.ndarray, part: np.ndarray,
+           t: Target) -> dict[str, float]:
+    """The metrics of one prediction (rgb uint8, depth, fg and part bool) of `t`."""
+    a = torch.from_numpy(rgb).float().permute(2, 0, 1)[None] / 255
+    b = torch.from_numpy(t.rgb).float().permute(2, 0, 1)[None] / 255
+    mse = float(((a - b) ** 2).mean())
+    return {"psnr": -10 * math.log10(max(mse, 1e-10)), "ssim": float(ssim(a, b)),
+            "depth_err": float(np.abs(depth - t.depth)[t.fg].mean()) if t.fg.any() else 0.0,
+            "fg_iou": _iou(fg, t.fg), "part_iou": _iou(part, t.part)}
+
+
+def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
+                 size: int | None = None) -> tuple[Inputs, list[Target]]:
+    """(the loader's inputs, every other view as a target) of one sample."""
+    given = inputs_from_build(build, key, inputs, size, seed)
+    every = given.sample
+    targets = [Target(key, i, float(every["q"][i]), cam,
+                      every["rgb"][i].permute(1, 2, 0).numpy(), every["depth"][i, 0].numpy(),
+                      every["fg"][i, 0].numpy(), every["part"][i, 0].numpy())
+               for i, cam in enumerate(every["cameras"]) if i not in every["inputs"]]
+    return given, targets
+
+
+def nearest_input(given: Inputs, t: Target) -> int:
+    """The input view nearest to `t`'s camera among those at the input state nearest
+    to its q."""
+    state = 0.0 if t.q <= 0.5 else 1.0
+    pool = [i for i, q in zip(given.sample["inputs"], given.q) if q == state]
+    return min(pool, key=lambda i: np.linalg.norm(given.sample["cameras"][i].c2w[:3, 3]
+                                                  - t.camera.c2w[:3, 3]))
+
+
+def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
+             samples: int | None = None, seed: int = 0) -> dict:
+    """Per group, the mean of every metric for each model (label -> predictor; none:
+    only the baseline) and for the nearest-input baseline, and the number of targets."""
+    keys = [e["key"] for e in BuildFolder(build).index(split)]
+    if not keys:
+        raise DataError(f"{build}: no samples in split '{split}'")
+    keys = keys[:samples] if samples else keys
+    sizes = {p.state["config"]["data"]["size"] for p in models.values()}
+    if len(sizes) > 1:
+        raise DataError(f"the checkpoints were trained at different sizes {sorted(sizes)}")
+    size = sizes.pop() if sizes else None
+    rows = {g: {who: [] for who in [*models, NEAREST]} for g in GROUPS}
+    for key in keys:
+        given, targets = sample_views(build, key, seed=seed, size=size)
+        every = given.sample
+        for label, predictor in models.items():
+            items = predictor(given, [t.camera for t in targets], [t.q for t in targets])
+            for t, item in zip(targets, items):
+                rows[group_of(t.q)][label].append(scores(
+                    item["rgb"], item["depth"], item["fg"] > 0.5, item["part"] > 0.5, t))
+        for t in targets:
+            n = nearest_input(given, t)
+            rows[group_of(t.q)][NEAREST].append(scores(
+                every["rgb"][n].permute(1, 2, 0).numpy(), every["depth"][n, 0].numpy(),
+                every["fg"][n, 0].numpy(), every["part"][n, 0].numpy(), t))
+    out = {"build": str(build), "split": split, "samples": len(keys), "seed": seed,
+           "groups": {}}
+    for g, by in rows.items():
+        if by[NEAREST]:
+            out["groups"][g] = {"targets": len(by[NEAREST]), **{
+                who: {m: float(np.mean([r[m] for r in got])) for m in METRICS}
+                for who, got in by.items()}}
+    return out
+
+
+def format_table(result: dict) -> str:
+    """The result of :func:`evaluate` as a text table, a line per group and source."""
+    lines = [f"{result['build']} (split {result['split']}, {result['samples']} samples)",
+             f"{'group':<13s} {'targets':>7s} {'source':<16s} " +
+             " ".join(f"{m:>9s}" for m in METRICS)]
+    for g, values in result["groups"].items():
+        for who, row in values.items():
+            if who != "targets":
+                lines.append(f"{g:<13s} {values['targets']:>7d} {who[:16]:<16s} " +
+                             " ".join(f"{row[m]:>9.4f}" for m in METRICS))
+    return "\n".join(lines)
+
+
+def _cameras_at(views: list[dict], states) -> dict[int, dict[float, int]]:
+    """camera_index -> {q: view} of the cameras seen at every one of `states`."""
+    by_camera: dict[int, dict[float, int]] = {}
+    for i, v in enumerate(views):
+        by_camera.setdefault(v["camera_index"], {})[round(v["q"], 6)] = i
+    return {c: seen for c, seen in by_camera.items()
+            if all(round(q, 6) in seen for q in states)}
+
+
+def paired_keys(build: str, split: str, states=STRIP_STATES, limit: int | None = None
+                ) -> list[str]:
+    """Samples of `split` with a camera seen at every one of `states` (paired plans)."""
+    folder, found = BuildFolder(build), []
+    for entry in folder.index(split):
+        if limit is not None and len(found) == limit:
+            break
+        if _cameras_at(folder.sample(entry["key"])[0]["views"], states):
+            found.append(entry["key"])
+    return found
+
+
+def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATES,
+          seed: int = 0) -> np.ndarray:
+    """A picture of one paired sample: the 6 inputs on top; then, at the camera where
+    the part moves most (one that is no input's, where there is one), a row of
+    predictions at `states` per model (RGB with the predicted part in red), and the
+    truth in the last row."""
+    from artgen.pictures import label_rows, mask_image
+    size = next(iter(models.values())).state["config"]["data"]["size"]
+    given = inputs_from_build(build, key, size=size, seed=seed)
+    every = given.sample
+    seen = list(_cameras_at(BuildFolder(build).sample(key)[0]["views"], states).values())
+    if not seen:
+        raise DataError(f"{key}: no camera seen at every state of {list(states)} "
+                        "(strips need a paired build)")
+    first, last = round(states[0], 6), round(states[-1], 6)
+
+    def rank(views: dict[float, int]):
+        moved = every["part"][views[first]] ^ every["part"][views[last]]
+        return (not set(views.values()) & set(every["inputs"]), int(moved.sum()))
+    chosen = [max(seen, key=rank)[round(q, 6)] for q in states]
+    rows = {"inputs": np.concatenate(list(given.rgb.permute(0, 2, 3, 1).numpy()), 1)}
+    for label, predictor in models.items():
+        pred = predictor(given, [every["cameras"][i] for i in chosen], list(states))
+        rows[label] = np.concatenate([mask_image(p["rgb"], p["fg"] > 0.5, p["part"] > 0.5)
+                                      for p in pred], 1)
+    rows["truth"] = np.concatenate([mask_image(
+        every["rgb"][i].permute(1, 2, 0).numpy(), every["fg"][i, 0].numpy(),
+        every["part"][i, 0].numpy()) for i in chosen], 1)
+    return label_rows(rows, "q = " + "   ".join(f"{q:g}" for q in states))
