@@ -5,8 +5,9 @@ clipping, AdamW) for the tiny config and the paper's.
     .venv/bin/python benchmarks/larm.py            # CPU: tiny at 64 px, paper at 256 px
     .venv/bin/python benchmarks/larm.py --quick    # tiny only
 
-On a CUDA machine the paper config runs at 512 px with bf16 autocast as well, and
-its peak GPU memory is printed. Batches come from a small build of the demo recipe
+On a CUDA machine the paper config runs at 512 px with bf16 autocast as well, with
+and without gradient checkpointing, full and shared target attention, and its peak
+GPU memory is printed (benchmarks/gpu.sh runs this). Batches come from a small build of the demo recipe
 (resized by the loader), prefetched so the figures are the model's, not the data's.
 """
 from __future__ import annotations
@@ -41,9 +42,10 @@ def small_build(folder: Path) -> Path:
 
 
 def measure(name: str, build: Path, size: int, steps: int, warmup: int,
-            batch: int, device: str) -> None:
+            batch: int, device: str, **model) -> None:
     table = tomllib.loads((REPO / "configs" / f"{name}.toml").read_text())
     table["data"].update(build=str(build), size=size, workers=0)
+    table["model"].update(model)
     table["optim"]["batch_size"] = batch
     table.setdefault("log", {}).update(samples_every=0)
     config = parse_config(table)
@@ -67,7 +69,9 @@ def measure(name: str, build: Path, size: int, steps: int, warmup: int,
               if device.startswith("cuda") else
               f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.1f} GiB")
     print(f"{name:14s} {size:4d} px  batch {batch}  {params / 1e6:6.1f} M params  "
-          f"{config.model.attention:6s} attention  {tokens:6d} tokens/step  "
+          f"{config.model.attention:6s} attention  "
+          f"{'checkpointing' if config.model.checkpointing else 'no checkpointing'}  "
+          f"{tokens:6d} tokens/step  "
           f"{step:8.3f} s/step  {tokens / step:9.0f} tokens/s  {memory}"
           f"  ({device}, {steps} steps after {warmup})", flush=True)
 
@@ -88,9 +92,12 @@ def main() -> None:
         # the paper's model on a CPU: one step at 256 px takes minutes
         measure("larm_paper", build, 256, 1 if not cuda else 5, 0 if not cuda else 2, 1,
                 device)
-        if cuda:
-            measure("larm_paper", build, 512, 5, 2, 1, device)
-            measure("larm_paper", build, 512, 5, 2, 4, device)
+        if cuda:           # 512 px in bf16: checkpointing and attention side by side
+            for attention in ("full", "shared"):
+                for checkpointing in (False, True):
+                    measure("larm_paper", build, 512, 5, 2, 1, device,
+                            attention=attention, checkpointing=checkpointing)
+            measure("larm_paper", build, 512, 5, 2, 4, device, checkpointing=True)
 
 
 if __name__ == "__main__":

@@ -54,9 +54,9 @@ def bench_pyrender(variant, size: int, views: int) -> None:
           f"encoding the view files +{encode:.4f} s/view")
 
 
-def bench_cycles(variant, size: int, views: int, samples: int) -> None:
+def bench_cycles(variant, size: int, views: int, samples: int, device: str = "auto") -> None:
     plan = plan_views(variant, PlanConfig(views=views, camera=CameraConfig(size, size)))
-    with CyclesRenderer(samples=samples) as r:
+    with CyclesRenderer(samples=samples, device=device) as r:
         scene = r.scene(variant)
         r.render(variant, plan, scene)                   # worker start, scene, warm up
         bare_requests = r.view_requests(scene, plan.views)
@@ -69,7 +69,8 @@ def bench_cycles(variant, size: int, views: int, samples: int) -> None:
             full.append((time.perf_counter() - t0) / views)
             results = r.worker.request("render", bare_requests, 3600)
             bare.append(float(np.mean([x["seconds"] for x in results])))
-    print(f"cycles {size}x{size} ({samples} samples): {min(full):.3f} s/view (artgen, 4 "
+        used = results[0]["device"]
+    print(f"cycles {size}x{size} ({samples} samples, {used}): {min(full):.3f} s/view (artgen, 4 "
           f"outputs) vs {min(bare):.3f} s/view bare RGB render: ratio "
           f"{min(full) / min(bare):.3f}")
 
@@ -130,6 +131,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=32, help="Cycles samples")
     parser.add_argument("--compare-size", type=int, default=256)
     parser.add_argument("--memory-variants", type=int, default=50)
+    parser.add_argument("--cycles-devices", nargs="+", default=["auto"],
+                        choices=["auto", "cpu", "gpu"],
+                        help="Cycles devices to time in turn (gpu cpu: the two side by side)")
     parser.add_argument("--skip", nargs="*", default=[],
                         choices=["pyrender", "cycles", "released", "memory"])
     args = parser.parse_args()
@@ -139,8 +143,8 @@ def main() -> None:
         if "pyrender" not in args.skip:
             bench_pyrender(variant, size, args.views)
     for size in args.sizes:
-        if "cycles" not in args.skip:
-            bench_cycles(variant, size, args.views, args.samples)
+        for device in args.cycles_devices if "cycles" not in args.skip else []:
+            bench_cycles(variant, size, args.views, args.samples, device)
     if "released" not in args.skip:
         bench_released_pipeline(variant, args.compare_size, args.views, args.samples)
     if "memory" not in args.skip:

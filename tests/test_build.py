@@ -207,3 +207,18 @@ def test_verify_finds_truncation_corruption_and_strays(tmp_path, capsys):
     assert "train-999999.tar: a shard the index does not list" in problems
     assert main(["shards", "verify", str(out)]) == 1
     assert "problems" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("share, test_objects", [(0.0, 0), (0.5, 3), (0.9, 5), (1.0, 6)])
+def test_splits_are_by_object_and_share_one_holds_every_object_out(tmp_path, share,
+                                                                   test_objects):
+    from artgen.builder.plan import plan_build
+    recipe = tiny(tmp_path, specs=("table", "safe", "trash_can"),
+                  extra=f"[split]\ntest_share = {share}\n")
+    recipe.objects.per_spec = 2
+    plan = plan_build(recipe, tmp_path / "out")
+    by_object = {}
+    for job in plan.jobs:
+        by_object.setdefault(job.object, set()).add(job.split)
+    assert len(by_object) == 6 and all(len(s) == 1 for s in by_object.values())
+    assert sum(s == {"test"} for s in by_object.values()) == test_objects

@@ -3,8 +3,9 @@
 The job list depends only on the recipe (and the objects it finds), never on the
 executor, so every executor produces the same keys. Splits are by object: held-out
 categories go to ``heldout``; of the rest, ``round(test_share * n)`` objects (at least
-one when the share is positive and there are two or more objects), chosen by a seeded
-hash of their ids, go to ``test`` and the others to ``train``. Within a split, jobs are
+one in each split when 0 < share < 1 and there are two or more objects; all of them at
+share 1, for an evaluation-only build), chosen by a seeded hash of their ids, go to
+``test`` and the others to ``train``. Within a split, jobs are
 sorted by key and cut into shards of ``samples_per_shard``.
 """
 from __future__ import annotations
@@ -134,7 +135,7 @@ def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:
             rest.append(e)
     n = len(rest)
     k = int(round(recipe.split.test_share * n))
-    if recipe.split.test_share > 0 and n >= 2:
+    if 0 < recipe.split.test_share < 1 and n >= 2:     # both splits get an object
         k = min(max(k, 1), n - 1)
     order = sorted(rest, key=lambda e: (zlib.crc32(f"{recipe.seed}:{e.name}".encode()), e.name))
     for e in order[:k]:

@@ -147,8 +147,8 @@ def _check(path: str, r: Recipe) -> None:
         bad("render.backend", f"'{r.render.backend}': expected one of {', '.join(BACKENDS)}")
     if r.render.timeout_s <= 0 or r.render.retries < 0:
         bad("render", "timeout_s must be > 0 and retries >= 0")
-    if not 0 <= r.split.test_share < 1:
-        bad("split.test_share", "must lie in [0, 1)")
+    if not 0 <= r.split.test_share <= 1:
+        bad("split.test_share", "must lie in [0, 1]")
     if r.shards.samples_per_shard < 1:
         bad("shards.samples_per_shard", "must be at least 1")
     try:

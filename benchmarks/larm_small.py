@@ -1,0 +1,163 @@
+"""The small-scale LARM reproduction (issue 18): data, two trainings, the held-out
+table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CPU.
+
+    .venv/bin/python benchmarks/larm_small.py                 # about 2.5 h here
+    .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
+
+Every stage is an `artgen` command (printed before it runs, with its wall time after)
+and is skipped or resumed when its output exists, so a stopped run goes on where it
+was. In --out (default runs/larm_small):
+
+    data/ real/ strips/      builds: procedural train + test split (asset_specs/
+                             larm_small.toml), the shared PartNet-Mobility objects
+                             (larm_small_real.toml), paired views for the strips
+    model/ nostate/          training runs: configs/larm_small.toml and the same with
+                             the joint state left out (larm_small_nostate.toml)
+    test/ test_real/         `artgen larm test` tables (heldout.txt/.json), strips
+    curves.png               loss and train/held-out PSNR against step
+    eval/ eval_real/         `artgen eval --checkpoint` on held-out objects
+    summary.json             each stage's command and seconds
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "partnet_mobility"
+sys.path.insert(0, str(ROOT))
+
+from artgen.buildfolder import BuildFolder  # noqa: E402
+from artgen.files import write_json  # noqa: E402
+from artgen.larm.curves import plot_curves  # noqa: E402
+
+QUICK = {   # what --quick changes: a few objects, a few steps
+    "larm_small": {"objects": {"per_spec": 2}, "variants": {"per_joint": 1}},
+    "larm_small_strips": {"objects": {"specs": ["microwave", "storage_furniture"]}},
+    "larm_small_real": {"objects": {"ids": ["7128", "40147"]}},
+    "config": {"optim": {"steps": 20, "warmup_steps": 5},
+               "log": {"every": 5, "eval_every": 10, "checkpoint_every": 10}},
+}
+
+
+def toml_text(table: dict) -> str:
+    """A recipe or config table written back as TOML (values are numbers, strings,
+    booleans and lists of them)."""
+    def value(v):
+        return json.dumps(v) if not isinstance(v, bool) else str(v).lower()
+    lines = [f"{k} = {value(v)}" for k, v in table.items() if not isinstance(v, dict)]
+    for name, sub in table.items():
+        if isinstance(sub, dict):
+            inner = {k: v for k, v in sub.items() if not isinstance(v, dict)}
+            lines += ["", f"[{name}]"] + [f"{k} = {value(v)}" for k, v in inner.items()]
+            for k, v in sub.items():
+                if isinstance(v, dict):
+                    lines += ["", f"[{name}.{k}]"] + [f"{a} = {value(b)}" for a, b in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+def merged(path: Path, over: dict) -> dict:
+    table = tomllib.loads(path.read_text())
+    for name, values in over.items():
+        table.setdefault(name, {}).update(values)
+    return table
+
+
+class Stages:
+    """Runs `artgen` commands in order, printing each and its time; records both."""
+
+    def __init__(self, out: Path):
+        self.out, self.record = out, {}
+
+    def run(self, name: str, *args: str) -> None:
+        command = ["artgen", *map(str, args)]
+        print(f"\n== {name}: {shlex.join(command)}", flush=True)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "artgen", *map(str, args)], check=True,
+                       cwd=ROOT)
+        seconds = time.perf_counter() - t0
+        print(f"== {name}: {seconds:.0f} s", flush=True)
+        self.record[name] = {"command": shlex.join(command), "seconds": round(seconds, 1)}
+        write_json(self.out / "summary.json", self.record)
+
+
+def held_out_objects(build: Path, per_category: int) -> list[Path]:
+    """`per_category` test-split object folders of each category of a procedural build."""
+    chosen: dict[str, list[Path]] = {}
+    for o in BuildFolder(build).manifest()["objects"]:
+        picked = chosen.setdefault(o["category"], [])
+        if o["split"] == "test" and not o["error"] and len(picked) < per_category:
+            picked.append(build / "objects" / o["name"])
+    return [f for fs in chosen.values() for f in fs]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "larm_small")
+    parser.add_argument("--quick", action="store_true", help="a smoke run of every stage")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--data-root", type=Path, default=SHARED,
+                        help="PartNet-Mobility objects for the real held-out set")
+    parser.add_argument("--eval-per-category", type=int, default=1)
+    args = parser.parse_args()
+    out = args.out.resolve()
+    (out / "inputs").mkdir(parents=True, exist_ok=True)
+    stages = Stages(out)
+
+    def recipe(name: str) -> Path:
+        path = out / "inputs" / f"{name}.toml"
+        over = QUICK.get(name, {}) if args.quick else {}
+        path.write_text(toml_text(merged(ROOT / "asset_specs" / f"{name}.toml", over)))
+        return path
+
+    def config(name: str) -> Path:
+        path = out / "inputs" / f"{name}.toml"
+        path.write_text(toml_text(merged(ROOT / "configs" / f"{name}.toml",
+                                         QUICK["config"] if args.quick else {})))
+        return path
+
+    w = ["--workers", str(args.workers), "--no-progress"]
+    stages.run("build data", "build", recipe("larm_small"), "--out", out / "data", *w)
+    stages.run("build strips", "build", recipe("larm_small_strips"), "--out",
+               out / "strips", *w)
+    real = (args.data_root / "7128" / "mobility.urdf").is_file()
+    if real:
+        stages.run("build real", "build", recipe("larm_small_real"), "--data-root",
+                   args.data_root, "--out", out / "real", *w)
+    else:
+        print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
+    runs = {"LARM": out / "model", "no state": out / "nostate"}
+    for (label, run), name in zip(runs.items(), ("larm_small", "larm_small_nostate")):
+        stages.run(f"train {label}", "larm", "train", config(name), "--build", out / "data",
+                   "--out", run, "--no-progress")
+    ckpts = [sorted((run / "checkpoints").glob("step_*.pt"))[-1] for run in runs.values()]
+    stages.run("test procedural", "larm", "test", *ckpts, "--build", out / "data",
+               "--split", "test", "--strips", 4, "--strips-build", out / "strips",
+               "--out", out / "test")
+    if real:
+        stages.run("test real", "larm", "test", *ckpts, "--build", out / "real",
+                   "--split", "test", "--out", out / "test_real")
+    plot_curves({label: run for label, run in runs.items()}, out / "curves.png")
+    print(f"\ncurves: {out / 'curves.png'}")
+    objects = held_out_objects(out / "data", args.eval_per_category)
+    stages.run("eval procedural", "eval", *objects, "--checkpoint", ckpts[0],
+               "--out", out / "eval")
+    if real:
+        ids = sorted({e["object"] for e in BuildFolder(out / "real").index("test")})
+        stages.run("eval real", "eval", *[args.data_root / i for i in ids],
+                   "--checkpoint", ckpts[0], "--out", out / "eval_real")
+    print("\n" + "\n".join(f"{k:18s} {v['seconds']:8.0f} s   {v['command']}"
+                           for k, v in stages.record.items()))
+    for name in ("test", "test_real"):
+        if (out / name / "heldout.txt").is_file():
+            print("\n" + (out / name / "heldout.txt").read_text())
+
+
+if __name__ == "__main__":
+    main()
