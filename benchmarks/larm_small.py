@@ -35,7 +35,6 @@ sys.path.insert(0, str(ROOT))
 
 from artgen.buildfolder import BuildFolder  # noqa: E402
 from artgen.files import write_json  # noqa: E402
-from artgen.larm.curves import plot_curves  # noqa: E402
 
 QUICK = {   # what --quick changes: a few objects, a few steps
     "larm_small": {"objects": {"per_spec": 2}, "variants": {"per_joint": 1}},
@@ -79,7 +78,7 @@ class Stages:
         command = ["artgen", *map(str, args)]
         print(f"\n== {name}: {shlex.join(command)}", flush=True)
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "artgen", *map(str, args)], check=True,
+        subprocess.run([sys.executable, "-m", "artgen.cli", *map(str, args)], check=True,
                        cwd=ROOT)
         seconds = time.perf_counter() - t0
         print(f"== {name}: {seconds:.0f} s", flush=True)
@@ -87,14 +86,18 @@ class Stages:
         write_json(self.out / "summary.json", self.record)
 
 
-def held_out_objects(build: Path, per_category: int) -> list[Path]:
-    """`per_category` test-split object folders of each category of a procedural build."""
-    chosen: dict[str, list[Path]] = {}
-    for o in BuildFolder(build).manifest()["objects"]:
-        picked = chosen.setdefault(o["category"], [])
-        if o["split"] == "test" and not o["error"] and len(picked) < per_category:
-            picked.append(build / "objects" / o["name"])
-    return [f for fs in chosen.values() for f in fs]
+def eval_targets(build: Path, limit: int) -> tuple[list[Path], list[str]]:
+    """Test-split objects of a build, one per category up to `limit`, and the first
+    target joint of each: `artgen eval` reconstructs a joint in about 2 minutes here."""
+    folder = BuildFolder(build)
+    category = {o["name"]: o["category"] for o in folder.manifest()["objects"]}
+    picked: dict[str, tuple[str, str]] = {}
+    for e in sorted(folder.index("test"), key=lambda e: e["key"]):
+        c = category[e["object"]]
+        if c not in picked and len(picked) < limit:
+            picked[c] = (e["object"], e["joint"])
+    return ([build / "objects" / o for o, _ in picked.values()],
+            sorted({j for _, j in picked.values()}))
 
 
 def main() -> None:
@@ -104,7 +107,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--data-root", type=Path, default=SHARED,
                         help="PartNet-Mobility objects for the real held-out set")
-    parser.add_argument("--eval-per-category", type=int, default=1)
+    parser.add_argument("--eval-objects", type=int, default=4,
+                        help="held-out objects (one per category) for `artgen eval`")
     args = parser.parse_args()
     out = args.out.resolve()
     (out / "inputs").mkdir(parents=True, exist_ok=True)
@@ -132,7 +136,7 @@ def main() -> None:
                    args.data_root, "--out", out / "real", *w)
     else:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
-    runs = {"LARM": out / "model", "no state": out / "nostate"}
+    runs = {"LARM": out / "model", "no state": out / "nostate"}   # labels: folder names
     for (label, run), name in zip(runs.items(), ("larm_small", "larm_small_nostate")):
         stages.run(f"train {label}", "larm", "train", config(name), "--build", out / "data",
                    "--out", run, "--no-progress")
@@ -143,15 +147,15 @@ def main() -> None:
     if real:
         stages.run("test real", "larm", "test", *ckpts, "--build", out / "real",
                    "--split", "test", "--out", out / "test_real")
-    plot_curves({label: run for label, run in runs.items()}, out / "curves.png")
-    print(f"\ncurves: {out / 'curves.png'}")
-    objects = held_out_objects(out / "data", args.eval_per_category)
-    stages.run("eval procedural", "eval", *objects, "--checkpoint", ckpts[0],
-               "--out", out / "eval")
+    stages.run("curves", "larm", "curves", *runs.values(), "--out", out / "curves.png")
+    objects, joints = eval_targets(out / "data", args.eval_objects)
+    stages.run("eval procedural", "eval", *objects, *[f"--joint={j}" for j in joints],
+               "--checkpoint", ckpts[0], "--out", out / "eval")
     if real:
-        ids = sorted({e["object"] for e in BuildFolder(out / "real").index("test")})
-        stages.run("eval real", "eval", *[args.data_root / i for i in ids],
-                   "--checkpoint", ckpts[0], "--out", out / "eval_real")
+        objects, joints = eval_targets(out / "real", args.eval_objects)
+        stages.run("eval real", "eval", *[args.data_root / o.name for o in objects],
+                   *[f"--joint={j}" for j in joints], "--checkpoint", ckpts[0],
+                   "--out", out / "eval_real")
     print("\n" + "\n".join(f"{k:18s} {v['seconds']:8.0f} s   {v['command']}"
                            for k, v in stages.record.items()))
     for name in ("test", "test_real"):

@@ -483,6 +483,18 @@ def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path,
     assert strip.size == (96 + 6 * 64, 14 + 4 * 64)
     assert main(["larm", "test", ckpt, "--build", str(paired), "--out", str(tmp_path / "x")]) == 2
     assert "no samples in split 'test'" in capsys.readouterr().err
+    run = str(tmp_path / "tiny")
+    assert main(["larm", "curves", run, run, "--out", str(tmp_path / "c.png")]) == 0
+    assert "curves of 2 runs" in capsys.readouterr().out
+    assert Image.open(tmp_path / "c.png").size[0] > 500
+    assert main(["larm", "curves", str(out), "--out", str(tmp_path / "d.png")]) == 2
+    assert "no metrics.jsonl" in capsys.readouterr().err
+
+
+def test_running_mean_of_a_log():
+    from artgen.larm.curves import running_mean
+    assert running_mean([1, 3, 5, 7], 2).tolist() == [1, 2, 4, 6]
+    assert running_mean([4, 2], 1).tolist() == [4, 2]
 
 
 @pytest.mark.slow

@@ -228,9 +228,11 @@ class ArticulatedObject:
 
     def sweep_points(self, joint: str | None, steps: int | None = None,
                      q_range: tuple[float, float] = (0.0, 1.0),
-                     held: Mapping[str, float] | None = None) -> np.ndarray:
-        """Hull vertices of every link at states sampled over `joint`'s range of q
-        (joint None: at rest, for static objects).
+                     held: Mapping[str, float] | None = None,
+                     moved_only: bool = False) -> np.ndarray:
+        """Hull vertices of every link (with `moved_only`, of the links `joint` moves)
+        at states sampled over `joint`'s range of q (joint None: at rest, for static
+        objects).
 
         Other joints are at rest, or at the states `held` gives them (q per joint).
         Revolute sweeps are sampled at <= 2 degree steps; prismatic motion is linear,
@@ -250,7 +252,7 @@ class ArticulatedObject:
         hulls = {n: _hull_points(self.link_vertices(n)) for n in self.links}
         rest = self.link_transforms(q=held)
         points = [trimesh.transform_points(hulls[n], rest[n])
-                  for n in self.links if n not in moved]
+                  for n in self.links if n not in moved and not moved_only]
         for q in np.linspace(q_range[0], q_range[1], steps):
             posed = self.link_transforms(q={**held, joint: q})
             points += [trimesh.transform_points(hulls[n], posed[n]) for n in moved]

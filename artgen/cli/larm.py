@@ -102,9 +102,11 @@ and heldout.txt to --out, and with --strips N pictures of N paired samples."""
 
 
 def _label(path: str, taken: set) -> str:
-    """A checkpoint's label in the table: its run folder's name (…/RUN/checkpoints/x.pt)."""
+    """A checkpoint's or run's label: its run folder's name (…/RUN/checkpoints/x.pt, or
+    RUN itself), with -2, -3 … where two runs share a name."""
     p = Path(path)
-    name = p.parent.parent.name if p.parent.name == "checkpoints" else p.stem
+    name = (p.name if p.is_dir() else
+            p.parent.parent.name if p.parent.name == "checkpoints" else p.stem)
     label, k = name, 2
     while label in taken:
         label, k = f"{name}-{k}", k + 1
@@ -141,6 +143,17 @@ def cmd_test(args) -> int:
             Image.fromarray(picture).save(path)
         print(f"{len(keys)} strips in {out / 'strips'}")
     print(f"table in {out / 'heldout.txt'}, numbers in {out / 'heldout.json'}")
+    return 0
+
+
+def cmd_curves(args) -> int:
+    from artgen.larm.curves import plot_curves
+    runs: dict = {}
+    for run in args.runs:
+        if not (Path(run) / "metrics.jsonl").is_file():
+            raise UsageError(f"{run}: no metrics.jsonl (not a training run folder?)")
+        runs[_label(run, set(runs))] = run
+    print(f"curves of {len(runs)} runs in {plot_curves(runs, args.out)}")
     return 0
 
 
@@ -194,3 +207,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--device")
     p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_test)
+
+    p = lsub.add_parser("curves", help="training curves of runs as a PNG (loss, train and "
+                        "held-out PSNR against step)")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="training run folders")
+    p.add_argument("--out", required=True, help="the PNG to write")
+    p.set_defaults(func=cmd_curves)

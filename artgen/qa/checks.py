@@ -129,7 +129,9 @@ def check_labels(s: Sample) -> list[Result]:
 def check_framing(s: Sample) -> list[Result]:
     worst = 0.0
     cam_cfg = s.meta["plan"]["camera"]
-    for fg in s.fg:
+    for fg, view in zip(s.fg, s.meta["views"]):
+        if view.get("aimed"):          # aimed at a small part: the object may leave the frame
+            continue
         border = np.concatenate([fg[0], fg[-1], fg[:, 0], fg[:, -1]])
         worst = max(worst, float(np.mean(border > 0)))
     cameras = {v["camera_index"] for v in s.meta["views"]}

@@ -59,6 +59,11 @@ class CameraConfig:
     min_part_pixels: int = 12       # visible part pixels (at this resolution) that count
                                     # as "the part is visible" (knobs are small)
     part_visible_share: float = 0.5 # share of views in which the part must be visible
+    # a part too small to reach min_part_pixels in enough slots (a knob, a push button):
+    # "refuse" the variant, or "aim" the missing slots at the part, close enough that
+    # its swept extent spans part_fill of the image height (views marked "aimed")
+    small_parts: str = "refuse"
+    part_fill: float = 0.5
     max_attempts: int = 50          # per view, camera draws before giving up
     # per_view: each camera draws its own field of view and principal point; per_variant:
     # one draw per variant shared by all its cameras (as LARM's renderer does; its loader
@@ -85,12 +90,18 @@ class CameraConfig:
             raise PlanError(f"camera.distance {self.distance} must be positive")
         if self.max_attempts < 1:
             raise PlanError("camera.max_attempts must be at least 1")
+        if self.small_parts not in SMALL_PARTS:
+            raise PlanError(f"camera.small_parts '{self.small_parts}': expected one of "
+                            f"{', '.join(SMALL_PARTS)}")
+        if not 0 < self.part_fill <= 1:
+            raise PlanError(f"camera.part_fill {self.part_fill} must lie in (0, 1]")
         if self.intrinsics not in INTRINSICS:
             raise PlanError(f"camera.intrinsics '{self.intrinsics}': expected one of "
                             f"{', '.join(INTRINSICS)}")
 
 
 INTRINSICS = ("per_view", "per_variant", "fixed")
+SMALL_PARTS = ("refuse", "aim")
 #: (vertical fov in degrees, principal point offset x, y as shares of the image size)
 Intrinsics = tuple[float, float, float]
 
@@ -120,6 +131,30 @@ def sample_camera(rng: np.random.Generator, config: CameraConfig,
         fov, jx, jy = shared
     cam = orbit_camera(azim, elev, dist, fov, config.width, config.height, target)
     return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
+
+
+def aimed_camera(rng: np.random.Generator, config: CameraConfig, centre: np.ndarray,
+                 radius: float, shared: Intrinsics | None = None) -> Camera:
+    """A camera from the configured directions and fields of view that looks at a part
+    (swept points within `radius` of `centre`) from the distance at which the part
+    spans `part_fill` of the image height."""
+    elev = rng.uniform(*config.elevation_deg)
+    azim = rng.uniform(*config.azimuth_deg)
+    fov = rng.uniform(*config.fov_deg)
+    target = centre + rng.uniform(-1, 1, 3) * config.lookat_jitter * radius
+    jx, jy = rng.uniform(-1, 1, 2) * config.principal_jitter
+    if shared is not None:
+        fov, jx, jy = shared
+    distance = radius / math.tan(math.radians(fov) / 2) / config.part_fill
+    cam = orbit_camera(azim, elev, distance, fov, config.width, config.height, target)
+    return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
+
+
+def largest_part_pixels(config: CameraConfig, radius: float) -> float:
+    """Pixels a part of `radius` covers at most in a whole-object view (a disc at the
+    nearest distance and narrowest field of view of the ranges)."""
+    f = 0.5 * config.height / math.tan(math.radians(config.fov_deg[0]) / 2)
+    return math.pi * (f * radius / max(config.distance[0] - 0.5, 1e-3)) ** 2
 
 
 def in_frame(camera: Camera, points: np.ndarray, near: float = 1e-3,
@@ -186,9 +221,11 @@ class View:
     camera: Camera
     q: float
     camera_index: int           # views sharing a camera (paired plans) share this
+    aimed: bool = False         # the camera looks at the part, the object may leave the frame
 
     def record(self) -> dict:
-        return {"q": self.q, "camera_index": self.camera_index, **self.camera.record()}
+        return {"q": self.q, "camera_index": self.camera_index, "aimed": self.aimed,
+                **self.camera.record()}
 
 
 @dataclass
@@ -223,7 +260,10 @@ def make_plan(variant, config: PlanConfig | None = None,
     Each camera slot i draws from ``seed_sequence(seed, object, joint, index, "view",
     i)`` until it passes (at most `max_attempts` draws); if fewer than
     `part_visible_share` of the slots see the part, slots that do not are drawn again
-    (bounded) before giving up with a PlanError.
+    (bounded); then, with ``small_parts = "aim"``, as many of them as are missing are
+    drawn as cameras aimed at the part (at once when the part is too small for any
+    whole-object view to show `min_part_pixels` of it); else, or when that fails too,
+    a PlanError.
     """
     config = config or PlanConfig()
     config.validate()
@@ -262,17 +302,32 @@ def make_plan(variant, config: PlanConfig | None = None,
     best = np.full(config.views, -1.0)         # best coverage measured; -1: none in frame
     part_min = cam_cfg.min_part_pixels / (cam_cfg.width * cam_cfg.height)   # as a share
 
-    def draw(slots: list[int]) -> list[tuple[int, Camera]]:
-        """The next in-frame camera of each slot that has draws left."""
+    def draw(slots: list[int], aim=None) -> list[tuple[int, Camera]]:
+        """The next in-frame camera of each slot that has draws left (with `aim`, a
+        camera aimed at the part: (centre, radius, its swept points))."""
         out = []
         for i in slots:
             while attempts[i] < cam_cfg.max_attempts:
                 attempts[i] += 1
-                cam = sample_camera(rngs[i], cam_cfg, shared)
-                if in_frame(cam, swept, margin=cam_cfg.frame_margin):
+                if aim is None:
+                    cam, points = sample_camera(rngs[i], cam_cfg, shared), swept
+                else:
+                    cam, points = aimed_camera(rngs[i], cam_cfg, *aim[:2], shared), aim[2]
+                if in_frame(cam, points, margin=cam_cfg.frame_margin):
                     out.append((i, cam))
                     break
         return out
+
+    def see_part(slots: list[int], aim=None) -> None:
+        """Draw `slots` again until each sees the part or runs out of draws."""
+        while part_seen.sum() < need_part:
+            drawn = draw([i for i in slots if not part_seen[i]], aim)
+            if not drawn:
+                return
+            fg, part = measured([c for _, c in drawn], [slot_states[i] for i, _ in drawn])
+            for (i, cam), f, p in zip(drawn, fg, part):
+                if f >= cam_cfg.min_coverage and p >= part_min:
+                    cameras[i], part_seen[i], aimed[i] = cam, True, aim is not None
 
     pending = list(range(config.views))          # 1) every slot gets a covering camera
     while pending:
@@ -293,18 +348,32 @@ def make_plan(variant, config: PlanConfig | None = None,
             else:
                 pending.append(i)
     need_part = 0 if static else int(np.ceil(cam_cfg.part_visible_share * config.views))
-    while part_seen.sum() < need_part:           # 2) enough slots see the part
-        drawn = draw([i for i in range(config.views) if not part_seen[i]])
-        if not drawn:
+    aimed = np.zeros(config.views, dtype=bool)
+    if part_seen.sum() < need_part:              # 2) enough slots see the part
+        part_points = obj.sweep_points(variant.joint, held=getattr(variant, "held", None),
+                                       moved_only=True)
+        centre = 0.5 * (part_points.min(0) + part_points.max(0))
+        radius = max(float(np.linalg.norm(part_points - centre, axis=1).max()), 1e-3)
+        aim = cam_cfg.small_parts == "aim"
+        small = largest_part_pixels(cam_cfg, radius) < cam_cfg.min_part_pixels
+        if not (aim and small):
+            see_part(range(config.views))
+        if aim and part_seen.sum() < need_part:  # 3) aim the missing slots at the part
+            unseen = [i for i in range(config.views) if not part_seen[i]]
+            k = need_part - int(part_seen.sum())   # spread over the slots (and states)
+            missing = [unseen[j] for j in np.linspace(0, len(unseen) - 1, k).round().astype(int)]
+            attempts[missing] = 0
+            see_part(missing, (centre, radius, part_points))
+        if part_seen.sum() < need_part:
             raise PlanError(
                 f"{variant.key}: the moving part is visible in {int(part_seen.sum())} of "
                 f"{config.views} camera slots after {cam_cfg.max_attempts} draws each; "
-                f"{need_part} are required (part_visible_share={cam_cfg.part_visible_share})")
-        fg, part = measured([c for _, c in drawn], [slot_states[i] for i, _ in drawn])
-        for (i, cam), f, p in zip(drawn, fg, part):
-            if f >= cam_cfg.min_coverage and p >= part_min:
-                cameras[i], part_seen[i] = cam, True
-    views = [View(cameras[i], q, i) for i in range(config.views) for q in slot_states[i]]
+                f"{need_part} are required (part_visible_share={cam_cfg.part_visible_share})"
+                + ("; cameras aimed at it did not see it either (hidden by another "
+                   "part? see joints.others = \"reveal\")" if aim else
+                   "; for small parts (knobs, buttons) set plan.camera.small_parts = \"aim\""))
+    views = [View(cameras[i], q, i, bool(aimed[i]))
+             for i in range(config.views) for q in slot_states[i]]
     return Plan(views, config)
 
 
