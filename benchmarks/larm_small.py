@@ -1,7 +1,7 @@
 """The small-scale LARM reproduction (issue 18): data, two trainings, the held-out
 table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CPU.
 
-    .venv/bin/python benchmarks/larm_small.py                 # about 2.5 h here
+    .venv/bin/python benchmarks/larm_small.py                 # about 1.7 h here
     .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
 
 Every stage is an `artgen` command (printed before it runs, with its wall time after)
@@ -107,7 +107,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--data-root", type=Path, default=SHARED,
                         help="PartNet-Mobility objects for the real held-out set")
-    parser.add_argument("--eval-objects", type=int, default=4,
+    parser.add_argument("--eval-objects", type=int, default=2,
                         help="held-out objects (one per category) for `artgen eval`")
     args = parser.parse_args()
     out = args.out.resolve()

@@ -101,8 +101,17 @@ def test_one_and_two_workers_write_identical_shards(tmp_path):
     again = Build(recipe, tmp_path / "one").run(progress=False)             # nothing to do
     assert again.rendered_now == 0 and again.samples == 6
     other = tiny(tmp_path, per_joint=1, name="other.toml")
-    with pytest.raises(Exception, match="another recipe"):
+    with pytest.raises(Exception, match="another recipe .variants.per_joint: 2 in the folder, 1"):
         Build(other, tmp_path / "one").run(progress=False)
+    # a folder built by an artgen without a newer setting resumes while it is at its default
+    stamp = tmp_path / "one" / "build.json"
+    record = json.loads(stamp.read_text())
+    del record["recipe"]["plan"]["camera"]["small_parts"]
+    stamp.write_text(json.dumps(record))
+    assert Build(recipe, tmp_path / "one").run(progress=False).rendered_now == 0
+    recipe.plan.camera.small_parts = "aim"
+    with pytest.raises(Exception, match="small_parts = 'aim' is new"):
+        Build(recipe, tmp_path / "one").run(progress=False)
 
 
 def test_broken_objects_are_recorded_and_the_build_goes_on(tmp_path, partnet_root):

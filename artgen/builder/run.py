@@ -48,6 +48,26 @@ class BuildSummary:
                 f"({rate:.1f} views/s){qa}")
 
 
+def recipe_changes(old: dict, new: dict, defaults: dict, where: str = "") -> list[str]:
+    """The settings in which two recorded recipes differ. A setting the old record
+    lacks was made by an artgen that did not have it, so it behaved as the default:
+    it counts as changed only when the new value is not the default."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        name = f"{where}{key}"
+        if key not in new:
+            out.append(f"{name} is no longer a setting")
+        elif key not in old:
+            if new[key] != (defaults or {}).get(key):
+                out.append(f"{name} = {new[key]!r} is new")
+        elif isinstance(old[key], dict) and isinstance(new[key], dict):
+            out += recipe_changes(old[key], new[key], (defaults or {}).get(key) or {},
+                                  name + ".")
+        elif old[key] != new[key]:
+            out.append(f"{name}: {old[key]!r} in the folder, {new[key]!r} now")
+    return out
+
+
 class Build:
     def __init__(self, recipe: Recipe, out: str | Path):
         self.recipe = recipe
@@ -59,9 +79,11 @@ class Build:
         record = json.loads(json.dumps({"recipe": self.recipe.record(), "artgen": __version__}))
         if stamp.exists():
             old = json.loads(stamp.read_text())
-            if old["recipe"] != record["recipe"]:
-                raise BuildError(f"{self.out} holds a build of another recipe (see "
-                                 f"{stamp}); use a new folder")
+            defaults = json.loads(json.dumps(Recipe().record()))
+            changed = recipe_changes(old["recipe"], record["recipe"], defaults)
+            if changed:
+                raise BuildError(f"{self.out} holds a build of another recipe ({changed[0]}; "
+                                 f"see {stamp}); use a new folder")
         else:
             write_json(stamp, record)
 
