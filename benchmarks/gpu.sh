@@ -7,14 +7,17 @@
 #    with and without gradient checkpointing, full and shared target attention;
 # 2. pyrender on EGL through the NVIDIA driver: views/s at 256 and 512 px;
 # 3. Cycles on the GPU against the CPU at the same samples.
-# It installs what is missing (the Makefile's setup) and takes about 10 minutes.
+# About 10 minutes. It needs a Python whose torch has CUDA: `make setup` installs the
+# CPU wheel, so on a GPU machine make a venv with a CUDA build of torch and artgen
+# (`pip install torch && pip install -e ".[all]"`) and point PY at it:
+#   PY=/path/to/venv/bin/python bash benchmarks/gpu.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PYOPENGL_PLATFORM=egl PYTHONUNBUFFERED=1
 PY=${PY:-.venv/bin/python}
 [ -x "$PY" ] || make setup
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
-"$PY" -c "import torch; assert torch.cuda.is_available(), 'no CUDA device for torch'; print('torch', torch.__version__, 'on', torch.cuda.get_device_name())"
+"$PY" -c "import torch; assert torch.cuda.is_available(), 'torch ' + torch.__version__ + ' sees no CUDA device (a CPU build? set PY, see the top of this script)'; print('torch', torch.__version__, 'on', torch.cuda.get_device_name())"
 echo "== 1. LARM paper config, 512 px, bf16"
 "$PY" benchmarks/larm.py
 echo "== 2. pyrender on EGL (the GL renderer says which driver draws)"

@@ -16,7 +16,7 @@ was. In --out (default runs/larm_small):
     test/ test_real/         `artgen larm test` tables (heldout.txt/.json), strips
     curves.png               loss and train/held-out PSNR against step
     eval/ eval_real/         `artgen eval --checkpoint` on held-out objects
-    summary.json             each stage's command and seconds
+    summary.json             each stage's command and seconds (of its last run)
 """
 from __future__ import annotations
 
@@ -72,10 +72,15 @@ class Stages:
     """Runs `artgen` commands in order, printing each and its time; records both."""
 
     def __init__(self, out: Path):
-        self.out, self.record = out, {}
+        self.out, path = out, out / "summary.json"
+        self.record = json.loads(path.read_text()) if path.is_file() else {}
 
-    def run(self, name: str, *args: str) -> None:
+    def run(self, name: str, *args: str, done: Path | None = None) -> None:
+        """Run `artgen args` unless `done` (the stage's last output) exists."""
         command = ["artgen", *map(str, args)]
+        if done is not None and done.exists():
+            print(f"\n== {name}: done ({done} exists)", flush=True)
+            return
         print(f"\n== {name}: {shlex.join(command)}", flush=True)
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "artgen.cli", *map(str, args)], check=True,
@@ -87,17 +92,19 @@ class Stages:
 
 
 def eval_targets(build: Path, limit: int) -> tuple[list[Path], list[str]]:
-    """Test-split objects of a build, one per category up to `limit`, and the first
-    target joint of each: `artgen eval` reconstructs a joint in about 2 minutes here."""
+    """Up to `limit` test-split objects of a build, one per category, that share a
+    target joint name (`artgen eval --joint` names one for every object), and that
+    name: `artgen eval` reconstructs a joint in about a minute here."""
     folder = BuildFolder(build)
     category = {o["name"]: o["category"] for o in folder.manifest()["objects"]}
-    picked: dict[str, tuple[str, str]] = {}
-    for e in sorted(folder.index("test"), key=lambda e: e["key"]):
-        c = category[e["object"]]
-        if c not in picked and len(picked) < limit:
-            picked[c] = (e["object"], e["joint"])
-    return ([build / "objects" / o for o, _ in picked.values()],
-            sorted({j for _, j in picked.values()}))
+    entries = sorted(folder.index("test"), key=lambda e: e["key"])
+    names = [e["joint"] for e in entries]
+    joint = max(sorted(set(names)), key=names.count)
+    picked: dict[str, str] = {}
+    for e in entries:
+        if e["joint"] == joint and category[e["object"]] not in picked and len(picked) < limit:
+            picked[category[e["object"]]] = e["object"]
+    return [build / "objects" / o for o in picked.values()], [joint]
 
 
 def main() -> None:
@@ -143,19 +150,21 @@ def main() -> None:
     ckpts = [sorted((run / "checkpoints").glob("step_*.pt"))[-1] for run in runs.values()]
     stages.run("test procedural", "larm", "test", *ckpts, "--build", out / "data",
                "--split", "test", "--strips", 4, "--strips-build", out / "strips",
-               "--out", out / "test")
+               "--out", out / "test", done=out / "test" / "heldout.json")
     if real:
         stages.run("test real", "larm", "test", *ckpts, "--build", out / "real",
-                   "--split", "test", "--out", out / "test_real")
+                   "--split", "test", "--out", out / "test_real",
+                   done=out / "test_real" / "heldout.json")
     stages.run("curves", "larm", "curves", *runs.values(), "--out", out / "curves.png")
     objects, joints = eval_targets(out / "data", args.eval_objects)
     stages.run("eval procedural", "eval", *objects, *[f"--joint={j}" for j in joints],
-               "--checkpoint", ckpts[0], "--out", out / "eval")
+               "--checkpoint", ckpts[0], "--out", out / "eval",
+               done=out / "eval" / "results.json")
     if real:
         objects, joints = eval_targets(out / "real", args.eval_objects)
         stages.run("eval real", "eval", *[args.data_root / o.name for o in objects],
                    *[f"--joint={j}" for j in joints], "--checkpoint", ckpts[0],
-                   "--out", out / "eval_real")
+                   "--out", out / "eval_real", done=out / "eval_real" / "results.json")
     print("\n" + "\n".join(f"{k:18s} {v['seconds']:8.0f} s   {v['command']}"
                            for k, v in stages.record.items()))
     for name in ("test", "test_real"):

@@ -69,7 +69,7 @@ def bench_cycles(variant, size: int, views: int, samples: int, device: str = "au
             full.append((time.perf_counter() - t0) / views)
             results = r.worker.request("render", bare_requests, 3600)
             bare.append(float(np.mean([x["seconds"] for x in results])))
-        used = results[0]["device"]
+        used = r.worker.request("stats", None, 60)["device"]
     print(f"cycles {size}x{size} ({samples} samples, {used}): {min(full):.3f} s/view (artgen, 4 "
           f"outputs) vs {min(bare):.3f} s/view bare RGB render: ratio "
           f"{min(full) / min(bare):.3f}")
