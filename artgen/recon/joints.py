@@ -537,6 +537,13 @@ def _fit(kind: str, pairs: Pairs, dq: np.ndarray, tol: np.ndarray,
     if zoomed:
         axis, origin, k, refined = refine_joint(rows, axis, origin, k, rng, px_tol)
         checked.update(refined)
+        # coarse to fine: the angle again about the refined axis (a knob's turn that the
+        # matches lost leaves the first axis a little off, which biases the first grid)
+        k2, again = refine_angle(rows, axis, origin, k, rng, px_tol)
+        checked["angle_recheck"] = again["angle_check"]
+        if k2 != k:
+            axis, origin, k, refined = refine_joint(rows, axis, origin, k2, rng, px_tol)
+            checked["joint_recheck"] = refined["joint_check"]
     return axis, origin, k, checked
 
 
