@@ -118,9 +118,12 @@ def shared_intrinsics(rng: np.random.Generator, config: CameraConfig) -> Intrins
 
 
 def sample_camera(rng: np.random.Generator, config: CameraConfig,
-                  shared: Intrinsics | None = None) -> Camera:
+                  shared: Intrinsics | None = None,
+                  aim: tuple[np.ndarray, float] | None = None) -> Camera:
     """One camera from the configured ranges; `shared` intrinsics replace the drawn
-    ones (the draws still happen, so positions do not depend on the mode)."""
+    ones (the draws still happen, so positions do not depend on the mode). With `aim`
+    (centre, radius of a part's swept points) it looks at the part from the distance
+    at which the part spans `part_fill` of the image height."""
     dist = rng.uniform(*config.distance)
     elev = rng.uniform(*config.elevation_deg)
     azim = rng.uniform(*config.azimuth_deg)
@@ -129,24 +132,11 @@ def sample_camera(rng: np.random.Generator, config: CameraConfig,
     jx, jy = rng.uniform(-1, 1, 2) * config.principal_jitter
     if shared is not None:
         fov, jx, jy = shared
+    if aim is not None:
+        centre, radius = aim
+        target = centre + target * radius
+        dist = radius / math.tan(math.radians(fov) / 2) / config.part_fill
     cam = orbit_camera(azim, elev, dist, fov, config.width, config.height, target)
-    return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
-
-
-def aimed_camera(rng: np.random.Generator, config: CameraConfig, centre: np.ndarray,
-                 radius: float, shared: Intrinsics | None = None) -> Camera:
-    """A camera from the configured directions and fields of view that looks at a part
-    (swept points within `radius` of `centre`) from the distance at which the part
-    spans `part_fill` of the image height."""
-    elev = rng.uniform(*config.elevation_deg)
-    azim = rng.uniform(*config.azimuth_deg)
-    fov = rng.uniform(*config.fov_deg)
-    target = centre + rng.uniform(-1, 1, 3) * config.lookat_jitter * radius
-    jx, jy = rng.uniform(-1, 1, 2) * config.principal_jitter
-    if shared is not None:
-        fov, jx, jy = shared
-    distance = radius / math.tan(math.radians(fov) / 2) / config.part_fill
-    cam = orbit_camera(azim, elev, distance, fov, config.width, config.height, target)
     return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
 
 
@@ -309,10 +299,9 @@ def make_plan(variant, config: PlanConfig | None = None,
         for i in slots:
             while attempts[i] < cam_cfg.max_attempts:
                 attempts[i] += 1
-                if aim is None:
-                    cam, points = sample_camera(rngs[i], cam_cfg, shared), swept
-                else:
-                    cam, points = aimed_camera(rngs[i], cam_cfg, *aim[:2], shared), aim[2]
+                cam = sample_camera(rngs[i], cam_cfg, shared,
+                                    None if aim is None else aim[:2])
+                points = swept if aim is None else aim[2]
                 if in_frame(cam, points, margin=cam_cfg.frame_margin):
                     out.append((i, cam))
                     break
