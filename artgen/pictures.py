@@ -8,6 +8,7 @@ and the contract's `meta` (a rendered ViewSet, a sample decoded by QA).
 from __future__ import annotations
 
 import html
+from typing import Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -62,20 +63,28 @@ def overview(viewsets, columns: int = 8, label_height: int = 14) -> Image.Image:
     return sheet
 
 
-def label_rows(rows: dict[str, np.ndarray], header: str = "", label_width: int = 96,
-               label_height: int = 14) -> np.ndarray:
-    """Image rows (H_i, W_i, 3) stacked on a dark sheet, each named at its left, under a
-    one-line `header`; (H, W, 3) uint8."""
-    width = label_width + max(r.shape[1] for r in rows.values())
-    height = label_height + sum(r.shape[0] for r in rows.values())
+def label_rows(rows: dict[str, np.ndarray | Sequence[str]], label_width: int = 96,
+               label_height: int = 14, column_width: int = 0) -> np.ndarray:
+    """Image rows (H_i, W_i, 3) stacked on a dark sheet, each named at its left; a row
+    given as strings is a line of column titles, one every `column_width` pixels.
+    (H, W, 3) uint8."""
+    images = [r for r in rows.values() if isinstance(r, np.ndarray)]
+    width = label_width + max(r.shape[1] for r in images)
+    height = sum(r.shape[0] if isinstance(r, np.ndarray) else label_height
+                 for r in rows.values())
     sheet = Image.new("RGB", (width, height), (40, 40, 40))
     draw = ImageDraw.Draw(sheet)
-    draw.text((label_width + 2, 1), header, fill=(230, 230, 230))
-    y = label_height
+    y, light = 0, (230, 230, 230)
     for name, row in rows.items():
-        sheet.paste(Image.fromarray(row.astype(np.uint8)), (label_width, y))
-        draw.text((2, y + row.shape[0] // 2 - 5), name[:label_width // 6], fill=(230, 230, 230))
-        y += row.shape[0]
+        if isinstance(row, np.ndarray):
+            sheet.paste(Image.fromarray(row.astype(np.uint8)), (label_width, y))
+            h = row.shape[0]
+        else:
+            for i, title in enumerate(row):
+                draw.text((label_width + i * column_width + 2, y + 1), title, fill=light)
+            h = label_height
+        draw.text((2, y + h // 2 - 5), name[:label_width // 6], fill=light)
+        y += h
     return np.asarray(sheet)
 
 

@@ -112,6 +112,10 @@ def test_one_and_two_workers_write_identical_shards(tmp_path):
     recipe.plan.camera.small_parts = "aim"
     with pytest.raises(Exception, match="small_parts = 'aim' is new"):
         Build(recipe, tmp_path / "one").run(progress=False)
+    # where the objects are read from is no part of what the build is
+    recipe.plan.camera.small_parts = "refuse"
+    recipe.objects.data_root = str(tmp_path / "elsewhere")
+    assert Build(recipe, tmp_path / "one").run(progress=False).rendered_now == 0
 
 
 def test_broken_objects_are_recorded_and_the_build_goes_on(tmp_path, partnet_root):

@@ -479,8 +479,11 @@ def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path,
     assert rows["tiny"] == rows["tiny-2"]            # the same checkpoint twice
     assert result["checkpoints"]["tiny"]["step"] == 2
     strip = Image.open(next((out / "strips").glob("*.png")))
-    # inputs, two models, truth: 4 rows of 64 px under a 14 px header; 6 inputs wide
+    # inputs, a 14 px line of the states, two models, truth: 4 rows of 64 px, 6 inputs wide
     assert strip.size == (96 + 6 * 64, 14 + 4 * 64)
+    sheet = np.asarray(strip)[:, 96:]
+    assert (sheet[:64] == 40).all(-1).mean() < 0.5          # the inputs, on top
+    assert (sheet[64:78] == 40).all(-1).mean() > 0.8        # the titles' dark band
     assert main(["larm", "test", ckpt, "--build", str(paired), "--out", str(tmp_path / "x")]) == 2
     assert "no samples in split 'test'" in capsys.readouterr().err
     run = str(tmp_path / "tiny")
@@ -512,9 +515,11 @@ def test_static_pretraining_then_articulated_finetuning_from_its_checkpoint(buil
     pre = train_config(static, model={"aux_heads": False, "joint_state": False},
                        data={"mode": "pretrain", "inputs": 3, "targets": 2, "size": 32,
                              "keys": []},
-                       loss={"depth": 0.0, "fg": 0.0, "part": 0.0}, optim={"steps": 3})
+                       loss={"depth": 0.0, "fg": 0.0, "part": 0.0, "perceptual_from": 2},
+                       optim={"steps": 3})
     records = Trainer(pre, tmp_path / "pre").run()
     assert set(records[-1]) >= {"mse", "perceptual"} and "depth" not in records[-1]
+    assert "perceptual" not in records[1]              # steps 1 and 2 before perceptual_from
     ckpt = tmp_path / "pre" / "checkpoints" / "step_00000003.pt"
     finetune = Trainer(train_config(build, data={"size": 32}), tmp_path / "ft",
                        init_from=str(ckpt))

@@ -48,13 +48,20 @@ class BuildSummary:
                 f"({rate:.1f} views/s){qa}")
 
 
+#: settings that say where inputs are, not what they are: a resumed build may read the
+#: same objects from another path (a relative one, another node's mount point)
+LOCATIONS = {"objects.data_root"}
+
+
 def recipe_changes(old: dict, new: dict, defaults: dict, where: str = "") -> list[str]:
-    """The settings in which two recorded recipes differ. A setting the old record
-    lacks was made by an artgen that did not have it, so it behaved as the default:
-    it counts as changed only when the new value is not the default."""
+    """The settings in which two recorded recipes differ (LOCATIONS aside). A setting
+    the old record lacks was made by an artgen that did not have it, so it behaved as
+    the default: it counts as changed only when the new value is not the default."""
     out = []
     for key in sorted(set(old) | set(new)):
         name = f"{where}{key}"
+        if name in LOCATIONS:
+            continue
         if key not in new:
             out.append(f"{name} is no longer a setting")
         elif key not in old:

@@ -58,6 +58,9 @@ class LossConfig:
     fg: float = 1.0
     part: float = 1.0
     vgg_weights: str = ""         # torchvision's vgg19 .pth; "" = the offline substitute
+    # the perceptual term counts from this step on (0 = from the start, as the paper);
+    # on a CPU it is most of a small model's step, so short runs may add it late
+    perceptual_from: int = 0
 
 
 @dataclass

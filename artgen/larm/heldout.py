@@ -155,10 +155,10 @@ def paired_keys(build: str, split: str, states=STRIP_STATES, limit: int | None =
 
 def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATES,
           seed: int = 0) -> np.ndarray:
-    """A picture of one paired sample: the 6 inputs on top; then, at the camera where
-    the part moves most (one that is no input's, where there is one), a row of
-    predictions at `states` per model (RGB with the predicted part in red), and the
-    truth in the last row."""
+    """A picture of one paired sample: the 6 inputs on top; then, under a line naming
+    each column's state, at the camera where the part moves most (one that is no
+    input's, where there is one), a row of predictions at `states` per model (RGB with
+    the predicted part in red), and the truth in the last row."""
     from artgen.pictures import label_rows, mask_image
     size = next(iter(models.values())).state["config"]["data"]["size"]
     given = inputs_from_build(build, key, size=size, seed=seed)
@@ -173,7 +173,8 @@ def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATE
         moved = every["part"][views[first]] ^ every["part"][views[last]]
         return (not set(views.values()) & set(every["inputs"]), int(moved.sum()))
     chosen = [max(seen, key=rank)[round(q, 6)] for q in states]
-    rows = {"inputs": np.concatenate(list(given.rgb.permute(0, 2, 3, 1).numpy()), 1)}
+    rows = {"inputs": np.concatenate(list(given.rgb.permute(0, 2, 3, 1).numpy()), 1),
+            "": [f"q = {q:g}" for q in states]}
     for label, predictor in models.items():
         pred = predictor(given, [every["cameras"][i] for i in chosen], list(states))
         rows[label] = np.concatenate([mask_image(p["rgb"], p["fg"] > 0.5, p["part"] > 0.5)
@@ -181,4 +182,4 @@ def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATE
     rows["truth"] = np.concatenate([mask_image(
         every["rgb"][i].permute(1, 2, 0).numpy(), every["fg"][i, 0].numpy(),
         every["part"][i, 0].numpy()) for i in chosen], 1)
-    return label_rows(rows, "q = " + "   ".join(f"{q:g}" for q in states))
+    return label_rows(rows, column_width=size)

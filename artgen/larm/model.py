@@ -2,9 +2,10 @@
 
 Tokens: each input view's pixels [rgb * 2 - 1, Plücker ray (d, o x d)] are cut into
 p x p patches, the view's joint state q is appended to every patch vector, and a
-bias-free linear layer maps it to the model width. Target views have only rays (and
-their q), through a tokenizer of their own. No positional embedding: the rays are the
-position.
+bias-free linear layer maps it to the model width, followed by a LayerNorm (as in
+LARM's and LVSM's code), so the residual stream starts at unit scale whatever the
+tokenizer's weights grow to. Target views have only rays (and their q), through a
+tokenizer of their own. No positional embedding: the rays are the position.
 
 Transformer: pre-LayerNorm blocks, per-head RMSNorm of queries and keys, PyTorch's
 scaled_dot_product_attention (flash attention on GPU), a GELU MLP; no biases anywhere.
@@ -96,6 +97,7 @@ class LARM(nn.Module):
         p2, extra = c.patch * c.patch, int(c.joint_state)
         self.input_tokenizer = nn.Linear(9 * p2 + extra, c.width, bias=False)
         self.target_tokenizer = nn.Linear(6 * p2 + extra, c.width, bias=False)
+        self.token_norm = nn.LayerNorm(c.width, bias=False)
         self.blocks = nn.ModuleList(Block(c.width, c.heads, c.mlp_ratio)
                                     for _ in range(c.layers))
         self.head_norm = nn.LayerNorm(c.width, bias=False)
@@ -120,7 +122,7 @@ class LARM(nn.Module):
         if self.config.joint_state:
             per_view = t.shape[1] // q.shape[1]
             t = torch.cat([t, q.repeat_interleave(per_view, 1)[..., None].to(t.dtype)], -1)
-        return tokenizer(t)
+        return self.token_norm(tokenizer(t))
 
     def _run(self, block: Block, x: torch.Tensor, prefix=None):
         if self.config.checkpointing and self.training:

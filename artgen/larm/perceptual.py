@@ -98,12 +98,19 @@ class Perceptual(nn.Module):
     def train(self, mode: bool = True):
         return super().train(False)          # always frozen, always eval
 
-    def forward(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        x = (torch.cat([pred, target]) - self.mean) / self.std
-        loss, n = x.new_zeros(()), pred.shape[0]
-        for i, layer in enumerate(self.features):
+    def features_of(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The ReLU outputs at LAYERS of images (N, 3, H, W) in [0, 1]."""
+        x, out = (x - self.mean) / self.std, []
+        for i, layer in enumerate(self.features[:LAYERS[-1] + 1]):
             x = layer(x)
             if i in LAYERS:
-                loss = loss + WEIGHTS[LAYERS.index(i)] * (x[:n] - x[n:]).abs().mean()
-        return loss
+                out.append(x)
+        return out
 
+    def forward(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        # the target's features need no gradient: apart, its pass has no backward
+        # (batched with pred, autograd would carry input gradients through all of it)
+        with torch.no_grad():
+            truth = self.features_of(target)
+        return sum(w * (a - b).abs().mean()
+                   for w, a, b in zip(WEIGHTS, self.features_of(pred), truth))

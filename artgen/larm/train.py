@@ -216,8 +216,10 @@ class Trainer:
         inputs, targets, truth = prepare(batch, self.n_inputs, self.device)
         with torch.autocast("cuda", torch.bfloat16, enabled=self.device.type == "cuda"):
             pred = (model or self.ddp)(inputs, targets)
+        perceptual = self.perceptual if self.step >= self.config.loss.perceptual_from \
+            else None
         loss, terms = larm_loss(pred, truth, self.config.loss,
-                                self.config.model.depth_range, self.perceptual)
+                                self.config.model.depth_range, perceptual)
         return loss, terms, pred, truth
 
     @torch.no_grad()
