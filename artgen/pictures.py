@@ -34,6 +34,16 @@ def mask_image(rgb: np.ndarray, fg: np.ndarray, part: np.ndarray) -> np.ndarray:
     return out.astype(np.uint8)
 
 
+def probability_image(fg: np.ndarray, part: np.ndarray) -> np.ndarray:
+    """Foreground and part probabilities (H, W) in [0, 1] as a picture: background dark,
+    foreground grey, part red, each blended by its probability (so a model's doubt
+    shows, where a 0.5 threshold would hide it)."""
+    dark, grey, red = (np.array(c, np.float32) for c in ((40, 40, 40), (150, 150, 150),
+                                                          (230, 30, 30)))
+    f, p = (np.clip(np.asarray(x, np.float32), 0, 1)[..., None] for x in (fg, part))
+    return (dark + f * (grey - dark) + p * (red - grey) * f).astype(np.uint8)
+
+
 def contact_sheet(views, max_views: int = 16, label_height: int = 14) -> Image.Image:
     n = min(len(views.rgb), max_views)
     h, w = views.rgb[0].shape[:2]

@@ -459,6 +459,28 @@ def test_heldout_scores_every_non_input_view_in_its_group(paired):
     assert same >= 3
 
 
+def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired):
+    from artgen.buildfolder import BuildFolder
+    from artgen.larm.heldout import state_response
+
+    class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
+        def __call__(self, given, cameras, qs):
+            return super().__call__(given, cameras, [0.0] * len(qs))
+
+    class Reversed(Oracle):        # the truth at 1 - q
+        def __call__(self, given, cameras, qs):
+            return super().__call__(given, cameras, [1.0 - q for q in qs])
+    keys = [e["key"] for e in BuildFolder(paired).index()]
+    r = state_response({"oracle": Oracle(), "frozen": Frozen(), "reversed": Reversed()},
+                       str(paired), keys)
+    assert r["cameras"] >= 2 and 0.01 < r["moved_share"] < 0.5
+    assert r["oracle"]["response"] == pytest.approx(1) == r["oracle"]["agreement"]
+    assert r["oracle"]["still"] < 0.01
+    assert r["frozen"] == {"response": 0.0, "agreement": 0.0, "still": 0.0}
+    assert r["reversed"]["response"] == pytest.approx(1)
+    assert r["reversed"]["agreement"] == pytest.approx(-1)
+
+
 def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path, capsys):
     from PIL import Image
 
@@ -473,14 +495,17 @@ def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path,
                  "--strips", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "intermediate" in printed and "nearest input" in printed and "tiny-2" in printed
+    assert "state response" in printed
     result = json.loads((out / "heldout.json").read_text())
     rows = result["groups"]["intermediate"]
     assert set(rows) == {"targets", "tiny", "tiny-2", "nearest input"}
     assert rows["tiny"] == rows["tiny-2"]            # the same checkpoint twice
     assert result["checkpoints"]["tiny"]["step"] == 2
+    assert result["state_response"]["tiny"] == result["state_response"]["tiny-2"]
     strip = Image.open(next((out / "strips").glob("*.png")))
-    # inputs, a 14 px line of the states, two models, truth: 4 rows of 64 px, 6 inputs wide
-    assert strip.size == (96 + 6 * 64, 14 + 4 * 64)
+    # inputs, a 14 px line of the states, then RGB and masks of two models and the truth:
+    # 7 rows of 64 px, 6 inputs wide
+    assert strip.size == (96 + 6 * 64, 14 + 7 * 64)
     sheet = np.asarray(strip)[:, 96:]
     assert (sheet[:64] == 40).all(-1).mean() < 0.5          # the inputs, on top
     assert (sheet[64:78] == 40).all(-1).mean() > 0.8        # the titles' dark band

@@ -97,8 +97,11 @@ of the 6 inputs (3 at q=0, 3 at q=1) is a target, reported in two groups: at an 
 state (q = 0 or 1, a novel view) and at an intermediate state (a novel view and state).
 PSNR and SSIM of RGB, depth error (mean |pred - true| inside the true foreground),
 foreground and part IoU, for each checkpoint and for the nearest input view (the input
-whose camera is nearest the target's, at the nearer input state). Writes heldout.json
-and heldout.txt to --out, and with --strips N pictures of N paired samples."""
+whose camera is nearest the target's, at the nearer input state). On a paired build
+(--strips-build, or --strips on the build itself), the state response too: how much
+each model's RGB changes from q=0 to q=1 at one camera where the object does, against
+the truth's change. Writes heldout.json and heldout.txt to --out, and with --strips N
+pictures of N paired samples."""
 
 
 def _label(path: str, taken: set) -> str:
@@ -117,7 +120,14 @@ def cmd_test(args) -> int:
     from PIL import Image
 
     from artgen.files import write_bytes, write_json
-    from artgen.larm.heldout import evaluate, format_table, paired_keys, strip
+    from artgen.larm.heldout import (
+        evaluate,
+        format_response,
+        format_table,
+        paired_keys,
+        state_response,
+        strip,
+    )
     from artgen.larm.infer import Predictor
     models: dict = {}
     for path in args.checkpoints:
@@ -128,20 +138,24 @@ def cmd_test(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     table = format_table(result)
+    paired = args.strips_build or args.build
+    keys = paired_keys(paired, args.split) if args.strips or args.strips_build else []
+    if (args.strips or args.strips_build) and not keys:
+        raise UsageError(f"{paired}: no paired sample in split '{args.split}' for strips "
+                         "and state response (a paired plan with q = 0 and 1)")
+    if keys:
+        result["state_response"] = state_response(models, paired, keys, seed=args.seed)
+        table += "\n\n" + format_response(result["state_response"])
     print(table)
     write_json(out / "heldout.json", result)
     write_bytes(out / "heldout.txt", (table + "\n").encode())
     if args.strips:
-        keys = paired_keys(args.strips_build or args.build, args.split)[:args.strips]
-        if not keys:
-            raise UsageError(f"{args.strips_build or args.build}: no paired sample in split "
-                             f"'{args.split}' for strips (a paired plan with q = 0 and 1)")
-        for key in keys:
-            picture = strip(models, args.strips_build or args.build, key, seed=args.seed)
+        for key in keys[:args.strips]:
+            picture = strip(models, paired, key, seed=args.seed)
             path = out / "strips" / f"{key}.png"
             path.parent.mkdir(parents=True, exist_ok=True)
             Image.fromarray(picture).save(path)
-        print(f"{len(keys)} strips in {out / 'strips'}")
+        print(f"{len(keys[:args.strips])} strips in {out / 'strips'}")
     print(f"table in {out / 'heldout.txt'}, numbers in {out / 'heldout.json'}")
     return 0
 
@@ -203,7 +217,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--strips", type=int, default=0, metavar="N",
                    help="pictures of N paired samples: inputs, predictions at q = 0, "
                    "0.25, 0.5, 0.75, 1 and the truth")
-    p.add_argument("--strips-build", help="take the strips' samples from this paired build")
+    p.add_argument("--strips-build", help="a paired build for the strips and the state "
+                   "response (default: --build)")
     p.add_argument("--device")
     p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_test)

@@ -153,13 +153,75 @@ def paired_keys(build: str, split: str, states=STRIP_STATES, limit: int | None =
     return found
 
 
+def state_response(models: dict[str, Predictor], build: str, keys: list[str],
+                   states=(0.0, 1.0), moved_at: float = 0.1, seed: int = 0) -> dict:
+    """Does a model's prediction change with q where the object does? On paired samples,
+    at every camera seen at both `states` that is no input's, the truth's change from
+    the first state to the last marks the moved pixels (an RGB channel changes by more
+    than `moved_at`). Per model: `response`, its mean |change| over the moved pixels as
+    a share of the truth's (0: the same at every q; 1: as much as the truth);
+    `agreement`, the cosine of its change and the truth's there (1: the same way);
+    `still`, its mean |change| elsewhere in the foreground (0 is right)."""
+    first, last = round(states[0], 6), round(states[-1], 6)
+    sums = {label: np.zeros(4) for label in models}   # |d pred|, d.d, |d pred|^2, still
+    truth_abs = truth_sq = 0.0
+    moved_px = still_px = cameras = 0
+    size = next(iter(models.values())).state["config"]["data"]["size"]
+    for key in keys:
+        given = inputs_from_build(build, key, size=size, seed=seed)
+        every = given.sample
+        pairs = [v for v in _cameras_at(BuildFolder(build).sample(key)[0]["views"],
+                                        (first, last)).values()
+                 if not {v[first], v[last]} & set(every["inputs"])]
+        if not pairs:
+            continue
+        rgb = every["rgb"].float().permute(0, 2, 3, 1).numpy() / 255
+        true = np.stack([rgb[v[last]] - rgb[v[first]] for v in pairs])     # (N, H, W, 3)
+        moved = np.abs(true).max(-1) > moved_at
+        still = ~moved & np.stack([every["fg"][v[first], 0].numpy()
+                                   | every["fg"][v[last], 0].numpy() for v in pairs])
+        truth_abs += np.abs(true)[moved].sum()
+        truth_sq += (true[moved] ** 2).sum()
+        moved_px, still_px, cameras = moved_px + moved.sum(), still_px + still.sum(), \
+            cameras + len(pairs)
+        cams = [every["cameras"][v[first]] for v in pairs]
+        for label, predictor in models.items():
+            a = np.stack([p["rgb"] for p in predictor(given, cams, [first] * len(cams))])
+            b = np.stack([p["rgb"] for p in predictor(given, cams, [last] * len(cams))])
+            d = (b.astype(np.float32) - a) / 255
+            sums[label] += [np.abs(d)[moved].sum(), (d * true)[moved].sum(),
+                            (d[moved] ** 2).sum(), np.abs(d)[still].sum()]
+    if not cameras:
+        raise DataError(f"{build}: no camera seen at q = {first:g} and {last:g} apart "
+                        "from the inputs' (state response needs a paired build)")
+    out = {"cameras": cameras, "moved_share": float(moved_px / max(cameras, 1)
+                                                    / (size * size))}
+    for label, (d_abs, dot, d_sq, d_still) in sums.items():
+        out[label] = {"response": float(d_abs / max(truth_abs, 1e-9)),
+                      "agreement": float(dot / max(np.sqrt(d_sq * truth_sq), 1e-9)),
+                      "still": float(d_still / max(still_px, 1) / 3)}
+    return out
+
+
+def format_response(result: dict) -> str:
+    """:func:`state_response` as text lines."""
+    lines = [f"state response, q = 0 -> 1 at {result['cameras']} cameras (moved pixels: "
+             f"{result['moved_share']:.1%} of the image)",
+             f"{'source':<16s} {'response':>9s} {'agreement':>9s} {'still':>9s}"]
+    for label, row in result.items():
+        if isinstance(row, dict):
+            lines.append(f"{label[:16]:<16s} {row['response']:>9.4f} {row['agreement']:>9.4f}"
+                         f" {row['still']:>9.4f}")
+    return "\n".join(lines)
+
+
 def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATES,
           seed: int = 0) -> np.ndarray:
     """A picture of one paired sample: the 6 inputs on top; then, under a line naming
     each column's state, at the camera where the part moves most (one that is no
-    input's, where there is one), a row of predictions at `states` per model (RGB with
-    the predicted part in red), and the truth in the last row."""
-    from artgen.pictures import label_rows, mask_image
+    input's, where there is one), two rows per model, its RGB and its foreground (grey)
+    and part (red) probabilities at `states`, and the truth's two rows last."""
+    from artgen.pictures import label_rows, probability_image
     size = next(iter(models.values())).state["config"]["data"]["size"]
     given = inputs_from_build(build, key, size=size, seed=seed)
     every = given.sample
@@ -177,9 +239,11 @@ def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATE
             "": [f"q = {q:g}" for q in states]}
     for label, predictor in models.items():
         pred = predictor(given, [every["cameras"][i] for i in chosen], list(states))
-        rows[label] = np.concatenate([mask_image(p["rgb"], p["fg"] > 0.5, p["part"] > 0.5)
-                                      for p in pred], 1)
-    rows["truth"] = np.concatenate([mask_image(
-        every["rgb"][i].permute(1, 2, 0).numpy(), every["fg"][i, 0].numpy(),
-        every["part"][i, 0].numpy()) for i in chosen], 1)
+        rows[label] = np.concatenate([p["rgb"] for p in pred], 1)
+        rows[f"{label} parts"] = np.concatenate([probability_image(p["fg"], p["part"])
+                                                 for p in pred], 1)
+    rows["truth"] = np.concatenate([every["rgb"][i].permute(1, 2, 0).numpy()
+                                    for i in chosen], 1)
+    rows["truth parts"] = np.concatenate([probability_image(
+        every["fg"][i, 0].numpy(), every["part"][i, 0].numpy()) for i in chosen], 1)
     return label_rows(rows, column_width=size)
