@@ -1,7 +1,7 @@
 """The small-scale LARM reproduction (issue 18): data, two trainings, the held-out
 table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CPU.
 
-    .venv/bin/python benchmarks/larm_small.py                 # about 1.7 h here
+    .venv/bin/python benchmarks/larm_small.py                 # about 2 h 10 min here
     .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
 
 Every stage is an `artgen` command (printed before it runs, with its wall time after)
@@ -13,7 +13,8 @@ was. In --out (default runs/larm_small):
                              (larm_small_real.toml), paired views for the strips
     model/ nostate/          training runs: configs/larm_small.toml and the same with
                              the joint state left out (larm_small_nostate.toml)
-    test/ test_real/         `artgen larm test` tables (heldout.txt/.json), strips
+    test/ test_real/         `artgen larm test` tables (heldout.txt/.json), the state
+                             response (on strips/), strips
     curves.png               loss and train/held-out PSNR against step
     eval/ eval_real/         `artgen eval --checkpoint` on held-out objects
     summary.json             each stage's command and seconds (of its last run)
@@ -40,7 +41,7 @@ QUICK = {   # what --quick changes: a few objects, a few steps
     "larm_small": {"objects": {"per_spec": 2}, "variants": {"per_joint": 1}},
     "larm_small_strips": {"objects": {"specs": ["microwave", "storage_furniture"]}},
     "larm_small_real": {"objects": {"ids": ["7128", "40147"]}},
-    "config": {"optim": {"steps": 20, "warmup_steps": 5},
+    "config": {"optim": {"steps": 20, "warmup_steps": 5}, "loss": {"perceptual_from": 10},
                "log": {"every": 5, "eval_every": 10, "checkpoint_every": 10}},
 }
 
