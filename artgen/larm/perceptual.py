@@ -101,7 +101,7 @@ class Perceptual(nn.Module):
     def features_of(self, x: torch.Tensor) -> list[torch.Tensor]:
         """The ReLU outputs at LAYERS of images (N, 3, H, W) in [0, 1]."""
         x, out = (x - self.mean) / self.std, []
-        for i, layer in enumerate(self.features[:LAYERS[-1] + 1]):
+        for i, layer in enumerate(self.features):
             x = layer(x)
             if i in LAYERS:
                 out.append(x)
