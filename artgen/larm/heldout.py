@@ -170,8 +170,7 @@ def state_response(models: dict[str, Predictor], build: str, keys: list[str],
     for key in keys:
         given = inputs_from_build(build, key, size=size, seed=seed)
         every = given.sample
-        pairs = [v for v in _cameras_at(BuildFolder(build).sample(key)[0]["views"],
-                                        (first, last)).values()
+        pairs = [v for v in _cameras_at(every["meta"]["views"], (first, last)).values()
                  if not {v[first], v[last]} & set(every["inputs"])]
         if not pairs:
             continue
@@ -225,7 +224,7 @@ def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATE
     size = next(iter(models.values())).state["config"]["data"]["size"]
     given = inputs_from_build(build, key, size=size, seed=seed)
     every = given.sample
-    seen = list(_cameras_at(BuildFolder(build).sample(key)[0]["views"], states).values())
+    seen = list(_cameras_at(every["meta"]["views"], states).values())
     if not seen:
         raise DataError(f"{key}: no camera seen at every state of {list(states)} "
                         "(strips need a paired build)")

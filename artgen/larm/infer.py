@@ -40,7 +40,7 @@ class Inputs:
     cameras: list[Camera]
     q: list[float]
     name: str
-    sample: dict | None = None    # the whole decoded sample, when from a build
+    sample: dict | None = None    # the whole decoded sample (and its "meta"), from a build
 
     @property
     def size(self) -> tuple[int, int]:
@@ -59,7 +59,7 @@ def inputs_from_build(build: str | Path, key: str, inputs: int = 3,
     cams = [Camera(c.double().numpy(), *f.tolist(), every["rgb"].shape[-1],
                    every["rgb"].shape[-2]) for c, f in zip(every["c2w"], every["fxfycxcy"])]
     return Inputs(every["rgb"][views], [cams[i] for i in views], [qs[i] for i in views],
-                  key, {**every, "cameras": cams, "inputs": views})
+                  key, {**every, "cameras": cams, "inputs": views, "meta": meta})
 
 
 def inputs_from_folder(folder: str | Path, size: int | None = None) -> Inputs:
