@@ -12,7 +12,10 @@ was. In --out (default runs/larm_small):
                              larm_small.toml), the shared PartNet-Mobility objects
                              (larm_small_real.toml), paired views for the strips
     model/ nostate/          training runs: configs/larm_small.toml and the same with
-                             the joint state left out (larm_small_nostate.toml)
+                             the joint state left out (larm_small_nostate.toml);
+                             checkpoints/calibrated.pt: the last one with its mask
+                             thresholds fitted on 8 training samples (`larm calibrate`),
+                             which the tests and `artgen eval` use
     test/ test_real/         `artgen larm test` tables (heldout.txt/.json), the state
                              response (on strips/), strips
     curves.png               loss and train/held-out PSNR against step
@@ -146,9 +149,18 @@ def main() -> None:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
     runs = {"LARM": out / "model", "no state": out / "nostate"}   # labels: folder names
     for (label, run), name in zip(runs.items(), ("larm_small", "larm_small_nostate")):
-        stages.run(f"train {label}", "larm", "train", config(name), "--build", out / "data",
-                   "--out", run, "--no-progress")
-    ckpts = [sorted((run / "checkpoints").glob("step_*.pt"))[-1] for run in runs.values()]
+        path = config(name)
+        steps = tomllib.loads(path.read_text())["optim"]["steps"]
+        last = run / "checkpoints" / f"step_{steps:08d}.pt"
+        stages.run(f"train {label}", "larm", "train", path, "--build", out / "data",
+                   "--out", run, "--no-progress", done=last)
+    ckpts = []
+    for label, run in runs.items():          # mask thresholds fitted on training samples
+        calibrated = run / "checkpoints" / "calibrated.pt"
+        stages.run(f"calibrate {label}", "larm", "calibrate",
+                   sorted((run / "checkpoints").glob("step_*.pt"))[-1], "--build",
+                   out / "data", "--out", calibrated, done=calibrated)
+        ckpts.append(calibrated)
     stages.run("test procedural", "larm", "test", *ckpts, "--build", out / "data",
                "--split", "test", "--strips", 4, "--strips-build", out / "strips",
                "--out", out / "test", done=out / "test" / "heldout.json")

@@ -424,11 +424,35 @@ class Oracle:
         for cam, q in zip(cameras, qs):
             i = next(i for i, c in enumerate(every["cameras"])
                      if np.allclose(c.c2w, cam.c2w) and abs(float(every["q"][i]) - q) < 1e-6)
-            fg = every["fg"][i, 0].numpy()
+            fg, part = every["fg"][i, 0].numpy(), every["part"][i, 0].numpy()
             out.append({"rgb": every["rgb"][i].permute(1, 2, 0).numpy(),
                         "depth": every["depth"][i, 0].numpy() * fg, "fg": fg.astype(np.float32),
-                        "part": every["part"][i, 0].numpy().astype(np.float32)})
+                        "part": part.astype(np.float32), "fg_mask": fg, "part_mask": part})
         return out
+
+
+class Inflated(Oracle):
+    """The truth's masks as a balanced-BCE head gives them: part 0.9, the rest of the
+    foreground 0.72 (so 0.5 takes the whole object as part), background 0.1."""
+
+    def __call__(self, given, cameras, qs):
+        out = super().__call__(given, cameras, qs)
+        for item in out:
+            item["part"] = np.where(item["part_mask"], 0.9, np.where(item["fg_mask"], 0.72, 0.1))
+            item["fg"] = np.where(item["fg_mask"], 0.97, 0.1)
+        return out
+
+
+def test_calibration_finds_the_threshold_that_separates_an_inflated_part(paired):
+    from artgen.larm.calibrate import GRID, fit_thresholds
+    fitted = fit_thresholds(Inflated(), paired, "train", samples=1)
+    assert fitted["views"] == 34 and fitted["samples"] == 1
+    assert 0.72 < fitted["part"] < 0.9 and 0.1 <= fitted["fg"] < 0.97
+    part = fitted["iou"]["part"]
+    assert max(part) == 1.0 == max(fitted["iou"]["fg"])
+    at_half = part[GRID.index(0.5)]               # the whole object taken as part
+    assert 0.05 < at_half < 0.6
+    assert part[-1] == 0.0                        # nothing above 0.95: an empty mask
 
 
 def test_heldout_scores_every_non_input_view_in_its_group(paired):
@@ -517,6 +541,43 @@ def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path,
     assert Image.open(tmp_path / "c.png").size[0] > 500
     assert main(["larm", "curves", str(out), "--out", str(tmp_path / "d.png")]) == 2
     assert "no metrics.jsonl" in capsys.readouterr().err
+
+
+def test_calibrate_cli_stores_thresholds_that_the_predictor_uses(paired, tmp_path, capsys):
+    from artgen.cli.main import main
+    from artgen.larm.infer import Predictor, inputs_from_build
+    from artgen.larm.train import Trainer
+    config = train_config(paired, data={"keys": []}, loss={"perceptual": 0.0},
+                          optim={"steps": 2})
+    Trainer(config, tmp_path / "tiny").run()
+    ckpt = tmp_path / "tiny" / "checkpoints" / "step_00000002.pt"
+    out = tmp_path / "calibrated.pt"
+    assert main(["larm", "calibrate", str(ckpt), "--build", str(paired), "--samples", "1",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "chosen: fg" in printed and "34 views of 1 samples" in printed
+    stored = checkpoint.load(out)["thresholds"]     # the checksum covers them
+    assert stored["split"] == "train" and stored["build"] == str(paired)
+    plain, calibrated = Predictor(ckpt, "cpu"), Predictor(out, "cpu")
+    assert plain.thresholds == {"fg": 0.5, "part": 0.5}
+    assert calibrated.thresholds == {"fg": stored["fg"], "part": stored["part"]}
+    given = inputs_from_build(paired, paired_key(paired), size=64)
+    item = calibrated(given, given.cameras[:1], given.q[:1])[0]
+    for name in ("fg", "part"):
+        assert (item[f"{name}_mask"] == (item[name] > stored[name])).all()
+    assert (item["depth"][~item["fg_mask"]] == 0).all()
+    assert main(["larm", "test", str(out), "--build", str(paired), "--split", "train",
+                 "--samples", "1", "--out", str(tmp_path / "t")]) == 0
+    result = json.loads((tmp_path / "t" / "heldout.json").read_text())
+    assert result["checkpoints"]["calibrated"]["thresholds"] == calibrated.thresholds
+    assert main(["larm", "calibrate", str(ckpt), "--build", str(paired), "--split",
+                 "test"]) == 2
+    assert "no samples in split 'test' to calibrate on" in capsys.readouterr().err
+
+
+def paired_key(build) -> str:
+    from artgen.buildfolder import BuildFolder
+    return BuildFolder(build).index()[0]["key"]
 
 
 def test_running_mean_of_a_log():

@@ -104,6 +104,15 @@ the truth's change. Writes heldout.json and heldout.txt to --out, and with --str
 pictures of N paired samples."""
 
 
+CALIBRATE_HELP = """Fit the foreground and part thresholds of a checkpoint: its masks are
+its probabilities above them (0.5 until calibrated). The part head's balanced BCE
+inflates small parts' probabilities, so 0.5 is rarely right. Every non-input view of
+the first N samples of the split (train: the held-out split stays held out) is
+predicted; the threshold with the best mean IoU is chosen from 0.05 to 0.95 and stored
+in the checkpoint, which `larm test`, `larm infer` and `artgen eval --checkpoint` then
+use."""
+
+
 def _label(path: str, taken: set) -> str:
     """A checkpoint's or run's label: its run folder's name (…/RUN/checkpoints/x.pt, or
     RUN itself), with -2, -3 … where two runs share a name."""
@@ -133,7 +142,8 @@ def cmd_test(args) -> int:
     for path in args.checkpoints:
         models[_label(path, set(models))] = Predictor(path, args.device)
     result = evaluate(models, args.build, args.split, args.samples, args.seed)
-    result["checkpoints"] = {label: {"path": str(path), "step": p.state["step"]}
+    result["checkpoints"] = {label: {"path": str(path), "step": p.state["step"],
+                                     "thresholds": p.thresholds}
                              for (label, p), path in zip(models.items(), args.checkpoints)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -157,6 +167,16 @@ def cmd_test(args) -> int:
             Image.fromarray(picture).save(path)
         print(f"{len(keys[:args.strips])} strips in {out / 'strips'}")
     print(f"table in {out / 'heldout.txt'}, numbers in {out / 'heldout.json'}")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from artgen.larm.calibrate import fit_thresholds, format_fit, store_thresholds
+    from artgen.larm.infer import Predictor
+    fitted = fit_thresholds(Predictor(args.checkpoint, args.device), args.build,
+                            args.split, args.samples, args.seed)
+    print(format_fit(fitted))
+    print(f"thresholds stored in {store_thresholds(args.checkpoint, fitted, args.out)}")
     return 0
 
 
@@ -222,6 +242,17 @@ def add_parsers(sub) -> None:
     p.add_argument("--device")
     p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_test)
+
+    p = lsub.add_parser("calibrate", help="fit a checkpoint's mask thresholds on training "
+                        "samples and store them in it", description=CALIBRATE_HELP)
+    p.add_argument("checkpoint")
+    p.add_argument("--build", required=True, help="a build folder")
+    p.add_argument("--split", default="train", help="split to fit on (default train)")
+    p.add_argument("--samples", type=int, default=8, help="its first N samples (default 8)")
+    p.add_argument("--seed", type=int, default=0, help="draws the inputs (default 0)")
+    p.add_argument("--out", help="write the calibrated checkpoint here (default: in place)")
+    p.add_argument("--device")
+    p.set_defaults(func=cmd_calibrate)
 
     p = lsub.add_parser("curves", help="training curves of runs as a PNG (loss, train and "
                         "held-out PSNR against step)")

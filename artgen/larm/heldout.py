@@ -103,7 +103,7 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
             items = predictor(given, [t.camera for t in targets], [t.q for t in targets])
             for t, item in zip(targets, items):
                 rows[group_of(t.q)][label].append(scores(
-                    item["rgb"], item["depth"], item["fg"] > 0.5, item["part"] > 0.5, t))
+                    item["rgb"], item["depth"], item["fg_mask"], item["part_mask"], t))
         for t in targets:
             n = nearest_input(given, t)
             rows[group_of(t.q)][NEAREST].append(scores(

@@ -93,18 +93,27 @@ def _rays(cameras: list[Camera], device) -> torch.Tensor:
     return plucker_rays(c2w, f, cameras[0].height, cameras[0].width)
 
 
+DEFAULT_THRESHOLDS = {"fg": 0.5, "part": 0.5}
+
+
 class Predictor:
-    """A checkpoint's model, ready to predict target views from :class:`Inputs`."""
+    """A checkpoint's model, ready to predict target views from :class:`Inputs`.
+
+    Its masks are its probabilities above `thresholds`: those `artgen larm calibrate`
+    stored in the checkpoint, else 0.5."""
 
     def __init__(self, checkpoint: str | Path, device: str | None = None):
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model, self.state = load_model(checkpoint, self.device)
+        stored = self.state.get("thresholds", {})
+        self.thresholds = {k: float(stored.get(k, v)) for k, v in DEFAULT_THRESHOLDS.items()}
 
     @torch.no_grad()
     def __call__(self, inputs: Inputs, cameras: list[Camera], qs: list[float],
                  chunk: int = 8) -> list[dict]:
         """Per target: rgb (H, W, 3) uint8, depth (H, W) float32 (0 off the predicted
-        foreground), fg and part probabilities (H, W) float32."""
+        foreground), fg and part probabilities (H, W) float32, and fg_mask and
+        part_mask (H, W) bool: the probabilities above :attr:`thresholds`."""
         h, w = inputs.size
         if any((c.height, c.width) != (h, w) for c in cameras):
             raise UsageError(f"target cameras must be {w}x{h} like the inputs")
@@ -123,10 +132,10 @@ class Predictor:
                 item = {"rgb": (pred["rgb"][0, i].float().clamp(0, 1).permute(1, 2, 0)
                                 .cpu().numpy() * 255 + 0.5).astype(np.uint8)}
                 if "depth" in pred:
-                    fg = torch.sigmoid(pred["fg"][0, i, 0].float())
-                    item["fg"] = fg.cpu().numpy()
-                    item["part"] = torch.sigmoid(pred["part"][0, i, 0].float()).cpu().numpy()
-                    item["depth"] = (pred["depth"][0, i, 0].float() * (fg > 0.5)).cpu().numpy()
+                    for name in ("fg", "part"):
+                        item[name] = torch.sigmoid(pred[name][0, i, 0].float()).cpu().numpy()
+                        item[f"{name}_mask"] = item[name] > self.thresholds[name]
+                    item["depth"] = pred["depth"][0, i, 0].float().cpu().numpy() * item["fg_mask"]
                 out.append(item)
         return out
 
@@ -136,7 +145,7 @@ def preview(item: dict) -> np.ndarray:
     tiles = [item["rgb"]]
     if "depth" in item:
         tiles += [depth_image(item["depth"]),
-                  mask_image(item["rgb"], item["fg"] > 0.5, item["part"] > 0.5)]
+                  mask_image(item["rgb"], item["fg_mask"], item["part_mask"])]
     return np.concatenate(tiles, 1)
 
 

@@ -60,9 +60,9 @@ class ModelSource:
     def observe(self, cameras, qs) -> list[Observation]:
         out = []
         for c, q, item in zip(cameras, qs, self.predictor(self.inputs, list(cameras), list(qs))):
-            fg = item["fg"] > 0.5
+            fg = item["fg_mask"]
             out.append(Observation(c, float(q), item["rgb"], item["depth"] * fg, fg,
-                                   (item["part"] > 0.5) & fg))
+                                   item["part_mask"] & fg))
         return out
 
 
