@@ -545,7 +545,8 @@ def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path,
 
 def test_calibrate_cli_stores_thresholds_that_the_predictor_uses(paired, tmp_path, capsys):
     from artgen.cli.main import main
-    from artgen.larm.infer import Predictor, inputs_from_build
+    from artgen.imageio import read_exr
+    from artgen.larm.infer import Predictor, inputs_from_build, write_prediction
     from artgen.larm.train import Trainer
     config = train_config(paired, data={"keys": []}, loss={"perceptual": 0.0},
                           optim={"steps": 2})
@@ -565,7 +566,11 @@ def test_calibrate_cli_stores_thresholds_that_the_predictor_uses(paired, tmp_pat
     item = calibrated(given, given.cameras[:1], given.q[:1])[0]
     for name in ("fg", "part"):
         assert (item[f"{name}_mask"] == (item[name] > stored[name])).all()
-    assert (item["depth"][~item["fg_mask"]] == 0).all()
+    lo, hi = calibrated.model.config.depth_range
+    assert ((item["depth"] >= lo) & (item["depth"] <= hi)).all()   # the head's, everywhere
+    write_prediction(item, tmp_path / "pred")                        # 0 off the mask on disk
+    written = read_exr(str(tmp_path / "pred" / "depth.exr"))["Z"]
+    np.testing.assert_array_equal(written, np.where(item["fg_mask"], item["depth"], 0))
     assert main(["larm", "test", str(out), "--build", str(paired), "--split", "train",
                  "--samples", "1", "--out", str(tmp_path / "t")]) == 0
     result = json.loads((tmp_path / "t" / "heldout.json").read_text())

@@ -3,8 +3,8 @@ states of samples the model never saw, against the simplest baseline there is.
 
 For every sample of a build's split: the inputs are the loader's (3 views at q=0 and
 3 at q=1, drawn from `seed`), the targets every other view. Each target is predicted
-and scored (PSNR and SSIM of RGB, mean absolute depth error inside the true foreground,
-foreground IoU, part IoU), in two groups: targets at an input state (q = 0 or 1: a
+and scored (PSNR and SSIM of RGB, mean absolute error of the depth head inside the true
+foreground, foreground IoU and part IoU of the predictor's masks), in two groups: targets at an input state (q = 0 or 1: a
 novel view) and at an intermediate one (0 < q < 1: a novel view and state). The
 baseline answers every target with the input view whose camera is nearest to the
 target's, at the input state nearest to the target's q, as it is.

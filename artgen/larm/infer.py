@@ -111,9 +111,9 @@ class Predictor:
     @torch.no_grad()
     def __call__(self, inputs: Inputs, cameras: list[Camera], qs: list[float],
                  chunk: int = 8) -> list[dict]:
-        """Per target: rgb (H, W, 3) uint8, depth (H, W) float32 (0 off the predicted
-        foreground), fg and part probabilities (H, W) float32, and fg_mask and
-        part_mask (H, W) bool: the probabilities above :attr:`thresholds`."""
+        """Per target: rgb (H, W, 3) uint8, depth (H, W) float32 (the depth head's
+        value at every pixel), fg and part probabilities (H, W) float32, and fg_mask
+        and part_mask (H, W) bool: the probabilities above :attr:`thresholds`."""
         h, w = inputs.size
         if any((c.height, c.width) != (h, w) for c in cameras):
             raise UsageError(f"target cameras must be {w}x{h} like the inputs")
@@ -135,7 +135,7 @@ class Predictor:
                     for name in ("fg", "part"):
                         item[name] = torch.sigmoid(pred[name][0, i, 0].float()).cpu().numpy()
                         item[f"{name}_mask"] = item[name] > self.thresholds[name]
-                    item["depth"] = pred["depth"][0, i, 0].float().cpu().numpy() * item["fg_mask"]
+                    item["depth"] = pred["depth"][0, i, 0].float().cpu().numpy()
                 out.append(item)
         return out
 
@@ -144,7 +144,7 @@ def preview(item: dict) -> np.ndarray:
     """RGB | depth | masks side by side (what `infer` writes as preview.png)."""
     tiles = [item["rgb"]]
     if "depth" in item:
-        tiles += [depth_image(item["depth"]),
+        tiles += [depth_image(item["depth"] * item["fg_mask"]),
                   mask_image(item["rgb"], item["fg_mask"], item["part_mask"])]
     return np.concatenate(tiles, 1)
 
@@ -153,7 +153,8 @@ def write_prediction(item: dict, folder: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     Image.fromarray(item["rgb"]).save(folder / "rgb.png")
     if "depth" in item:
-        (folder / "depth.exr").write_bytes(encode_exr({"Z": item["depth"]}))
+        depth = item["depth"] * item["fg_mask"]               # 0 is background
+        (folder / "depth.exr").write_bytes(encode_exr({"Z": depth}))
         for name in ("fg", "part"):
             Image.fromarray((item[name] * 255 + 0.5).astype(np.uint8)).save(folder / f"{name}.png")
     Image.fromarray(preview(item)).save(folder / "preview.png")
