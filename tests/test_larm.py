@@ -578,6 +578,12 @@ def test_calibrate_cli_stores_thresholds_that_the_predictor_uses(paired, tmp_pat
     assert main(["larm", "calibrate", str(ckpt), "--build", str(paired), "--split",
                  "test"]) == 2
     assert "no samples in split 'test' to calibrate on" in capsys.readouterr().err
+    rgb_only = train_config(paired, data={"keys": []}, model={"aux_heads": False},
+                            loss={"perceptual": 0.0}, optim={"steps": 1})
+    Trainer(rgb_only, tmp_path / "rgb").run()
+    assert main(["larm", "calibrate", str(tmp_path / "rgb" / "checkpoints" /
+                 "step_00000001.pt"), "--build", str(paired)]) == 2
+    assert "no foreground and part heads" in capsys.readouterr().err
 
 
 def paired_key(build) -> str:

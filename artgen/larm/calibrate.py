@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from artgen.buildfolder import BuildFolder
-from artgen.errors import DataError
+from artgen.errors import DataError, UsageError
 from artgen.larm import checkpoint
 from artgen.larm.heldout import sample_views
 
@@ -41,6 +41,9 @@ def fit_thresholds(predictor, build: str | Path, split: str = "train", samples: 
                    seed: int = 0) -> dict:
     """The fg and part thresholds of `predictor` with the best mean IoU over every
     non-input view of the first `samples` samples of `split`, with that IoU curve."""
+    if not predictor.state["config"].get("model", {}).get("aux_heads", True):
+        raise UsageError("the checkpoint has no foreground and part heads "
+                         "(model.aux_heads = false): nothing to calibrate")
     keys = [e["key"] for e in BuildFolder(build).index(split)][:samples]
     if not keys:
         raise DataError(f"{build}: no samples in split '{split}' to calibrate on")
