@@ -148,18 +148,16 @@ def main() -> None:
     else:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
     runs = {"LARM": out / "model", "no state": out / "nostate"}   # labels: folder names
+    ckpts = []
     for (label, run), name in zip(runs.items(), ("larm_small", "larm_small_nostate")):
         path = config(name)
         steps = tomllib.loads(path.read_text())["optim"]["steps"]
         last = run / "checkpoints" / f"step_{steps:08d}.pt"
         stages.run(f"train {label}", "larm", "train", path, "--build", out / "data",
                    "--out", run, "--no-progress", done=last)
-    ckpts = []
-    for label, run in runs.items():          # mask thresholds fitted on training samples
-        calibrated = run / "checkpoints" / "calibrated.pt"
-        stages.run(f"calibrate {label}", "larm", "calibrate",
-                   sorted((run / "checkpoints").glob("step_*.pt"))[-1], "--build",
-                   out / "data", "--out", calibrated, done=calibrated)
+        calibrated = run / "checkpoints" / "calibrated.pt"   # mask thresholds, from train
+        stages.run(f"calibrate {label}", "larm", "calibrate", last, "--build", out / "data",
+                   "--out", calibrated, done=calibrated)
         ckpts.append(calibrated)
     stages.run("test procedural", "larm", "test", *ckpts, "--build", out / "data",
                "--split", "test", "--strips", 4, "--strips-build", out / "strips",

@@ -414,9 +414,14 @@ def paired(tmp_path_factory):
     return out
 
 
+def paired_key(build) -> str:
+    from artgen.buildfolder import BuildFolder
+    return BuildFolder(build).index()[0]["key"]
+
+
 class Oracle:
     """A predictor that answers every target with the stored truth of its view."""
-    state = {"config": {"data": {"size": 64}}}
+    state = {"config": {"data": {"size": 64}, "model": {"aux_heads": True}}}
 
     def __call__(self, given, cameras, qs):
         every = given.sample
@@ -584,11 +589,6 @@ def test_calibrate_cli_stores_thresholds_that_the_predictor_uses(paired, tmp_pat
     assert main(["larm", "calibrate", str(tmp_path / "rgb" / "checkpoints" /
                  "step_00000001.pt"), "--build", str(paired)]) == 2
     assert "no foreground and part heads" in capsys.readouterr().err
-
-
-def paired_key(build) -> str:
-    from artgen.buildfolder import BuildFolder
-    return BuildFolder(build).index()[0]["key"]
 
 
 def test_running_mean_of_a_log():

@@ -18,7 +18,7 @@ import numpy as np
 from artgen.buildfolder import BuildFolder
 from artgen.errors import DataError, UsageError
 from artgen.larm import checkpoint
-from artgen.larm.heldout import sample_views
+from artgen.larm.heldout import iou, sample_views
 
 GRID = tuple(round(float(t), 2) for t in np.arange(0.05, 0.96, 0.05))
 MASKS = ("fg", "part")
@@ -26,22 +26,17 @@ MASKS = ("fg", "part")
 
 def mean_iou(probabilities: list[np.ndarray], truths: list[np.ndarray],
              grid=GRID) -> np.ndarray:
-    """Per threshold of `grid`, the mean over views of the IoU of probability > t with
-    the true mask (a view where both are empty counts 1)."""
-    out = np.zeros(len(grid))
-    for p, truth in zip(probabilities, truths):
-        masks = p[None] > np.asarray(grid)[:, None, None]
-        inter = (masks & truth).sum((1, 2))
-        union = (masks | truth).sum((1, 2))
-        out += np.where(union > 0, inter / np.maximum(union, 1), 1.0)
-    return out / max(len(truths), 1)
+    """Per threshold of `grid`, the mean over views of the IoU (as `larm test` scores
+    it) of probability > t with the true mask."""
+    return np.mean([[iou(p > t, truth) for t in grid]
+                    for p, truth in zip(probabilities, truths)], 0)
 
 
 def fit_thresholds(predictor, build: str | Path, split: str = "train", samples: int = 8,
                    seed: int = 0) -> dict:
     """The fg and part thresholds of `predictor` with the best mean IoU over every
     non-input view of the first `samples` samples of `split`, with that IoU curve."""
-    if not predictor.state["config"].get("model", {}).get("aux_heads", True):
+    if not predictor.state["config"]["model"]["aux_heads"]:
         raise UsageError("the checkpoint has no foreground and part heads "
                          "(model.aux_heads = false): nothing to calibrate")
     keys = [e["key"] for e in BuildFolder(build).index(split)][:samples]

@@ -4,10 +4,11 @@ states of samples the model never saw, against the simplest baseline there is.
 For every sample of a build's split: the inputs are the loader's (3 views at q=0 and
 3 at q=1, drawn from `seed`), the targets every other view. Each target is predicted
 and scored (PSNR and SSIM of RGB, mean absolute error of the depth head inside the true
-foreground, foreground IoU and part IoU of the predictor's masks), in two groups: targets at an input state (q = 0 or 1: a
-novel view) and at an intermediate one (0 < q < 1: a novel view and state). The
-baseline answers every target with the input view whose camera is nearest to the
-target's, at the input state nearest to the target's q, as it is.
+foreground, foreground IoU and part IoU of the predictor's masks), in two groups:
+targets at an input state (q = 0 or 1: a novel view) and at an intermediate one
+(0 < q < 1: a novel view and state). The baseline answers every target with the input
+view whose camera is nearest to the target's, at the input state nearest to the
+target's q, as it is.
 """
 from __future__ import annotations
 
@@ -46,7 +47,8 @@ def group_of(q: float) -> str:
     return "input_state" if q in (0.0, 1.0) else "intermediate"
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1 when both are empty)."""
     union = (a | b).sum()
     return float((a & b).sum() / union) if union else 1.0
 
@@ -59,7 +61,7 @@ def scores(rgb: np.ndarray, depth: np.ndarray, fg: np.ndarray, part: np.ndarray,
     mse = float(((a - b) ** 2).mean())
     return {"psnr": -10 * math.log10(max(mse, 1e-10)), "ssim": float(ssim(a, b)),
             "depth_err": float(np.abs(depth - t.depth)[t.fg].mean()) if t.fg.any() else 0.0,
-            "fg_iou": _iou(fg, t.fg), "part_iou": _iou(part, t.part)}
+            "fg_iou": iou(fg, t.fg), "part_iou": iou(part, t.part)}
 
 
 def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
