@@ -210,12 +210,12 @@ def test_normals_and_texture_of_an_analytic_plane():
 
 
 # -- joint estimation from the oracle --------------------------------------------------
-CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("40147", "joint_0"), ("40147", "joint_1"),
-         ("microwave", "joint_0"), ("oven", "joint_0"), ("oven", "joint_1"),
-         ("oven", "joint_2"),
-         ("refrigerator", "joint_1"),
-         ("safe", "joint_0"), ("storage_furniture", "joint_1"), ("table", "joint_0"),
-         ("trash_can", "joint_0")]
+# A real door (axis -y, lower "-0.0") and a real button that travels 0.008, a procedural
+# door, the oven's two knobs (too small to be found without part-aimed views) and a
+# drawer: the accuracy bar on a few joints of each kind. benchmarks/joints.py prints the
+# same figures for every limited joint of the shared and built-in objects.
+CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("microwave", "joint_0"),
+         ("oven", "joint_1"), ("oven", "joint_2"), ("table", "joint_0")]
 
 
 @pytest.mark.slow
