@@ -3,6 +3,7 @@ table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CP
 
     .venv/bin/python benchmarks/larm_small.py                 # about 2 h 10 min here
     .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
+    .venv/bin/python benchmarks/larm_small.py --seeds 0 1     # + both trainings, seed 1
 
 Every stage is an `artgen` command (printed before it runs, with its wall time after)
 and is skipped or resumed when its output exists, so a stopped run goes on where it
@@ -16,8 +17,9 @@ was. In --out (default runs/larm_small):
                              checkpoints/calibrated.pt: the last one with its mask
                              thresholds fitted on 8 training samples (`larm calibrate`),
                              which the tests and `artgen eval` use
+    model_seed1/ ...         with --seeds, the trainings again with another seed
     test/ test_real/         `artgen larm test` tables (heldout.txt/.json), the state
-                             response (on strips/), strips
+                             response (on strips/), strips; test_seed1/ ... per seed
     curves.png               loss and train/held-out PSNR against step
     eval/ eval_real/         `artgen eval --checkpoint` on held-out objects
     summary.json             each stage's command and seconds (of its last run)
@@ -63,6 +65,11 @@ def toml_text(table: dict) -> str:
                 if isinstance(v, dict):
                     lines += ["", f"[{name}.{k}]"] + [f"{a} = {value(b)}" for a, b in v.items()]
     return "\n".join(lines) + "\n"
+
+
+def suffix(seed: int) -> str:
+    """What a seed adds to run and table folder names (seed 0 adds nothing)."""
+    return f"_seed{seed}" if seed else ""
 
 
 def merged(path: Path, over: dict) -> dict:
@@ -118,6 +125,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--data-root", type=Path, default=SHARED,
                         help="PartNet-Mobility objects for the real held-out set")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0],
+                        help="train and test both models once per seed (the first "
+                             "seed's models also go through `artgen eval`)")
     parser.add_argument("--eval-objects", type=int, default=2,
                         help="held-out objects (one per category) for `artgen eval`")
     args = parser.parse_args()
@@ -131,10 +141,10 @@ def main() -> None:
         path.write_text(toml_text(merged(ROOT / "asset_specs" / f"{name}.toml", over)))
         return path
 
-    def config(name: str) -> Path:
-        path = out / "inputs" / f"{name}.toml"
-        path.write_text(toml_text(merged(ROOT / "configs" / f"{name}.toml",
-                                         QUICK["config"] if args.quick else {})))
+    def config(name: str, seed: int) -> Path:
+        path = out / "inputs" / f"{name}{suffix(seed)}.toml"
+        table = merged(ROOT / "configs" / f"{name}.toml", QUICK["config"] if args.quick else {})
+        path.write_text(toml_text({**table, "seed": seed}))
         return path
 
     w = ["--workers", str(args.workers), "--no-progress"]
@@ -147,40 +157,47 @@ def main() -> None:
                    args.data_root, "--out", out / "real", *w)
     else:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
-    runs = {"LARM": out / "model", "no state": out / "nostate"}   # labels: folder names
-    ckpts = []
-    for (label, run), name in zip(runs.items(), ("larm_small", "larm_small_nostate")):
-        path = config(name)
-        steps = tomllib.loads(path.read_text())["optim"]["steps"]
-        last = run / "checkpoints" / f"step_{steps:08d}.pt"
-        stages.run(f"train {label}", "larm", "train", path, "--build", out / "data",
-                   "--out", run, "--no-progress", done=last)
-        calibrated = run / "checkpoints" / "calibrated.pt"   # mask thresholds, from train
-        stages.run(f"calibrate {label}", "larm", "calibrate", last, "--build", out / "data",
-                   "--out", calibrated, done=calibrated)
-        ckpts.append(calibrated)
-    stages.run("test procedural", "larm", "test", *ckpts, "--build", out / "data",
-               "--split", "test", "--strips", 4, "--strips-build", out / "strips",
-               "--out", out / "test", done=out / "test" / "heldout.json")
-    if real:
-        stages.run("test real", "larm", "test", *ckpts, "--build", out / "real",
-                   "--split", "test", "--out", out / "test_real",
-                   done=out / "test_real" / "heldout.json")
-    stages.run("curves", "larm", "curves", *runs.values(), "--out", out / "curves.png")
+    runs, first = [], None
+    for seed in args.seeds:
+        ckpts = []
+        for folder, name in (("model", "larm_small"), ("nostate", "larm_small_nostate")):
+            run, path = out / f"{folder}{suffix(seed)}", config(name, seed)
+            runs.append(run)
+            steps = tomllib.loads(path.read_text())["optim"]["steps"]
+            last = run / "checkpoints" / f"step_{steps:08d}.pt"
+            stages.run(f"train {run.name}", "larm", "train", path, "--build", out / "data",
+                       "--out", run, "--no-progress", done=last)
+            calibrated = run / "checkpoints" / "calibrated.pt"   # mask thresholds, from train
+            stages.run(f"calibrate {run.name}", "larm", "calibrate", last, "--build",
+                       out / "data", "--out", calibrated, done=calibrated)
+            ckpts.append(calibrated)
+        test = out / f"test{suffix(seed)}"    # labels in the tables: the run folders' names
+        stages.run(f"test procedural{suffix(seed)}", "larm", "test", *ckpts, "--build",
+                   out / "data", "--split", "test", "--strips", 4, "--strips-build",
+                   out / "strips", "--out", test, done=test / "heldout.json")
+        if real:
+            test = out / f"test_real{suffix(seed)}"
+            stages.run(f"test real{suffix(seed)}", "larm", "test", *ckpts, "--build",
+                       out / "real", "--split", "test", "--out", test,
+                       done=test / "heldout.json")
+        first = first or ckpts
+    stages.run("curves", "larm", "curves", *runs, "--out", out / "curves.png")
     objects, joints = eval_targets(out / "data", args.eval_objects)
     stages.run("eval procedural", "eval", *objects, *[f"--joint={j}" for j in joints],
-               "--checkpoint", ckpts[0], "--out", out / "eval",
+               "--checkpoint", first[0], "--out", out / "eval",
                done=out / "eval" / "results.json")
     if real:
         objects, joints = eval_targets(out / "real", args.eval_objects)
         stages.run("eval real", "eval", *[args.data_root / o.name for o in objects],
-                   *[f"--joint={j}" for j in joints], "--checkpoint", ckpts[0],
+                   *[f"--joint={j}" for j in joints], "--checkpoint", first[0],
                    "--out", out / "eval_real", done=out / "eval_real" / "results.json")
     print("\n" + "\n".join(f"{k:18s} {v['seconds']:8.0f} s   {v['command']}"
                            for k, v in stages.record.items()))
-    for name in ("test", "test_real"):
-        if (out / name / "heldout.txt").is_file():
-            print("\n" + (out / name / "heldout.txt").read_text())
+    for seed in args.seeds:
+        for name in ("test", "test_real"):
+            table = out / f"{name}{suffix(seed)}" / "heldout.txt"
+            if table.is_file():
+                print("\n" + table.read_text())
 
 
 if __name__ == "__main__":
