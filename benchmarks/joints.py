@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import tempfile
 import time
 from pathlib import Path
 
-from artgen.assets import builtin_specs, generate, load_object
+from artgen.assets import builtin_specs, load
 from artgen.recon.evaluate import variants_of
 from artgen.recon.joints import estimate_joint
-from artgen.recon.metrics import axis_angle_error, line_distance
+from artgen.recon.metrics import OBJECT_RADIUS, axis_angle_error, line_distance
 from artgen.recon.sources import OracleSource
 from artgen.render.pyrender_backend import PyrenderRenderer
 
@@ -30,18 +29,11 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility"
 
 def objects(root: Path, only: list[str]) -> dict:
     """name -> loaded object: the real ones under `root` (when there), then the
-    procedural built-ins."""
-    found = {p.name: p for p in sorted(root.iterdir()) if (p / "mobility.urdf").is_file()} \
+    procedural built-ins (generated with seed 0)."""
+    paths = {p.name: p for p in sorted(root.iterdir()) if (p / "mobility.urdf").is_file()} \
         if root.is_dir() else {}
-    work = tempfile.mkdtemp(prefix="artgen-joints-bench-")
-    for spec in builtin_specs():
-        found.setdefault(spec.name, spec)
-    out = {}
-    for name, where in found.items():
-        if only and name not in only:
-            continue
-        out[name] = load_object(where if isinstance(where, Path) else generate(where, 0, work))
-    return out
+    paths.update({spec.name: spec.path for spec in builtin_specs()})
+    return {name: load(path) for name, path in paths.items() if not only or name in only}
 
 
 def main() -> None:
@@ -61,9 +53,8 @@ def main() -> None:
             seconds = time.perf_counter() - t0
             axis = math.degrees(axis_angle_error(est.axis, truth.axis))
             origin = (line_distance(est.origin, est.axis, truth.origin, truth.axis,
-                                    within=0.5) if truth.type == "revolute" else 0.0)
-            span = truth.upper - truth.lower
-            rng = abs(est.range - span) / span
+                                    within=OBJECT_RADIUS) if truth.type == "revolute" else 0.0)
+            rng = abs(est.range - truth.range) / truth.range
             ok = (est.type == truth.type and axis < 2 and est.axis @ truth.axis > 0
                   and origin < 0.02 and rng < 0.05)
             rows.append((ok, est.type == truth.type, seconds))
