@@ -116,3 +116,22 @@ def test_build_dry_run_plans_estimates_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
     assert main(["build", str(DEMO_RECIPE)]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_eval_joint_selectors_name_a_joint_of_every_object_or_of_one(procedural_dir,
+                                                                     tmp_path, capsys):
+    from artgen.assets import load_object
+    from artgen.cli.recon import joints_of
+    oven, safe = (load_object(procedural_dir / n) for n in ("oven-0", "safe-0"))
+    picks = ["oven-0:joint_2", "joint_0"]
+    assert joints_of(oven, picks) == ["joint_2", "joint_0"]
+    assert joints_of(safe, picks) == ["joint_0"]
+    assert joints_of(safe, ["oven-0:joint_2"]) is None       # none for it: every joint
+    assert joints_of(safe, None) is None
+    # a joint the object lacks, and a malformed selector, are refused by name
+    code = main(["eval", str(procedural_dir / "safe-0"), "--joint", "safe-0:joint_9",
+                 "--out", str(tmp_path / "e")])
+    assert code == 2 and "'joint_9' is not a movable joint" in capsys.readouterr().err
+    code = main(["eval", str(procedural_dir / "safe-0"), "--joint", "a:b:c",
+                 "--out", str(tmp_path / "e")])
+    assert code == 2 and "expected NAME or OBJECT:NAME" in capsys.readouterr().err

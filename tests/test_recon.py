@@ -2,6 +2,7 @@
 exact and noisy 3D pairs, joint estimation from the oracle view source on the real
 and the procedural objects, fused meshes, the exported URDF in yourdfpy and SAPIEN's
 PhysX, and `artgen eval` with the oracle and with a LARM checkpoint."""
+import copy
 import json
 import math
 import tempfile
@@ -280,13 +281,49 @@ def test_loftr_matcher_runs_through_kornia_with_a_weights_file(objects, pyrender
     assert pairs.p.shape == pairs.q.shape == pairs.normal.shape and pairs.p.shape[1] == 3
 
 
+def test_the_oracle_draws_a_view_asked_for_again_once_and_returns_the_same(
+        objects, pyrender_renderer):
+    from artgen.cameras import orbit_camera
+    v = variant(objects, "microwave", "joint_0")
+    a, b, c = (orbit_camera(az, 20, 1.6, 40, 48, 48) for az in (-40, 0, 40))
+
+    def counted(source):                      # views each render call draws
+        drawn, render = [], source.renderer.render
+        source.renderer = copy.copy(source.renderer)
+        source.renderer.render = lambda variant, plan, scene: drawn.append(
+            len(plan.views)) or render(variant, plan, scene)
+        return source, drawn
+
+    src, drawn = counted(OracleSource(v, pyrender_renderer))
+    first = src.observe([a, b], [0.0, 0.5])
+    again = src.observe([b, c, a, b], [0.5, 1.0, 0.0, 1.0])
+    assert drawn == [2, 2]                    # only (c, 1) and (b, 1) are new
+    fresh = OracleSource(v, pyrender_renderer).observe([b, c, a, b], [0.5, 1.0, 0.0, 1.0])
+    for got, want in zip(again, fresh):
+        assert got.q == want.q and np.array_equal(got.camera.c2w, want.camera.c2w)
+        for k in ("rgb", "depth", "fg", "part"):
+            assert np.array_equal(getattr(got, k), getattr(want, k))
+    assert again[0] is first[1] and not np.array_equal(again[0].part, again[3].part)
+    # within its memory bound: about two 48 px views, the oldest asked for go first
+    small, drawn = counted(OracleSource(v, pyrender_renderer, keep_mb=0.04))
+    small.observe([a, b, c], [0.0, 0.0, 0.0])
+    small.observe([c], [0.0])
+    small.observe([a], [0.0])
+    assert drawn == [3, 1]
+
+
 # -- meshes, asset, evaluation ---------------------------------------------------------
+# Geometry scored at the fusion states only (whose oracle renders it reuses) and 4
+# appearance views per state: the same checks for half the renders.
+FEWER_VIEWS = {"metric_states": 3, "appearance_views": 4}
+
+
 @pytest.mark.slow
 def test_reconstructed_drawer_meshes_urdf_and_metrics(objects, pyrender_renderer, tmp_path):
     import yourdfpy
     v = variant(objects, "40147", "joint_1")
-    row = evaluate(v, OracleSource(v, pyrender_renderer), tmp_path, EvalConfig(points=20000),
-                   pyrender_renderer)
+    row = evaluate(v, OracleSource(v, pyrender_renderer), tmp_path,
+                   EvalConfig(points=20000, **FEWER_VIEWS), pyrender_renderer)
     for name in ("body", "part"):
         assert row[f"chamfer_{name}"] < 0.01 and row[f"fscore_{name}"] > 0.95, row
     assert row["chamfer_all"] < 0.01 and row["fscore_all"] > 0.95
@@ -332,7 +369,7 @@ def test_multi_part_object_door_and_drawer_together(objects, pyrender_renderer, 
     assert [v.joint for v in variants] == ["joint_0", "joint_1"]
     assert variants[1].object is variants[0].object
     row = evaluate_parts(variants, [OracleSource(v, pyrender_renderer) for v in variants],
-                         tmp_path, EvalConfig(points=10000), pyrender_renderer)
+                         tmp_path, EvalConfig(points=10000, **FEWER_VIEWS), pyrender_renderer)
     assert [p["joint"] for p in row["parts"]] == ["joint_0", "joint_1"]
     assert all(all(p["joint_success"].values()) for p in row["parts"])
     for name in ("body", "part", "visible"):

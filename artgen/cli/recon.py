@@ -31,6 +31,20 @@ def _report(row: dict) -> None:
           f"{row['fscore_all']:.3f}; reconstruction {row['seconds']['total']:.1f}s", flush=True)
 
 
+def joints_of(obj, selectors: list[str] | None) -> list[str] | None:
+    """The joints `--joint` picks on `obj`: a plain NAME names a joint of every object,
+    OBJECT:NAME one of the object so named; None (all target joints) when no selector
+    names this object's joints."""
+    names = []
+    for s in selectors or []:
+        target, _, joint = s.rpartition(":")
+        if not joint or (target and ":" in target):
+            raise UsageError(f"--joint '{s}': expected NAME or OBJECT:NAME")
+        if not target or target == obj.name:
+            names.append(joint)
+    return names or None
+
+
 def cmd_eval(args) -> int:
     from artgen.assets import load
     from artgen.recon.evaluate import (
@@ -63,10 +77,11 @@ def cmd_eval(args) -> int:
     rows = []
     for path in args.objects:
         obj = load(path)
+        joints = joints_of(obj, args.joint)
         if args.multi:         # one reconstruction of every target joint together
-            groups = [shared_variants(obj, args.joint)]
+            groups = [shared_variants(obj, joints)]
         else:
-            groups = [[v] for v in variants_of(obj, args.joint)]
+            groups = [[v] for v in variants_of(obj, joints)]
         for variants in groups:
             size, sources = args.size, []
             for k, variant in enumerate(variants):
@@ -106,7 +121,9 @@ def add_parsers(sub) -> None:
                        description=EVAL_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("objects", nargs="+", help="object folders or spec .toml files")
-    p.add_argument("--joint", action="append", help="only this joint (repeatable)")
+    p.add_argument("--joint", action="append", metavar="[OBJECT:]NAME",
+                   help="only this joint, of every object or of OBJECT (its name, as "
+                   "results.json writes it); repeatable; default: every target joint")
     p.add_argument("--checkpoint", help="a LARM checkpoint as the view source")
     p.add_argument("--multi", action="store_true", help="reconstruct every target joint "
                    "of an object together (3K+3 inputs with a checkpoint; the body fused "

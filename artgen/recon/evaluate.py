@@ -135,7 +135,8 @@ def evaluate_parts(variants: list[Variant], sources: list[ViewSource], out: str 
            "type": "+".join(_truth(v).type for v in variants),
            "parts": score_joints(variants, estimates, c),
            "seconds": {"joint": t1 - t0, "meshes": t2 - t1, "total": t2 - t0}}
-    oracles = [OracleSource(v, renderer) for v in variants]
+    oracles = [s if isinstance(s, OracleSource) and s.variant is v  # its renders reused
+               else OracleSource(v, renderer) for v, s in zip(variants, sources)]
     rng = np.random.default_rng(c.seed)
     row.update(score_geometry(variants, estimates, oracles, body, parts, c))
     row.update(score_appearance(variants, oracles, out / "asset", rng, c, clip))

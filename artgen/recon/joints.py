@@ -317,6 +317,12 @@ def _angles(a: np.ndarray) -> tuple[float, float]:
     return float(np.arccos(np.clip(a[2], -1, 1))), float(np.arctan2(a[1], a[0]))
 
 
+#: Function evaluations a revolute fit may take. A hinge converges in a few dozen; a
+#: translation fitted as a rotation drifts its axis outwards for hundreds (a minute on
+#: a zoomed drawer's pairs), and is told apart by `choose_type` all the same.
+REVOLUTE_EVALS = 100
+
+
 def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """(axis, origin, angle per unit q, residuals) by robust least squares (soft L1
@@ -336,8 +342,9 @@ def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = Non
         rot = Rotation.from_rotvec((x[5] * dq)[:, None] * a).as_matrix()
         return np.einsum("nij,nj->ni", rot, p - c) + c - q
 
-    x = least_squares(lambda x: _weigh(sqrt_w, residual(x)).ravel(), np.r_[_angles(axis0), c0, k0], loss="soft_l1",
-                      f_scale=scale).x
+    x = least_squares(lambda x: _weigh(sqrt_w, residual(x)).ravel(),
+                      np.r_[_angles(axis0), c0, k0], loss="soft_l1", f_scale=scale,
+                      max_nfev=REVOLUTE_EVALS).x
     return _unit(x[0], x[1]), x[2:5], x[5], residual(x)
 
 
@@ -400,16 +407,21 @@ def agreement(a: Observation, b: Observation, points: np.ndarray, motions: np.nd
               tol: float) -> np.ndarray:
     """For each 4x4 motion (M, 4, 4): the share of `points` (the part seen in `a`) that,
     moved, land on the part in `b` at their own depth (within `tol`): render and
-    compare with the part's own surface."""
-    moved = np.einsum("mij,nj->mni", motions[:, :3, :3], points) + motions[:, None, :3, 3]
-    uv, z = b.camera.project(moved.reshape(-1, 3))
+    compare with the part's own surface. (Each motion and b's camera are folded into
+    one transform, and the part's depth is looked up once per point: this runs for
+    every angle of refine_angle's grid.)"""
+    cam = b.camera
+    w2c = cam.w2c
+    rot = w2c[:3, :3] @ motions[:, :3, :3]                   # (M, 3, 3): moved, then seen
+    shift = motions[:, :3, 3] @ w2c[:3, :3].T + w2c[:3, 3]   # (M, 3)
+    x, y, z = np.moveaxis(rot @ points.T + shift[:, :, None], 1, 0)   # (M, N) each
     h, w = b.depth.shape
-    u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
-    inside = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
-    ok = np.zeros(len(z), bool)
-    i = np.flatnonzero(inside)
-    ok[i] = b.part[v[i], u[i]] & (np.abs(b.depth[v[i], u[i]] - z[i]) < tol)
-    return ok.reshape(len(motions), len(points)).mean(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = np.floor(cam.fx * x / z + cam.cx), np.floor(cam.fy * y / z + cam.cy)
+        inside = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+        pixel = np.where(inside, v * w + u, h * w).astype(np.intp)
+    surface = np.append(np.where(b.part, b.depth, np.nan).ravel(), np.nan)  # NaN: no part
+    return (np.abs(surface[pixel] - z) < tol).mean(1)
 
 
 def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.ndarray,

@@ -34,21 +34,41 @@ class ViewSource(Protocol):
 
 
 class OracleSource:
-    """Ground-truth renders of a variant through a pyrender renderer."""
+    """Ground-truth renders of a variant through a pyrender renderer. Renders are
+    deterministic, so the views last asked for (up to `keep_mb` of them) are kept and
+    a view asked for again (the fusion cameras, which geometry scoring sees at the
+    same states) is not redrawn."""
 
-    def __init__(self, variant, renderer=None):
+    def __init__(self, variant, renderer=None, keep_mb: float = 200):
         from artgen.render.pyrender_backend import PyrenderRenderer
         self.variant = variant
         self.renderer = renderer or PyrenderRenderer()
         self.scene = self.renderer.scene(variant)
+        self.keep_mb, self._kept = keep_mb, {}   # (camera, q) -> Observation, oldest first
 
     def observe(self, cameras, qs) -> list[Observation]:
-        plan = Plan([View(c, float(q), i) for i, (c, q) in enumerate(zip(cameras, qs))],
-                    PlanConfig(views=len(cameras)))
-        vs = self.renderer.render(self.variant, plan, self.scene)
-        return [Observation(c, float(q), vs.rgb[i], vs.depth[i], vs.ids[i] > 0,
-                            vs.part_of(vs.ids[i]) > 0)
-                for i, (c, q) in enumerate(zip(cameras, qs))]
+        keys = [(c.c2w.tobytes(), *c.fxfycxcy, c.width, c.height, float(q))
+                for c, q in zip(cameras, qs)]
+        new = [i for i, k in enumerate(keys) if k not in self._kept]
+        if new:
+            plan = Plan([View(cameras[i], float(qs[i]), j) for j, i in enumerate(new)],
+                        PlanConfig(views=len(new)))
+            vs = self.renderer.render(self.variant, plan, self.scene)
+            for j, i in enumerate(new):
+                self._kept[keys[i]] = Observation(
+                    cameras[i], float(qs[i]), vs.rgb[j], vs.depth[j], vs.ids[j] > 0,
+                    vs.part_of(vs.ids[j]) > 0)
+        out = [self._kept[k] for k in keys]
+        for k in keys:                         # most recently asked for last
+            self._kept[k] = self._kept.pop(k)
+        size = sum(_nbytes(o) for o in self._kept.values()) / 2 ** 20
+        while size > self.keep_mb:
+            size -= _nbytes(self._kept.pop(next(iter(self._kept)))) / 2 ** 20
+        return out
+
+
+def _nbytes(o: Observation) -> int:
+    return o.rgb.nbytes + o.depth.nbytes + o.fg.nbytes + o.part.nbytes
 
 
 class ModelSource:
