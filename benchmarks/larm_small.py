@@ -4,6 +4,7 @@ table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CP
     .venv/bin/python benchmarks/larm_small.py                 # about 2 h 10 min here
     .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
     .venv/bin/python benchmarks/larm_small.py --seeds 0 1     # + both trainings, seed 1
+    .venv/bin/python benchmarks/larm_small.py --memorise      # trained-on objects instead
 
 Every stage is an `artgen` command (printed before it runs, with its wall time after)
 and is skipped or resumed when its output exists, so a stopped run goes on where it
@@ -22,6 +23,9 @@ was. In --out (default runs/larm_small):
                              response (on strips/), strips; test_seed1/ ... per seed
     curves.png               loss and train/held-out PSNR against step
     eval/ eval_real/         `artgen eval --checkpoint` on held-out objects
+    memorised_model/ memorised_nostate/ memorised/ curves_memorised.png
+                             --memorise: both configs trained on strips/ (10 samples),
+                             and their table, state response and strips on those samples
     summary.json             each stage's command and seconds (of its last run)
 """
 from __future__ import annotations
@@ -49,6 +53,11 @@ QUICK = {   # what --quick changes: a few objects, a few steps
     "config": {"optim": {"steps": 20, "warmup_steps": 5}, "loss": {"perceptual_from": 10},
                "log": {"every": 5, "eval_every": 10, "checkpoint_every": 10}},
 }
+# --memorise: both models trained on the strips build's samples (all in its test split),
+# then scored on those same samples: can the model render the state of objects it has
+# seen many times? 1,500 steps of 4 is 600 passes over the 10 samples.
+MEMORISE = {"data": {"split": "test"}, "optim": {"steps": 1500},
+            "loss": {"perceptual_from": 1200}, "log": {"eval_samples": 10}}
 
 
 def toml_text(table: dict) -> str:
@@ -72,10 +81,12 @@ def suffix(seed: int) -> str:
     return f"_seed{seed}" if seed else ""
 
 
-def merged(path: Path, over: dict) -> dict:
+def merged(path: Path, *overs: dict) -> dict:
+    """The TOML file's tables with each of `overs` (table -> values) applied in turn."""
     table = tomllib.loads(path.read_text())
-    for name, values in over.items():
-        table.setdefault(name, {}).update(values)
+    for over in overs:
+        for name, values in over.items():
+            table.setdefault(name, {}).update(values)
     return table
 
 
@@ -104,7 +115,7 @@ class Stages:
 
 def eval_targets(build: Path, limit: int) -> tuple[list[Path], list[str]]:
     """Up to `limit` test-split objects of a build, one per category, that share a
-    target joint name (`artgen eval --joint` names one for every object), and that
+    target joint name (one `artgen eval --joint NAME` for all of them), and that
     name: `artgen eval` reconstructs a joint in about a minute here."""
     folder = BuildFolder(build)
     category = {o["name"]: o["category"] for o in folder.manifest()["objects"]}
@@ -116,6 +127,37 @@ def eval_targets(build: Path, limit: int) -> tuple[list[Path], list[str]]:
         if e["joint"] == joint and category[e["object"]] not in picked and len(picked) < limit:
             picked[category[e["object"]]] = e["object"]
     return [build / "objects" / o for o in picked.values()], [joint]
+
+
+def train_and_calibrate(stages: Stages, out: Path, folders: dict[str, Path], build: Path,
+                        split: str) -> list[Path]:
+    """Train each config into out/<folder> on `build`, then fit its last checkpoint's
+    mask thresholds on `split`; the calibrated checkpoints, in order."""
+    ckpts = []
+    for folder, path in folders.items():
+        run = out / folder
+        steps = tomllib.loads(path.read_text())["optim"]["steps"]
+        last = run / "checkpoints" / f"step_{steps:08d}.pt"
+        stages.run(f"train {folder}", "larm", "train", path, "--build", build, "--out", run,
+                   "--no-progress", done=last)
+        calibrated = run / "checkpoints" / "calibrated.pt"
+        stages.run(f"calibrate {folder}", "larm", "calibrate", last, "--build", build,
+                   "--split", split, "--out", calibrated, done=calibrated)
+        ckpts.append(calibrated)
+    return ckpts
+
+
+def memorised(stages: Stages, out: Path, folders: dict[str, Path]) -> None:
+    """--memorise: train and calibrate on the strips build, score on the same samples
+    (out/memorised/), curves in out/curves_memorised.png."""
+    ckpts = train_and_calibrate(stages, out, folders, out / "strips", "test")
+    table = out / "memorised"
+    stages.run("test memorised", "larm", "test", *ckpts, "--build", out / "strips",
+               "--split", "test", "--strips", 4, "--out", table,
+               done=table / "heldout.json")
+    stages.run("curves memorised", "larm", "curves", *(out / f for f in folders), "--out",
+               out / "curves_memorised.png")
+    print("\n" + (table / "heldout.txt").read_text())
 
 
 def main() -> None:
@@ -130,6 +172,9 @@ def main() -> None:
                              "seed's models also go through `artgen eval`)")
     parser.add_argument("--eval-objects", type=int, default=2,
                         help="held-out objects (one per category) for `artgen eval`")
+    parser.add_argument("--memorise", action="store_true",
+                        help="instead: train both models on the strips build's 10 samples "
+                             "and score them on those (about 40 min)")
     args = parser.parse_args()
     out = args.out.resolve()
     (out / "inputs").mkdir(parents=True, exist_ok=True)
@@ -141,16 +186,22 @@ def main() -> None:
         path.write_text(toml_text(merged(ROOT / "asset_specs" / f"{name}.toml", over)))
         return path
 
-    def config(name: str, seed: int) -> Path:
-        path = out / "inputs" / f"{name}{suffix(seed)}.toml"
-        table = merged(ROOT / "configs" / f"{name}.toml", QUICK["config"] if args.quick else {})
+    def config(name: str, seed: int, tag: str = "", over: dict | None = None) -> Path:
+        path = out / "inputs" / f"{name}{tag}{suffix(seed)}.toml"
+        table = merged(ROOT / "configs" / f"{name}.toml", over or {},
+                       QUICK["config"] if args.quick else {})
         path.write_text(toml_text({**table, "seed": seed}))
         return path
 
     w = ["--workers", str(args.workers), "--no-progress"]
-    stages.run("build data", "build", recipe("larm_small"), "--out", out / "data", *w)
     stages.run("build strips", "build", recipe("larm_small_strips"), "--out",
                out / "strips", *w)
+    if args.memorise:
+        memorised(stages, out, {f"memorised_{folder}": config(name, 0, "_memorised", MEMORISE)
+                                for folder, name in (("model", "larm_small"),
+                                                     ("nostate", "larm_small_nostate"))})
+        return
+    stages.run("build data", "build", recipe("larm_small"), "--out", out / "data", *w)
     real = (args.data_root / "7128" / "mobility.urdf").is_file()
     if real:
         stages.run("build real", "build", recipe("larm_small_real"), "--data-root",
@@ -159,18 +210,10 @@ def main() -> None:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
     runs, first = [], None
     for seed in args.seeds:
-        ckpts = []
-        for folder, name in (("model", "larm_small"), ("nostate", "larm_small_nostate")):
-            run, path = out / f"{folder}{suffix(seed)}", config(name, seed)
-            runs.append(run)
-            steps = tomllib.loads(path.read_text())["optim"]["steps"]
-            last = run / "checkpoints" / f"step_{steps:08d}.pt"
-            stages.run(f"train {run.name}", "larm", "train", path, "--build", out / "data",
-                       "--out", run, "--no-progress", done=last)
-            calibrated = run / "checkpoints" / "calibrated.pt"   # mask thresholds, from train
-            stages.run(f"calibrate {run.name}", "larm", "calibrate", last, "--build",
-                       out / "data", "--out", calibrated, done=calibrated)
-            ckpts.append(calibrated)
+        folders = {f"model{suffix(seed)}": config("larm_small", seed),
+                   f"nostate{suffix(seed)}": config("larm_small_nostate", seed)}
+        ckpts = train_and_calibrate(stages, out, folders, out / "data", "train")
+        runs += [out / f for f in folders]
         test = out / f"test{suffix(seed)}"    # labels in the tables: the run folders' names
         stages.run(f"test procedural{suffix(seed)}", "larm", "test", *ckpts, "--build",
                    out / "data", "--split", "test", "--strips", 4, "--strips-build",
