@@ -7,7 +7,7 @@ how many joints meet the bar tests/test_recon.py holds a few of them to (type ri
 axis within 2 degrees and signed as in the URDF, origin within 0.02, range within
 5%).
 
-    .venv/bin/python benchmarks/joints.py                     # about 30 minutes here
+    .venv/bin/python benchmarks/joints.py                     # about 10 minutes here
     .venv/bin/python benchmarks/joints.py --objects 7128 oven  # some objects only
 """
 from __future__ import annotations
