@@ -48,7 +48,8 @@ from artgen.files import write_json  # noqa: E402
 
 QUICK = {   # what --quick changes: a few objects, a few steps
     "larm_small": {"objects": {"per_spec": 2}, "variants": {"per_joint": 1}},
-    "larm_small_strips": {"objects": {"specs": ["microwave", "storage_furniture"]}},
+    "larm_small_strips": {"objects": {"specs": ["microwave", "refrigerator",
+                                              "storage_furniture"]}},  # 5 samples
     "larm_small_real": {"objects": {"ids": ["7128", "40147"]}},
     "config": {"optim": {"steps": 20, "warmup_steps": 5}, "loss": {"perceptual_from": 10},
                "log": {"every": 5, "eval_every": 10, "checkpoint_every": 10}},

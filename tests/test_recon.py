@@ -304,6 +304,8 @@ def test_the_oracle_draws_a_view_asked_for_again_once_and_returns_the_same(
         for k in ("rgb", "depth", "fg", "part"):
             assert np.array_equal(getattr(got, k), getattr(want, k))
     assert again[0] is first[1] and not np.array_equal(again[0].part, again[3].part)
+    with pytest.raises(ValueError, match="read-only"):      # one asker cannot spoil it
+        again[0].depth[0, 0] = 1.0
     # within its memory bound: about two 48 px views, the oldest asked for go first
     small, drawn = counted(OracleSource(v, pyrender_renderer, keep_mb=0.04))
     small.observe([a, b, c], [0.0, 0.0, 0.0])

@@ -55,9 +55,11 @@ class OracleSource:
                         PlanConfig(views=len(new)))
             vs = self.renderer.render(self.variant, plan, self.scene)
             for j, i in enumerate(new):
-                self._kept[keys[i]] = Observation(
-                    cameras[i], float(qs[i]), vs.rgb[j], vs.depth[j], vs.ids[j] > 0,
-                    vs.part_of(vs.ids[j]) > 0)
+                o = Observation(cameras[i], float(qs[i]), vs.rgb[j], vs.depth[j],
+                                vs.ids[j] > 0, vs.part_of(vs.ids[j]) > 0)
+                for a in (o.rgb, o.depth, o.fg, o.part):   # shared by every asker
+                    a.flags.writeable = False
+                self._kept[keys[i]] = o
         out = [self._kept[k] for k in keys]
         for k in keys:                         # most recently asked for last
             self._kept[k] = self._kept.pop(k)
