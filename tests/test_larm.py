@@ -655,3 +655,18 @@ def test_lpips_from_weight_files_matches_the_formula(tmp_path):
         LPIPS(backbone, tmp_path / "short.pth")
     with pytest.raises(DataError, match="not VGG-16 weights"):
         LPIPS(linear, linear)
+
+
+def test_tables_name_every_source_in_full_and_keep_their_columns_aligned():
+    from artgen.larm.heldout import METRICS, format_response, format_table
+    row = {m: 0.5 for m in METRICS}
+    names = ["memorised_model", "memorised_model_3000", "nearest input"]
+    table = format_table({"build": "b", "split": "test", "samples": 1, "groups": {
+        "intermediate": {"targets": 3, **{n: row for n in names}}}})
+    response = format_response({"cameras": 2, "moved_share": 0.1, **{
+        n: {"response": 0.1, "agreement": 0.5, "still": 0.0} for n in names[:2]}})
+    for text in (table, response):
+        lines = text.splitlines()[1:]
+        for n in names[:2]:
+            assert sum(f" {n} " in f" {line} " for line in lines) == 1
+        assert len({len(line) for line in lines}) == 1          # one width for every row

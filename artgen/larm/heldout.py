@@ -121,15 +121,22 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
     return out
 
 
+def _width(names) -> int:
+    """The source column's width: 16, or the longest name (names are never cut)."""
+    return max([16, *map(len, names)])
+
+
 def format_table(result: dict) -> str:
     """The result of :func:`evaluate` as a text table, a line per group and source."""
+    w = _width(who for values in result["groups"].values() for who in values
+               if who != "targets")
     lines = [f"{result['build']} (split {result['split']}, {result['samples']} samples)",
-             f"{'group':<13s} {'targets':>7s} {'source':<16s} " +
+             f"{'group':<13s} {'targets':>7s} {'source':<{w}s} " +
              " ".join(f"{m:>9s}" for m in METRICS)]
     for g, values in result["groups"].items():
         for who, row in values.items():
             if who != "targets":
-                lines.append(f"{g:<13s} {values['targets']:>7d} {who[:16]:<16s} " +
+                lines.append(f"{g:<13s} {values['targets']:>7d} {who:<{w}s} " +
                              " ".join(f"{row[m]:>9.4f}" for m in METRICS))
     return "\n".join(lines)
 
@@ -206,12 +213,13 @@ def state_response(models: dict[str, Predictor], build: str, keys: list[str],
 
 def format_response(result: dict) -> str:
     """:func:`state_response` as text lines."""
+    w = _width(k for k, row in result.items() if isinstance(row, dict))
     lines = [f"state response, q = 0 -> 1 at {result['cameras']} cameras (moved pixels: "
              f"{result['moved_share']:.1%} of the image)",
-             f"{'source':<16s} {'response':>9s} {'agreement':>9s} {'still':>9s}"]
+             f"{'source':<{w}s} {'response':>9s} {'agreement':>9s} {'still':>9s}"]
     for label, row in result.items():
         if isinstance(row, dict):
-            lines.append(f"{label[:16]:<16s} {row['response']:>9.4f} {row['agreement']:>9.4f}"
+            lines.append(f"{label:<{w}s} {row['response']:>9.4f} {row['agreement']:>9.4f}"
                          f" {row['still']:>9.4f}")
     return "\n".join(lines)
 
