@@ -48,10 +48,15 @@ class Camera:
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 2) pixel coordinates (continuous, centres at +0.5) and (N,) planar depth."""
-        p = points @ self.w2c[:3, :3].T + self.w2c[:3, 3]
-        z = p[:, 2]
+        return self.pixels(points @ self.w2c[:3, :3].T + self.w2c[:3, 3])
+
+    def pixels(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(..., 2) pixel coordinates and (...) planar depth of camera-frame points
+        (..., 3): the pinhole part of :meth:`project`."""
+        z = p[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = np.stack([self.fx * p[:, 0] / z + self.cx, self.fy * p[:, 1] / z + self.cy], 1)
+            uv = np.stack([self.fx * p[..., 0] / z + self.cx,
+                           self.fy * p[..., 1] / z + self.cy], -1)
         return uv, z
 
     def unproject(self, depth: np.ndarray) -> np.ndarray:

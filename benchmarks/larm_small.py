@@ -175,7 +175,7 @@ def main() -> None:
                         help="held-out objects (one per category) for `artgen eval`")
     parser.add_argument("--memorise", action="store_true",
                         help="instead: train both models on the strips build's 10 samples "
-                             "and score them on those (about 40 min)")
+                             "and score them on those (about 25 min here)")
     args = parser.parse_args()
     out = args.out.resolve()
     (out / "inputs").mkdir(parents=True, exist_ok=True)

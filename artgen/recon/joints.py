@@ -410,14 +410,13 @@ def agreement(a: Observation, b: Observation, points: np.ndarray, motions: np.nd
     compare with the part's own surface. (Each motion and b's camera are folded into
     one transform, and the part's depth is looked up once per point: this runs for
     every angle of refine_angle's grid.)"""
-    cam = b.camera
-    w2c = cam.w2c
+    w2c = b.camera.w2c
     rot = w2c[:3, :3] @ motions[:, :3, :3]                   # (M, 3, 3): moved, then seen
     shift = motions[:, :3, 3] @ w2c[:3, :3].T + w2c[:3, 3]   # (M, 3)
-    x, y, z = np.moveaxis(rot @ points.T + shift[:, :, None], 1, 0)   # (M, N) each
+    uv, z = b.camera.pixels(points @ rot.transpose(0, 2, 1) + shift[:, None])  # (M, N, .)
+    u, v = np.floor(uv[..., 0]), np.floor(uv[..., 1])
     h, w = b.depth.shape
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u, v = np.floor(cam.fx * x / z + cam.cx), np.floor(cam.fy * y / z + cam.cy)
+    with np.errstate(invalid="ignore"):
         inside = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
         pixel = np.where(inside, v * w + u, h * w).astype(np.intp)
     surface = np.append(np.where(b.part, b.depth, np.nan).ravel(), np.nan)  # NaN: no part
