@@ -11,7 +11,7 @@ import html
 from typing import Sequence
 
 import numpy as np
-from PIL import Image, ImageDraw
+from PIL import Image, ImageDraw, ImageFont
 
 
 def depth_image(depth: np.ndarray) -> np.ndarray:
@@ -75,10 +75,13 @@ def overview(viewsets, columns: int = 8, label_height: int = 14) -> Image.Image:
 
 def label_rows(rows: dict[str, np.ndarray | Sequence[str]], label_width: int = 96,
                label_height: int = 14, column_width: int = 0) -> np.ndarray:
-    """Image rows (H_i, W_i, 3) stacked on a dark sheet, each named at its left; a row
-    given as strings is a line of column titles, one every `column_width` pixels.
+    """Image rows (H_i, W_i, 3) stacked on a dark sheet, each named at its left in a
+    column at least `label_width` wide and as wide as the longest name; a row given as
+    strings is a line of column titles, one every `column_width` pixels.
     (H, W, 3) uint8."""
     images = [r for r in rows.values() if isinstance(r, np.ndarray)]
+    font = ImageFont.load_default()
+    label_width = max([label_width] + [int(font.getlength(n)) + 8 for n in rows])
     width = label_width + max(r.shape[1] for r in images)
     height = sum(r.shape[0] if isinstance(r, np.ndarray) else label_height
                  for r in rows.values())
@@ -93,7 +96,7 @@ def label_rows(rows: dict[str, np.ndarray | Sequence[str]], label_width: int = 9
             for i, title in enumerate(row):
                 draw.text((label_width + i * column_width + 2, y + 1), title, fill=light)
             h = label_height
-        draw.text((2, y + h // 2 - 5), name[:label_width // 6], fill=light)
+        draw.text((2, y + h // 2 - 5), name, fill=light, font=font)
         y += h
     return np.asarray(sheet)
 

@@ -5,6 +5,7 @@ table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CP
     .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
     .venv/bin/python benchmarks/larm_small.py --seeds 0 1     # + both trainings, seed 1
     .venv/bin/python benchmarks/larm_small.py --memorise      # trained-on objects instead
+    .venv/bin/python benchmarks/larm_small.py --steps 6000    # both trainings, twice as long
 
 Every stage is an `artgen` command (printed before it runs, with its wall time after)
 and is skipped or resumed when its output exists, so a stopped run goes on where it
@@ -19,6 +20,8 @@ was. In --out (default runs/larm_small):
                              thresholds fitted on 8 training samples (`larm calibrate`),
                              which the tests and `artgen eval` use
     model_seed1/ ...         with --seeds, the trainings again with another seed
+    model_6000/ ...          with --steps, the trainings (and their tables, eval/) for
+                             that many steps; with both, model_6000_seed1/ ...
     test/ test_real/         `artgen larm test` tables (heldout.txt/.json), the state
                              response (on strips/), strips; test_seed1/ ... per seed
     curves.png               loss and train/held-out PSNR against step
@@ -77,9 +80,20 @@ def toml_text(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def suffix(seed: int) -> str:
-    """What a seed adds to run and table folder names (seed 0 adds nothing)."""
-    return f"_seed{seed}" if seed else ""
+def suffix(seed: int, steps: int | None = None) -> str:
+    """What a seed and a --steps add to run and table folder names (seed 0 and the
+    configs' own steps add nothing)."""
+    return (f"_{steps}" if steps else "") + (f"_seed{seed}" if seed else "")
+
+
+def step_over(path: Path, steps: int | None) -> dict:
+    """--steps as config values: that many steps, the perceptual term for as many
+    final steps as the config gives it (it doubles a step's time)."""
+    if not steps:
+        return {}
+    optim, loss = (tomllib.loads(path.read_text())[t] for t in ("optim", "loss"))
+    return {"optim": {"steps": steps},
+            "loss": {"perceptual_from": max(0, steps - optim["steps"] + loss["perceptual_from"])}}
 
 
 def merged(path: Path, *overs: dict) -> dict:
@@ -148,16 +162,16 @@ def train_and_calibrate(stages: Stages, out: Path, folders: dict[str, Path], bui
     return ckpts
 
 
-def memorised(stages: Stages, out: Path, folders: dict[str, Path]) -> None:
+def memorised(stages: Stages, out: Path, folders: dict[str, Path], tag: str) -> None:
     """--memorise: train and calibrate on the strips build, score on the same samples
-    (out/memorised/), curves in out/curves_memorised.png."""
+    (out/memorised<tag>/), curves in out/curves_memorised<tag>.png."""
     ckpts = train_and_calibrate(stages, out, folders, out / "strips", "test")
-    table = out / "memorised"
-    stages.run("test memorised", "larm", "test", *ckpts, "--build", out / "strips",
+    table = out / f"memorised{tag}"
+    stages.run(f"test memorised{tag}", "larm", "test", *ckpts, "--build", out / "strips",
                "--split", "test", "--strips", 4, "--out", table,
                done=table / "heldout.json")
-    stages.run("curves memorised", "larm", "curves", *(out / f for f in folders), "--out",
-               out / "curves_memorised.png")
+    stages.run(f"curves memorised{tag}", "larm", "curves", *(out / f for f in folders),
+               "--out", out / f"curves_memorised{tag}.png")
     print("\n" + (table / "heldout.txt").read_text())
 
 
@@ -176,6 +190,9 @@ def main() -> None:
     parser.add_argument("--memorise", action="store_true",
                         help="instead: train both models on the strips build's 10 samples "
                              "and score them on those (about 25 min here)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="train for this many steps instead of the configs' 3,000 (run "
+                             "and table folders get _STEPS)")
     args = parser.parse_args()
     out = args.out.resolve()
     (out / "inputs").mkdir(parents=True, exist_ok=True)
@@ -188,8 +205,9 @@ def main() -> None:
         return path
 
     def config(name: str, seed: int, tag: str = "", over: dict | None = None) -> Path:
-        path = out / "inputs" / f"{name}{tag}{suffix(seed)}.toml"
-        table = merged(ROOT / "configs" / f"{name}.toml", over or {},
+        path = out / "inputs" / f"{name}{tag}{suffix(seed, args.steps)}.toml"
+        source = ROOT / "configs" / f"{name}.toml"
+        table = merged(source, over or {}, step_over(source, args.steps),
                        QUICK["config"] if args.quick else {})
         path.write_text(toml_text({**table, "seed": seed}))
         return path
@@ -198,9 +216,12 @@ def main() -> None:
     stages.run("build strips", "build", recipe("larm_small_strips"), "--out",
                out / "strips", *w)
     if args.memorise:
-        memorised(stages, out, {f"memorised_{folder}": config(name, 0, "_memorised", MEMORISE)
+        tag = suffix(0, args.steps)
+        memorised(stages, out, {f"memorised_{folder}{tag}": config(name, 0, "_memorised",
+                                                                    MEMORISE)
                                 for folder, name in (("model", "larm_small"),
-                                                     ("nostate", "larm_small_nostate"))})
+                                                     ("nostate", "larm_small_nostate"))},
+                  tag)
         return
     stages.run("build data", "build", recipe("larm_small"), "--out", out / "data", *w)
     real = (args.data_root / "7128" / "mobility.urdf").is_file()
@@ -211,35 +232,38 @@ def main() -> None:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
     runs, first = [], None
     for seed in args.seeds:
-        folders = {f"model{suffix(seed)}": config("larm_small", seed),
-                   f"nostate{suffix(seed)}": config("larm_small_nostate", seed)}
+        tag = suffix(seed, args.steps)
+        folders = {f"model{tag}": config("larm_small", seed),
+                   f"nostate{tag}": config("larm_small_nostate", seed)}
         ckpts = train_and_calibrate(stages, out, folders, out / "data", "train")
         runs += [out / f for f in folders]
-        test = out / f"test{suffix(seed)}"    # labels in the tables: the run folders' names
-        stages.run(f"test procedural{suffix(seed)}", "larm", "test", *ckpts, "--build",
+        test = out / f"test{tag}"    # labels in the tables: the run folders' names
+        stages.run(f"test procedural{tag}", "larm", "test", *ckpts, "--build",
                    out / "data", "--split", "test", "--strips", 4, "--strips-build",
                    out / "strips", "--out", test, done=test / "heldout.json")
         if real:
-            test = out / f"test_real{suffix(seed)}"
-            stages.run(f"test real{suffix(seed)}", "larm", "test", *ckpts, "--build",
+            test = out / f"test_real{tag}"
+            stages.run(f"test real{tag}", "larm", "test", *ckpts, "--build",
                        out / "real", "--split", "test", "--out", test,
                        done=test / "heldout.json")
         first = first or ckpts
-    stages.run("curves", "larm", "curves", *runs, "--out", out / "curves.png")
+    tag = suffix(0, args.steps)
+    stages.run(f"curves{tag}", "larm", "curves", *runs, "--out", out / f"curves{tag}.png")
     objects, joints = eval_targets(out / "data", args.eval_objects)
-    stages.run("eval procedural", "eval", *objects, *[f"--joint={j}" for j in joints],
-               "--checkpoint", first[0], "--out", out / "eval",
-               done=out / "eval" / "results.json")
+    stages.run(f"eval procedural{tag}", "eval", *objects, *[f"--joint={j}" for j in joints],
+               "--checkpoint", first[0], "--out", out / f"eval{tag}",
+               done=out / f"eval{tag}" / "results.json")
     if real:
         objects, joints = eval_targets(out / "real", args.eval_objects)
-        stages.run("eval real", "eval", *[args.data_root / o.name for o in objects],
+        stages.run(f"eval real{tag}", "eval", *[args.data_root / o.name for o in objects],
                    *[f"--joint={j}" for j in joints], "--checkpoint", first[0],
-                   "--out", out / "eval_real", done=out / "eval_real" / "results.json")
+                   "--out", out / f"eval_real{tag}",
+                   done=out / f"eval_real{tag}" / "results.json")
     print("\n" + "\n".join(f"{k:18s} {v['seconds']:8.0f} s   {v['command']}"
                            for k, v in stages.record.items()))
     for seed in args.seeds:
         for name in ("test", "test_real"):
-            table = out / f"{name}{suffix(seed)}" / "heldout.txt"
+            table = out / f"{name}{suffix(seed, args.steps)}" / "heldout.txt"
             if table.is_file():
                 print("\n" + table.read_text())
 

@@ -670,3 +670,17 @@ def test_tables_name_every_source_in_full_and_keep_their_columns_aligned():
         for n in names[:2]:
             assert sum(f" {n} " in f" {line} " for line in lines) == 1
         assert len({len(line) for line in lines}) == 1          # one width for every row
+
+
+def test_strip_labels_are_drawn_in_full_left_of_their_rows():
+    from artgen.pictures import label_rows
+    row = np.full((32, 64, 3), 200, np.uint8)
+    names = ["model", "memorised_nostate_8000_seed1 parts"]   # 16+ characters were cut
+    sheet = label_rows({n: row for n in names}, column_width=64)
+    label_width = sheet.shape[1] - 64
+    assert label_width > 96                                   # widened for the long name
+    assert (sheet[:, label_width:] == 200).all()              # the rows, after the labels
+    ink = np.flatnonzero((sheet[32:, :label_width] > 100).any(-1).any(0))
+    short = np.flatnonzero((sheet[:32, :label_width] > 100).any(-1).any(0))
+    assert ink.max() > 4 * short.max()                        # the long name is drawn whole
+    assert label_rows({"model": row}).shape[1] == 96 + 64     # short names: 96 px as before
