@@ -5,7 +5,8 @@ table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CP
     .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
     .venv/bin/python benchmarks/larm_small.py --seeds 0 1     # + both trainings, seed 1
     .venv/bin/python benchmarks/larm_small.py --memorise      # trained-on objects instead
-    .venv/bin/python benchmarks/larm_small.py --steps 6000    # both trainings, twice as long
+    .venv/bin/python benchmarks/larm_small.py --steps 8000    # both trainings, 2.7x as long
+    .venv/bin/python benchmarks/larm_small.py --together      # the two trainings at once
 
 Every stage is an `artgen` command (printed before it runs, with its wall time after)
 and is skipped or resumed when its output exists, so a stopped run goes on where it
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -112,20 +114,35 @@ class Stages:
         self.out, path = out, out / "summary.json"
         self.record = json.loads(path.read_text()) if path.is_file() else {}
 
-    def run(self, name: str, *args: str, done: Path | None = None) -> None:
-        """Run `artgen args` unless `done` (the stage's last output) exists."""
+    def start(self, name: str, *args: str, done: Path | None = None,
+              env: dict[str, str] | None = None) -> tuple | None:
+        """Start `artgen args` (with `env` added to the environment) unless `done`, the
+        stage's last output, exists; what `finish` waits on."""
         command = ["artgen", *map(str, args)]
         if done is not None and done.exists():
             print(f"\n== {name}: done ({done} exists)", flush=True)
+            return None
+        prefix = "".join(f"{k}={v} " for k, v in (env or {}).items())
+        print(f"\n== {name}: {prefix}{shlex.join(command)}", flush=True)
+        process = subprocess.Popen([sys.executable, "-m", "artgen.cli", *map(str, args)],
+                                   cwd=ROOT, env={**os.environ, **(env or {})})
+        return name, prefix + shlex.join(command), time.perf_counter(), process
+
+    def finish(self, job: tuple | None) -> None:
+        """Wait for a started stage; record its command and seconds."""
+        if job is None:
             return
-        print(f"\n== {name}: {shlex.join(command)}", flush=True)
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "artgen.cli", *map(str, args)], check=True,
-                       cwd=ROOT)
+        name, command, t0, process = job
+        if process.wait():
+            raise subprocess.CalledProcessError(process.returncode, command)
         seconds = time.perf_counter() - t0
         print(f"== {name}: {seconds:.0f} s", flush=True)
-        self.record[name] = {"command": shlex.join(command), "seconds": round(seconds, 1)}
+        self.record[name] = {"command": command, "seconds": round(seconds, 1)}
         write_json(self.out / "summary.json", self.record)
+
+    def run(self, name: str, *args: str, done: Path | None = None) -> None:
+        """Run `artgen args` unless `done` (the stage's last output) exists."""
+        self.finish(self.start(name, *args, done=done))
 
 
 def eval_targets(build: Path, limit: int) -> tuple[list[Path], list[str]]:
@@ -145,16 +162,28 @@ def eval_targets(build: Path, limit: int) -> tuple[list[Path], list[str]]:
 
 
 def train_and_calibrate(stages: Stages, out: Path, folders: dict[str, Path], build: Path,
-                        split: str) -> list[Path]:
-    """Train each config into out/<folder> on `build`, then fit its last checkpoint's
-    mask thresholds on `split`; the calibrated checkpoints, in order."""
-    ckpts = []
+                        split: str, together: bool = False) -> list[Path]:
+    """Train each config into out/<folder> on `build` (`together`: all at once, one
+    thread each), then fit each last checkpoint's mask thresholds on `split`; the
+    calibrated checkpoints, in order."""
+    lasts, jobs = {}, []
     for folder, path in folders.items():
-        run = out / folder
         steps = tomllib.loads(path.read_text())["optim"]["steps"]
-        last = run / "checkpoints" / f"step_{steps:08d}.pt"
-        stages.run(f"train {folder}", "larm", "train", path, "--build", build, "--out", run,
-                   "--no-progress", done=last)
+        lasts[folder] = out / folder / "checkpoints" / f"step_{steps:08d}.pt"
+        jobs.append(stages.start(f"train {folder}", "larm", "train", path, "--build", build,
+                                 "--out", out / folder, "--no-progress", done=lasts[folder],
+                                 env={"OMP_NUM_THREADS": "1"} if together else None))
+        if not together:
+            stages.finish(jobs.pop())
+    try:
+        for job in jobs:
+            stages.finish(job)
+    finally:                    # a failed training leaves the others to end as they will
+        for job in filter(None, jobs):
+            job[3].wait()
+    ckpts = []
+    for folder, last in lasts.items():
+        run = out / folder
         calibrated = run / "checkpoints" / "calibrated.pt"
         stages.run(f"calibrate {folder}", "larm", "calibrate", last, "--build", build,
                    "--split", split, "--out", calibrated, done=calibrated)
@@ -162,10 +191,11 @@ def train_and_calibrate(stages: Stages, out: Path, folders: dict[str, Path], bui
     return ckpts
 
 
-def memorised(stages: Stages, out: Path, folders: dict[str, Path], tag: str) -> None:
+def memorised(stages: Stages, out: Path, folders: dict[str, Path], tag: str,
+              together: bool) -> None:
     """--memorise: train and calibrate on the strips build, score on the same samples
     (out/memorised<tag>/), curves in out/curves_memorised<tag>.png."""
-    ckpts = train_and_calibrate(stages, out, folders, out / "strips", "test")
+    ckpts = train_and_calibrate(stages, out, folders, out / "strips", "test", together)
     table = out / f"memorised{tag}"
     stages.run(f"test memorised{tag}", "larm", "test", *ckpts, "--build", out / "strips",
                "--split", "test", "--strips", 4, "--out", table,
@@ -190,6 +220,9 @@ def main() -> None:
     parser.add_argument("--memorise", action="store_true",
                         help="instead: train both models on the strips build's 10 samples "
                              "and score them on those (about 25 min here)")
+    parser.add_argument("--together", action="store_true",
+                        help="train the two configs at once, one thread each (on 2 CPU "
+                             "cores 1.33x the throughput of one after the other)")
     parser.add_argument("--steps", type=int, default=None,
                         help="train for this many steps instead of the configs' 3,000 (run "
                              "and table folders get _STEPS)")
@@ -207,8 +240,8 @@ def main() -> None:
     def config(name: str, seed: int, tag: str = "", over: dict | None = None) -> Path:
         path = out / "inputs" / f"{name}{tag}{suffix(seed, args.steps)}.toml"
         source = ROOT / "configs" / f"{name}.toml"
-        table = merged(source, over or {}, step_over(source, args.steps),
-                       QUICK["config"] if args.quick else {})
+        table = merged(source, over or {}, QUICK["config"] if args.quick else {},
+                       step_over(source, args.steps))
         path.write_text(toml_text({**table, "seed": seed}))
         return path
 
@@ -221,7 +254,7 @@ def main() -> None:
                                                                     MEMORISE)
                                 for folder, name in (("model", "larm_small"),
                                                      ("nostate", "larm_small_nostate"))},
-                  tag)
+                  tag, args.together)
         return
     stages.run("build data", "build", recipe("larm_small"), "--out", out / "data", *w)
     real = (args.data_root / "7128" / "mobility.urdf").is_file()
@@ -235,7 +268,8 @@ def main() -> None:
         tag = suffix(seed, args.steps)
         folders = {f"model{tag}": config("larm_small", seed),
                    f"nostate{tag}": config("larm_small_nostate", seed)}
-        ckpts = train_and_calibrate(stages, out, folders, out / "data", "train")
+        ckpts = train_and_calibrate(stages, out, folders, out / "data", "train",
+                                    args.together)
         runs += [out / f for f in folders]
         test = out / f"test{tag}"    # labels in the tables: the run folders' names
         stages.run(f"test procedural{tag}", "larm", "test", *ckpts, "--build",
