@@ -44,7 +44,19 @@ def probability_image(fg: np.ndarray, part: np.ndarray) -> np.ndarray:
     return (dark + f * (grey - dark) + p * (red - grey) * f).astype(np.uint8)
 
 
+def fitted(text: str, width: int, font=None) -> str:
+    """`text` as drawn in `font` (PIL's default) cut to at most `width` pixels, an
+    ellipsis marking the cut: a label that fits its tile whatever its characters."""
+    font = font or ImageFont.load_default()
+    if font.getlength(text) <= width:
+        return text
+    while text and font.getlength(text + "...") > width:
+        text = text[:-1]
+    return text + "..." if text else ""
+
+
 def contact_sheet(views, max_views: int = 16, label_height: int = 14) -> Image.Image:
+    """Up to `max_views` views side by side: RGB, depth and masks, q on top."""
     n = min(len(views.rgb), max_views)
     h, w = views.rgb[0].shape[:2]
     sheet = Image.new("RGB", (n * w, label_height + 3 * h), (40, 40, 40))
@@ -64,12 +76,13 @@ def overview(viewsets, columns: int = 8, label_height: int = 14) -> Image.Image:
     h, w = viewsets[0].rgb[0].shape[:2]
     rows = (len(viewsets) + columns - 1) // columns
     sheet = Image.new("RGB", (columns * w, rows * (h + label_height)), (40, 40, 40))
-    draw = ImageDraw.Draw(sheet)
+    draw, font = ImageDraw.Draw(sheet), ImageFont.load_default()
     for k, views in enumerate(viewsets):
         x, y = (k % columns) * w, (k // columns) * (h + label_height)
         tile = mask_image(views.rgb[0], views.fg[0], views.part[0])
         sheet.paste(Image.fromarray(tile).resize((w, h)), (x, y + label_height))
-        draw.text((x + 2, y + 1), views.meta["key"][:w // 6], fill=(230, 230, 230))
+        draw.text((x + 2, y + 1), fitted(views.meta["key"], w - 4, font), fill=(230, 230, 230),
+                  font=font)
     return sheet
 
 

@@ -324,8 +324,14 @@ FEWER_VIEWS = {"metric_states": 3, "appearance_views": 4}
 def test_reconstructed_drawer_meshes_urdf_and_metrics(objects, pyrender_renderer, tmp_path):
     import yourdfpy
     v = variant(objects, "40147", "joint_1")
-    row = evaluate(v, OracleSource(v, pyrender_renderer), tmp_path,
-                   EvalConfig(points=20000, **FEWER_VIEWS), pyrender_renderer)
+    drawn, renderer = [], copy.copy(pyrender_renderer)    # every view drawn, of any variant
+    renderer.render = lambda variant, plan, scene: drawn.extend(
+        (id(variant), w.camera.c2w.tobytes(), w.q) for w in plan.views) or \
+        pyrender_renderer.render(variant, plan, scene)
+    row = evaluate(v, OracleSource(v, renderer), tmp_path,
+                   EvalConfig(points=20000, **FEWER_VIEWS), renderer)
+    # the oracle given as the source also scores: no view of the truth is drawn twice
+    assert len(drawn) == len(set(drawn)) and len({d[0] for d in drawn}) == 2
     for name in ("body", "part"):
         assert row[f"chamfer_{name}"] < 0.01 and row[f"fscore_{name}"] > 0.95, row
     assert row["chamfer_all"] < 0.01 and row["fscore_all"] > 0.95
