@@ -471,8 +471,8 @@ def test_heldout_scores_every_non_input_view_in_its_group(paired):
     assert groups["input_state"]["targets"] == ends - 6 == 10
     assert groups["intermediate"]["targets"] == len(qs) - ends == 24
     for g in groups.values():
-        assert g["oracle"] == {"psnr": 100.0, "ssim": pytest.approx(1.0), "depth_err": 0.0,
-                               "fg_iou": 1.0, "part_iou": 1.0}
+        assert g["oracle"] == {"psnr": 100.0, "part_psnr": 100.0, "ssim": pytest.approx(1.0),
+                               "depth_err": 0.0, "fg_iou": 1.0, "part_iou": 1.0}
         assert 10 < g[NEAREST]["psnr"] < 40 and g[NEAREST]["fg_iou"] < 1
     # the baseline takes an input of the target's own camera where one is at its state
     given, targets = sample_views(str(paired), meta["key"])
@@ -486,6 +486,30 @@ def test_heldout_scores_every_non_input_view_in_its_group(paired):
             assert nearest_input(given, t) == own[0]
             same += 1
     assert same >= 3
+
+
+def test_part_psnr_sees_a_wrong_state_that_whole_image_psnr_averages_away(paired):
+    from artgen.buildfolder import BuildFolder
+    from artgen.larm.heldout import evaluate, format_table, sample_views, scores
+
+    class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
+        def __call__(self, given, cameras, qs):
+            return super().__call__(given, cameras, [0.0] * len(qs))
+
+    between = evaluate({"frozen": Frozen()}, str(paired), "train", samples=1)[
+        "groups"]["intermediate"]["frozen"]
+    # right everywhere but where the part has moved: a few dB off over the whole image,
+    # much more on the part's own pixels
+    assert between["part_psnr"] < between["psnr"] - 5, between
+    # a target whose part is hidden has no part PSNR, and a group of such has none
+    _, targets = sample_views(str(paired), BuildFolder(paired).index()[0]["key"])
+    t = targets[0]
+    t.part[:] = False
+    assert math.isnan(scores(t.rgb, t.depth, t.fg, t.part, t)["part_psnr"])
+    table = {"build": "b", "split": "test", "samples": 1, "groups": {"intermediate": {
+        "targets": 1, "m": {"psnr": 20.0, "part_psnr": None, "ssim": 0.5, "depth_err": 0.1,
+                            "fg_iou": 0.5, "part_iou": 0.5}}}}
+    assert "        -" in format_table(table).splitlines()[-1]
 
 
 def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired):

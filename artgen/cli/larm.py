@@ -95,7 +95,8 @@ def cmd_infer(args) -> int:
 TEST_HELP = """Score checkpoints on a build's held-out split: every view that is not one
 of the 6 inputs (3 at q=0, 3 at q=1) is a target, reported in two groups: at an input
 state (q = 0 or 1, a novel view) and at an intermediate state (a novel view and state).
-PSNR and SSIM of RGB, depth error (mean |pred - true| inside the true foreground),
+PSNR of RGB (over the image, and over the true part's pixels: part_psnr) and SSIM,
+depth error (mean |pred - true| inside the true foreground),
 foreground and part IoU, for each checkpoint and for the nearest input view (the input
 whose camera is nearest the target's, at the nearer input state). On a paired build
 (--strips-build, or --strips on the build itself), the state response too: how much

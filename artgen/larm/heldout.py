@@ -25,7 +25,7 @@ from artgen.larm.infer import Inputs, Predictor, inputs_from_build
 from artgen.larm.losses import ssim
 
 GROUPS = ("input_state", "intermediate")
-METRICS = ("psnr", "ssim", "depth_err", "fg_iou", "part_iou")
+METRICS = ("psnr", "part_psnr", "ssim", "depth_err", "fg_iou", "part_iou")
 NEAREST = "nearest input"
 STRIP_STATES = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -55,13 +55,23 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 
 def scores(rgb: np.ndarray, depth: np.ndarray, fg: np.ndarray, part: np.ndarray,
            t: Target) -> dict[str, float]:
-    """The metrics of one prediction (rgb uint8, depth, fg and part bool) of `t`."""
+    """The metrics of one prediction (rgb uint8, depth, fg and part bool) of `t`.
+    `part_psnr` is the RGB PSNR on the true part's pixels alone (NaN where the part is
+    hidden): where the joint state shows, which whole-image PSNR all but averages away."""
     a = torch.from_numpy(rgb).float().permute(2, 0, 1)[None] / 255
     b = torch.from_numpy(t.rgb).float().permute(2, 0, 1)[None] / 255
-    mse = float(((a - b) ** 2).mean())
-    return {"psnr": -10 * math.log10(max(mse, 1e-10)), "ssim": float(ssim(a, b)),
+    error = ((a - b) ** 2)[0]
+    mse = float(error.mean())
+    part_mse = float(error[:, torch.from_numpy(t.part)].mean()) if t.part.any() else None
+    return {"psnr": _psnr(mse),
+            "part_psnr": math.nan if part_mse is None else _psnr(part_mse),
+            "ssim": float(ssim(a, b)),
             "depth_err": float(np.abs(depth - t.depth)[t.fg].mean()) if t.fg.any() else 0.0,
             "fg_iou": iou(fg, t.fg), "part_iou": iou(part, t.part)}
+
+
+def _psnr(mse: float) -> float:
+    return -10 * math.log10(max(mse, 1e-10))
 
 
 def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
@@ -116,9 +126,15 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
     for g, by in rows.items():
         if by[NEAREST]:
             out["groups"][g] = {"targets": len(by[NEAREST]), **{
-                who: {m: float(np.mean([r[m] for r in got])) for m in METRICS}
+                who: {m: _mean([r[m] for r in got]) for m in METRICS}
                 for who, got in by.items()}}
     return out
+
+
+def _mean(values: list[float]) -> float | None:
+    """The mean of the values that are not NaN (None, JSON's null, when none is)."""
+    kept = [v for v in values if not math.isnan(v)]
+    return float(np.mean(kept)) if kept else None
 
 
 def _width(names) -> int:
@@ -137,7 +153,8 @@ def format_table(result: dict) -> str:
         for who, row in values.items():
             if who != "targets":
                 lines.append(f"{g:<13s} {values['targets']:>7d} {who:<{w}s} " +
-                             " ".join(f"{row[m]:>9.4f}" for m in METRICS))
+                             " ".join("        -" if row[m] is None else f"{row[m]:>9.4f}"
+                                      for m in METRICS))
     return "\n".join(lines)
 
 
