@@ -42,6 +42,7 @@ import subprocess
 import sys
 import time
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,6 +108,15 @@ def merged(path: Path, *overs: dict) -> dict:
     return table
 
 
+@dataclass
+class Job:
+    """A started stage: its name, command as printed, start time and process."""
+    name: str
+    command: str
+    t0: float
+    process: subprocess.Popen
+
+
 class Stages:
     """Runs `artgen` commands in order, printing each and its time; records both."""
 
@@ -115,7 +125,7 @@ class Stages:
         self.record = json.loads(path.read_text()) if path.is_file() else {}
 
     def start(self, name: str, *args: str, done: Path | None = None,
-              env: dict[str, str] | None = None) -> tuple | None:
+              env: dict[str, str] | None = None) -> Job | None:
         """Start `artgen args` (with `env` added to the environment) unless `done`, the
         stage's last output, exists; what `finish` waits on."""
         command = ["artgen", *map(str, args)]
@@ -126,18 +136,17 @@ class Stages:
         print(f"\n== {name}: {prefix}{shlex.join(command)}", flush=True)
         process = subprocess.Popen([sys.executable, "-m", "artgen.cli", *map(str, args)],
                                    cwd=ROOT, env={**os.environ, **(env or {})})
-        return name, prefix + shlex.join(command), time.perf_counter(), process
+        return Job(name, prefix + shlex.join(command), time.perf_counter(), process)
 
-    def finish(self, job: tuple | None) -> None:
+    def finish(self, job: Job | None) -> None:
         """Wait for a started stage; record its command and seconds."""
         if job is None:
             return
-        name, command, t0, process = job
-        if process.wait():
-            raise subprocess.CalledProcessError(process.returncode, command)
-        seconds = time.perf_counter() - t0
-        print(f"== {name}: {seconds:.0f} s", flush=True)
-        self.record[name] = {"command": command, "seconds": round(seconds, 1)}
+        if job.process.wait():
+            raise subprocess.CalledProcessError(job.process.returncode, job.command)
+        seconds = time.perf_counter() - job.t0
+        print(f"== {job.name}: {seconds:.0f} s", flush=True)
+        self.record[job.name] = {"command": job.command, "seconds": round(seconds, 1)}
         write_json(self.out / "summary.json", self.record)
 
     def run(self, name: str, *args: str, done: Path | None = None) -> None:
@@ -170,17 +179,19 @@ def train_and_calibrate(stages: Stages, out: Path, folders: dict[str, Path], bui
     for folder, path in folders.items():
         steps = tomllib.loads(path.read_text())["optim"]["steps"]
         lasts[folder] = out / folder / "checkpoints" / f"step_{steps:08d}.pt"
-        jobs.append(stages.start(f"train {folder}", "larm", "train", path, "--build", build,
-                                 "--out", out / folder, "--no-progress", done=lasts[folder],
-                                 env={"OMP_NUM_THREADS": "1"} if together else None))
-        if not together:
-            stages.finish(jobs.pop())
+        job = stages.start(f"train {folder}", "larm", "train", path, "--build", build,
+                           "--out", out / folder, "--no-progress", done=lasts[folder],
+                           env={"OMP_NUM_THREADS": "1"} if together else None)
+        if together:
+            jobs.append(job)
+        else:
+            stages.finish(job)
     try:
         for job in jobs:
             stages.finish(job)
     finally:                    # a failed training leaves the others to end as they will
         for job in filter(None, jobs):
-            job[3].wait()
+            job.process.wait()
     ckpts = []
     for folder, last in lasts.items():
         run = out / folder

@@ -23,6 +23,7 @@ from artgen.cameras import Camera
 from artgen.errors import DataError
 from artgen.larm.infer import Inputs, Predictor, inputs_from_build
 from artgen.larm.losses import ssim
+from artgen.recon.metrics import psnr
 
 GROUPS = ("input_state", "intermediate")
 METRICS = ("psnr", "part_psnr", "ssim", "depth_err", "fg_iou", "part_iou")
@@ -60,18 +61,11 @@ def scores(rgb: np.ndarray, depth: np.ndarray, fg: np.ndarray, part: np.ndarray,
     hidden): where the joint state shows, which whole-image PSNR all but averages away."""
     a = torch.from_numpy(rgb).float().permute(2, 0, 1)[None] / 255
     b = torch.from_numpy(t.rgb).float().permute(2, 0, 1)[None] / 255
-    error = ((a - b) ** 2)[0]
-    mse = float(error.mean())
-    part_mse = float(error[:, torch.from_numpy(t.part)].mean()) if t.part.any() else None
-    return {"psnr": _psnr(mse),
-            "part_psnr": math.nan if part_mse is None else _psnr(part_mse),
+    return {"psnr": psnr(rgb, t.rgb),
+            "part_psnr": psnr(rgb[t.part], t.rgb[t.part]) if t.part.any() else math.nan,
             "ssim": float(ssim(a, b)),
             "depth_err": float(np.abs(depth - t.depth)[t.fg].mean()) if t.fg.any() else 0.0,
             "fg_iou": iou(fg, t.fg), "part_iou": iou(part, t.part)}
-
-
-def _psnr(mse: float) -> float:
-    return -10 * math.log10(max(mse, 1e-10))
 
 
 def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
