@@ -7,6 +7,7 @@ table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CP
     .venv/bin/python benchmarks/larm_small.py --memorise      # trained-on objects instead
     .venv/bin/python benchmarks/larm_small.py --steps 8000    # both trainings, 2.7x as long
     .venv/bin/python benchmarks/larm_small.py --together      # the two trainings at once
+    .venv/bin/python benchmarks/larm_small.py --state-encoding pixel  # q as a pixel channel
 
 Every stage is an `artgen` command (printed before it runs, with its wall time after)
 and is skipped or resumed when its output exists, so a stopped run goes on where it
@@ -23,6 +24,9 @@ was. In --out (default runs/larm_small):
     model_seed1/ ...         with --seeds, the trainings again with another seed
     model_6000/ ...          with --steps, the trainings (and their tables, eval/) for
                              that many steps; with both, model_6000_seed1/ ...
+    model_pixel/ ...         with --state-encoding pixel, the model (and its tables,
+                             curves and eval/) with q as an image channel; the ablation,
+                             which has no q, is the same run as without the option
     test/ test_real/         `artgen larm test` tables (heldout.txt/.json), the state
                              response (on strips/), strips; test_seed1/ ... per seed
     curves.png               loss and train/held-out PSNR against step
@@ -234,6 +238,10 @@ def main() -> None:
     parser.add_argument("--together", action="store_true",
                         help="train the two configs at once, one thread each (on 2 CPU "
                              "cores 1.33x the throughput of one after the other)")
+    parser.add_argument("--state-encoding", choices=["token", "pixel"], default="token",
+                        help="how q enters the model's tokens: once per patch (LARM's "
+                             "code, the config's) or as an image channel (folders get "
+                             "_pixel)")
     parser.add_argument("--steps", type=int, default=None,
                         help="train for this many steps instead of the configs' 3,000 (run "
                              "and table folders get _STEPS)")
@@ -275,10 +283,13 @@ def main() -> None:
     else:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
     runs, first = [], None
+    variant = "" if args.state_encoding == "token" else f"_{args.state_encoding}"
+    encoding = {"model": {"state_encoding": args.state_encoding}}
     for seed in args.seeds:
         tag = suffix(seed, args.steps)
-        folders = {f"model{tag}": config("larm_small", seed),
+        folders = {f"model{variant}{tag}": config("larm_small", seed, variant, encoding),
                    f"nostate{tag}": config("larm_small_nostate", seed)}
+        tag = variant + tag
         ckpts = train_and_calibrate(stages, out, folders, out / "data", "train",
                                     args.together)
         runs += [out / f for f in folders]
@@ -292,7 +303,7 @@ def main() -> None:
                        out / "real", "--split", "test", "--out", test,
                        done=test / "heldout.json")
         first = first or ckpts
-    tag = suffix(0, args.steps)
+    tag = variant + suffix(0, args.steps)
     stages.run(f"curves{tag}", "larm", "curves", *runs, "--out", out / f"curves{tag}.png")
     objects, joints = eval_targets(out / "data", args.eval_objects)
     stages.run(f"eval procedural{tag}", "eval", *objects, *[f"--joint={j}" for j in joints],
@@ -308,7 +319,7 @@ def main() -> None:
                            for k, v in stages.record.items()))
     for seed in args.seeds:
         for name in ("test", "test_real"):
-            table = out / f"{name}{suffix(seed, args.steps)}" / "heldout.txt"
+            table = out / f"{name}{variant}{suffix(seed, args.steps)}" / "heldout.txt"
             if table.is_file():
                 print("\n" + table.read_text())
 

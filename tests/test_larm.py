@@ -117,6 +117,33 @@ def test_shared_attention_encodes_inputs_independently_of_the_targets():
     assert shared.tokens(6, 4, 64, 64) == 10 * 64 and full.tokens(6, 4, 64, 64) == 4 * 7 * 64
 
 
+def test_pixel_state_is_the_token_state_with_its_weight_spread_over_the_pixels():
+    """q as an image channel feeds each patch vector p * p copies of q; with the token
+    encoding's q weight set to the sum of those copies' weights the two models agree,
+    so each view's q lands on that view's tokens and nowhere else."""
+    torch.manual_seed(0)
+    pixel = LARM(ModelConfig(**TINY, patch=4, state_encoding="pixel")).eval()
+    token = LARM(ModelConfig(**TINY, patch=4)).eval()
+    state = pixel.state_dict()
+    for name, channels in (("input_tokenizer", 9), ("target_tokenizer", 6)):
+        w = state[f"{name}.weight"]                  # (d, (channels + 1) * 16)
+        assert w.shape[1] == (channels + 1) * 16
+        with torch.no_grad():                        # q's part of the token, made large
+            w[:, channels * 16:] *= 20
+        state[f"{name}.weight"] = torch.cat([w[:, :channels * 16],
+                                             w[:, channels * 16:].sum(1, keepdim=True)], 1)
+    token.load_state_dict(state)
+    inputs, targets = views(v=6), views(v=2, rgb=False, seed=1)
+    before = pixel(inputs, targets)
+    torch.testing.assert_close(before, token(inputs, targets))
+    # another state at input view 4 changes that view's own tokens, and both models alike
+    inputs.q[:, 4] = 1 - inputs.q[:, 4]
+    moved = pixel(inputs, targets)
+    torch.testing.assert_close(moved, token(inputs, targets))
+    change = (moved["input"]["rgb"] - before["input"]["rgb"]).abs().amax((0, 2, 3, 4))
+    assert change[4] > 1e-3 and change[4] > 10 * change[[0, 1, 2, 3, 5]].max()
+
+
 def test_gradient_checkpointing_gives_the_same_gradients():
     torch.manual_seed(0)
     plain = LARM(ModelConfig(**TINY))
@@ -280,6 +307,8 @@ def test_grow_from_pretraining_keeps_the_rgb_prediction():
 def test_config_errors_name_the_field():
     with pytest.raises(SpecError, match="model.heads"):
         parse_config({"model": {"width": 30, "heads": 4}})
+    with pytest.raises(SpecError, match="model.state_encoding"):
+        parse_config({"model": {"state_encoding": "fourier"}})
     with pytest.raises(SpecError, match="data.size"):
         parse_config({"data": {"size": 60}})
     with pytest.raises(SpecError, match="optim.lr"):

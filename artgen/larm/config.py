@@ -14,6 +14,7 @@ from artgen.errors import SpecError
 from artgen.tomlconfig import parse_table, read_toml
 
 ATTENTION = ("full", "shared")
+STATE_ENCODINGS = ("token", "pixel")
 
 
 @dataclass
@@ -26,6 +27,10 @@ class ModelConfig:
     mlp_ratio: float = 4.0
     aux_heads: bool = True        # depth, foreground and part channels besides RGB
     joint_state: bool = True      # q appended to every patch token
+    # "token": q once per patch vector, as LARM's released code; "pixel": q as one more
+    # image channel, so p * p times per patch vector, on the footing of a ray channel
+    # (under Adam each copy's weight moves as fast as one pixel's: see docs/larm.md)
+    state_encoding: str = "token"
     # "full": each target forms one sequence with the inputs, attention bidirectional
     # over all of it (the paper); "shared": inputs attend only to inputs, are encoded
     # once per sample, and every target attends to their cached keys and values.
@@ -113,6 +118,9 @@ def check_model(m: ModelConfig, path: str = "<config>", prefix: str = "model.") 
         bad("heads", f"width {m.width} is not divisible by {m.heads} heads")
     if m.attention not in ATTENTION:
         bad("attention", f"'{m.attention}': expected one of {', '.join(ATTENTION)}")
+    if m.state_encoding not in STATE_ENCODINGS:
+        bad("state_encoding",
+            f"'{m.state_encoding}': expected one of {', '.join(STATE_ENCODINGS)}")
     lo, hi = m.depth_range
     if not 0 <= lo < hi:
         bad("depth_range", f"{[lo, hi]}: need 0 <= lo < hi")

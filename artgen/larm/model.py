@@ -1,7 +1,8 @@
 """The LARM model: a decoder-only transformer over posed input views and target rays.
 
 Tokens: each input view's pixels [rgb * 2 - 1, Plücker ray (d, o x d)] are cut into
-p x p patches, the view's joint state q is appended to every patch vector, and a
+p x p patches, the view's joint state q is appended to every patch vector (once, as in
+LARM's code, or with ``state_encoding = "pixel"`` as one more image channel), and a
 bias-free linear layer maps it to the model width, followed by a LayerNorm (as in
 LARM's and LVSM's code), so the residual stream starts at unit scale whatever the
 tokenizer's weights grow to. Target views have only rays (and their q), through a
@@ -94,7 +95,8 @@ class LARM(nn.Module):
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = c = config
-        p2, extra = c.patch * c.patch, int(c.joint_state)
+        p2 = c.patch * c.patch
+        extra = 0 if not c.joint_state else p2 if c.state_encoding == "pixel" else 1
         self.input_tokenizer = nn.Linear(9 * p2 + extra, c.width, bias=False)
         self.target_tokenizer = nn.Linear(6 * p2 + extra, c.width, bias=False)
         self.token_norm = nn.LayerNorm(c.width, bias=False)
@@ -118,8 +120,13 @@ class LARM(nn.Module):
             nn.init.trunc_normal_(module.weight, std=0.02)
 
     def _tokens(self, tokenizer: nn.Linear, pixels: torch.Tensor, q: torch.Tensor):
+        encoding = self.config.state_encoding if self.config.joint_state else None
+        if encoding == "pixel":
+            b, v, _, h, w = pixels.shape
+            q_image = q[:, :, None, None, None].to(pixels.dtype).expand(b, v, 1, h, w)
+            pixels = torch.cat([pixels, q_image], 2)
         t = patchify(pixels, self.config.patch)
-        if self.config.joint_state:
+        if encoding == "token":
             per_view = t.shape[1] // q.shape[1]
             t = torch.cat([t, q.repeat_interleave(per_view, 1)[..., None].to(t.dtype)], -1)
         return self.token_norm(tokenizer(t))
