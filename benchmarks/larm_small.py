@@ -25,8 +25,9 @@ was. In --out (default runs/larm_small):
     model_6000/ ...          with --steps, the trainings (and their tables, eval/) for
                              that many steps; with both, model_6000_seed1/ ...
     model_pixel/ ...         with --state-encoding pixel, the model (and its tables,
-                             curves and eval/) with q as an image channel; the ablation,
-                             which has no q, is the same run as without the option
+                             curves and eval/) with q as an image channel (with
+                             --memorise: memorised_model_pixel/, memorised_pixel/); the
+                             ablation, which has no q, is the same run as without it
     test/ test_real/         `artgen larm test` tables (heldout.txt/.json), the state
                              response (on strips/), strips; test_seed1/ ... per seed
     curves.png               loss and train/held-out PSNR against step
@@ -267,13 +268,15 @@ def main() -> None:
     w = ["--workers", str(args.workers), "--no-progress"]
     stages.run("build strips", "build", recipe("larm_small_strips"), "--out",
                out / "strips", *w)
+    variant = "" if args.state_encoding == "token" else f"_{args.state_encoding}"
+    encoding = {"model": {"state_encoding": args.state_encoding}}
     if args.memorise:
         tag = suffix(0, args.steps)
-        memorised(stages, out, {f"memorised_{folder}{tag}": config(name, 0, "_memorised",
-                                                                    MEMORISE)
-                                for folder, name in (("model", "larm_small"),
-                                                     ("nostate", "larm_small_nostate"))},
-                  tag, args.together)
+        memorised(stages, out, {
+            f"memorised_model{variant}{tag}": config("larm_small", 0, "_memorised" + variant,
+                                                     {**MEMORISE, **encoding}),
+            f"memorised_nostate{tag}": config("larm_small_nostate", 0, "_memorised",
+                                              MEMORISE)}, variant + tag, args.together)
         return
     stages.run("build data", "build", recipe("larm_small"), "--out", out / "data", *w)
     real = (args.data_root / "7128" / "mobility.urdf").is_file()
@@ -283,8 +286,6 @@ def main() -> None:
     else:
         print(f"no PartNet-Mobility objects at {args.data_root}: the real set is left out")
     runs, first = [], None
-    variant = "" if args.state_encoding == "token" else f"_{args.state_encoding}"
-    encoding = {"model": {"state_encoding": args.state_encoding}}
     for seed in args.seeds:
         tag = suffix(seed, args.steps)
         folders = {f"model{variant}{tag}": config("larm_small", seed, variant, encoding),
