@@ -563,6 +563,26 @@ def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired
     assert r["reversed"]["agreement"] == pytest.approx(-1)
 
 
+def test_region_psnr_puts_a_frozen_objects_error_where_the_part_sweeps(paired):
+    from artgen.buildfolder import BuildFolder
+    from artgen.larm.heldout import format_regions, region_psnr
+
+    class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
+        def __call__(self, given, cameras, qs):
+            return super().__call__(given, cameras, [0.0] * len(qs))
+    keys = [e["key"] for e in BuildFolder(paired).index()]
+    r = region_psnr({"oracle": Oracle(), "frozen": Frozen()}, str(paired), keys)
+    assert r["cameras"] >= 2 and r["states"] == [0.25, 0.5, 0.75]
+    assert sum(r["share"].values()) == pytest.approx(1)
+    assert 0.01 < r["share"]["swept"] < 0.5 and r["share"]["background"] > 0.3
+    assert min(r["oracle"].values()) == pytest.approx(100)      # the floor: no error
+    frozen = r["frozen"]
+    # outside the swept pixels no channel moves by more than 0.1: at least 20 dB
+    assert frozen["still_fg"] >= 20 and frozen["background"] >= 20
+    assert frozen["swept"] < 20 and frozen["swept"] < frozen["still_fg"] - 10
+    assert "still_fg" in format_regions(r).splitlines()[1]
+
+
 def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path, capsys):
     from PIL import Image
 

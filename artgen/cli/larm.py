@@ -101,7 +101,9 @@ foreground and part IoU, for each checkpoint and for the nearest input view (the
 whose camera is nearest the target's, at the nearer input state). On a paired build
 (--strips-build, or --strips on the build itself), the state response too: how much
 each model's RGB changes from q=0 to q=1 at one camera where the object does, against
-the truth's change. Writes heldout.json and heldout.txt to --out, and with --strips N
+the truth's change, and each model's RGB PSNR at q = 0.25, 0.5, 0.75 split by region:
+where the part sweeps, the rest of the object, the background. Writes heldout.json and
+heldout.txt to --out, and with --strips N
 pictures of N paired samples."""
 
 
@@ -132,9 +134,11 @@ def cmd_test(args) -> int:
     from artgen.files import write_bytes, write_json
     from artgen.larm.heldout import (
         evaluate,
+        format_regions,
         format_response,
         format_table,
         paired_keys,
+        region_psnr,
         state_response,
         strip,
     )
@@ -154,9 +158,11 @@ def cmd_test(args) -> int:
     if (args.strips or args.strips_build) and not keys:
         raise UsageError(f"{paired}: no paired sample in split '{args.split}' for strips "
                          "and state response (a paired plan with q = 0 and 1)")
-    if keys:
+    if keys and models:
         result["state_response"] = state_response(models, paired, keys, seed=args.seed)
         table += "\n\n" + format_response(result["state_response"])
+        result["regions"] = region_psnr(models, paired, keys, seed=args.seed)
+        table += "\n\n" + format_regions(result["regions"])
     print(table)
     write_json(out / "heldout.json", result)
     write_bytes(out / "heldout.txt", (table + "\n").encode())

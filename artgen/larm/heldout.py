@@ -222,6 +222,67 @@ def state_response(models: dict[str, Predictor], build: str, keys: list[str],
     return out
 
 
+REGIONS = ("swept", "still_fg", "background")
+
+
+def region_psnr(models: dict[str, Predictor], build: str, keys: list[str],
+                states=STRIP_STATES, moved_at: float = 0.1, seed: int = 0) -> dict:
+    """Where is each model's RGB error at the intermediate states? On paired samples, at
+    every camera seen at all of `states` that is no input's, the pixels split into
+    `swept` (the truth changes by more than `moved_at` in some channel between two of
+    the states: where the part is or passes), `still_fg` (the rest of the foreground at
+    any state) and `background`. Per model: the PSNR of its predictions at the states
+    strictly between 0 and 1 over each region's pixels, pooled (None for an empty
+    region); `share`: each region's share of those pixels."""
+    mid = [q for q in states if 0 < q < 1]
+    errors = {label: np.zeros(len(REGIONS)) for label in models}
+    counts, cameras = np.zeros(len(REGIONS)), 0
+    size = next(iter(models.values())).state["config"]["data"]["size"]
+    for key in keys:
+        given = inputs_from_build(build, key, size=size, seed=seed)
+        every = given.sample
+        rgb = every["rgb"].float().permute(0, 2, 3, 1).numpy() / 255
+        fg = every["fg"][:, 0].numpy().astype(bool)
+        for seen in _cameras_at(every["meta"]["views"], states).values():
+            views = [seen[round(q, 6)] for q in states]
+            if set(views) & set(every["inputs"]):
+                continue
+            swept = (rgb[views].max(0) - rgb[views].min(0)).max(-1) > moved_at
+            seen_fg = fg[views].any(0)
+            masks = (swept, seen_fg & ~swept, ~seen_fg & ~swept)
+            counts += [m.sum() * len(mid) for m in masks]
+            cameras += 1
+            truths = [rgb[seen[round(q, 6)]] for q in mid]
+            cams = [every["cameras"][views[0]]] * len(mid)
+            for label, predictor in models.items():
+                for pred, truth in zip(predictor(given, cams, mid), truths):
+                    error = ((pred["rgb"].astype(np.float32) / 255 - truth) ** 2).mean(-1)
+                    errors[label] += [error[m].sum() for m in masks]
+    if not cameras:
+        raise DataError(f"{build}: no camera seen at every q of {list(states)} apart from "
+                        "the inputs' (region PSNR needs a paired build)")
+    out = {"cameras": cameras, "states": mid,
+           "share": dict(zip(REGIONS, (counts / counts.sum()).tolist()))}
+    for label, sums in errors.items():
+        out[label] = {r: float(-10 * np.log10(max(e / n, 1e-10))) if n else None
+                      for r, e, n in zip(REGIONS, sums, counts)}
+    return out
+
+
+def format_regions(result: dict) -> str:
+    """:func:`region_psnr` as text lines."""
+    w = _width(k for k, row in result.items() if isinstance(row, dict) and k != "share")
+    share = ", ".join(f"{r} {result['share'][r]:.1%}" for r in REGIONS)
+    lines = [f"RGB PSNR at q = {', '.join(f'{q:g}' for q in result['states'])} by region, "
+             f"{result['cameras']} cameras ({share} of the pixels)",
+             f"{'source':<{w}s} " + " ".join(f"{r:>10s}" for r in REGIONS)]
+    for label, row in result.items():
+        if isinstance(row, dict) and label != "share":
+            lines.append(f"{label:<{w}s} " + " ".join(
+                f"{'-':>10s}" if row[r] is None else f"{row[r]:>10.4f}" for r in REGIONS))
+    return "\n".join(lines)
+
+
 def format_response(result: dict) -> str:
     """:func:`state_response` as text lines."""
     w = _width(k for k, row in result.items() if isinstance(row, dict))
