@@ -543,7 +543,7 @@ def test_part_psnr_sees_a_wrong_state_that_whole_image_psnr_averages_away(paired
 
 def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired):
     from artgen.buildfolder import BuildFolder
-    from artgen.larm.heldout import state_response
+    from artgen.larm.heldout import StateResponse, paired_scores
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
@@ -553,8 +553,8 @@ def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired
         def __call__(self, given, cameras, qs):
             return super().__call__(given, cameras, [1.0 - q for q in qs])
     keys = [e["key"] for e in BuildFolder(paired).index()]
-    r = state_response({"oracle": Oracle(), "frozen": Frozen(), "reversed": Reversed()},
-                       str(paired), keys)
+    models = {"oracle": Oracle(), "frozen": Frozen(), "reversed": Reversed()}
+    r = paired_scores(models, str(paired), keys, measures=[StateResponse])["state_response"]
     assert r["cameras"] >= 2 and 0.01 < r["moved_share"] < 0.5
     assert r["oracle"]["response"] == pytest.approx(1) == r["oracle"]["agreement"]
     assert r["oracle"]["still"] < 0.01
@@ -565,13 +565,14 @@ def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired
 
 def test_region_psnr_puts_a_frozen_objects_error_where_the_part_sweeps(paired):
     from artgen.buildfolder import BuildFolder
-    from artgen.larm.heldout import format_regions, region_psnr
+    from artgen.larm.heldout import RegionPSNR, format_regions, paired_scores
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
             return super().__call__(given, cameras, [0.0] * len(qs))
     keys = [e["key"] for e in BuildFolder(paired).index()]
-    r = region_psnr({"oracle": Oracle(), "frozen": Frozen()}, str(paired), keys)
+    models = {"oracle": Oracle(), "frozen": Frozen()}
+    r = paired_scores(models, str(paired), keys, measures=[RegionPSNR])["regions"]
     assert r["cameras"] >= 2 and r["states"] == [0.25, 0.5, 0.75]
     assert sum(r["share"].values()) == pytest.approx(1)
     assert 0.01 < r["share"]["swept"] < 0.5 and r["share"]["background"] > 0.3

@@ -138,8 +138,7 @@ def cmd_test(args) -> int:
         format_response,
         format_table,
         paired_keys,
-        region_psnr,
-        state_response,
+        paired_scores,
         strip,
     )
     from artgen.larm.infer import Predictor
@@ -159,9 +158,8 @@ def cmd_test(args) -> int:
         raise UsageError(f"{paired}: no paired sample in split '{args.split}' for strips "
                          "and state response (a paired plan with q = 0 and 1)")
     if keys and models:
-        result["state_response"] = state_response(models, paired, keys, seed=args.seed)
+        result.update(paired_scores(models, paired, keys, seed=args.seed))
         table += "\n\n" + format_response(result["state_response"])
-        result["regions"] = region_psnr(models, paired, keys, seed=args.seed)
         table += "\n\n" + format_regions(result["regions"])
     print(table)
     write_json(out / "heldout.json", result)

@@ -173,104 +173,156 @@ def paired_keys(build: str, split: str, states=STRIP_STATES, limit: int | None =
     return found
 
 
-def state_response(models: dict[str, Predictor], build: str, keys: list[str],
-                   states=(0.0, 1.0), moved_at: float = 0.1, seed: int = 0) -> dict:
-    """Does a model's prediction change with q where the object does? On paired samples,
-    at every camera seen at both `states` that is no input's, the truth's change from
+@dataclass
+class Paired:
+    """One paired sample as the measures below read it: the loader's inputs, every
+    view's RGB as floats in [0, 1] and its true foreground."""
+    given: Inputs
+    rgb: np.ndarray          # (V, H, W, 3) float32
+    fg: np.ndarray           # (V, H, W) bool
+
+    @classmethod
+    def load(cls, build: str, key: str, size: int, seed: int = 0) -> "Paired":
+        given = inputs_from_build(build, key, size=size, seed=seed)
+        return cls(given, given.sample["rgb"].float().permute(0, 2, 3, 1).numpy() / 255,
+                   given.sample["fg"][:, 0].numpy().astype(bool))
+
+    def cameras(self, states) -> list[dict[float, int]]:
+        """{q: view} of each camera seen at every one of `states`, none of them an
+        input view."""
+        inputs = set(self.given.sample["inputs"])
+        return [seen for seen in _cameras_at(self.given.sample["meta"]["views"],
+                                             states).values()
+                if not {seen[round(q, 6)] for q in states} & inputs]
+
+    def predict(self, predictor: Predictor, views: list[int], qs: list[float]
+                ) -> np.ndarray:
+        """The predictor's RGB at each of `views`' cameras at the matching q of `qs`,
+        (N, H, W, 3) float."""
+        cameras = [self.given.sample["cameras"][v] for v in views]
+        return np.stack([p["rgb"] for p in predictor(self.given, cameras, list(qs))]
+                        ).astype(np.float32) / 255
+
+
+class StateResponse:
+    """Does a model's prediction change with q where the object does? At every camera
+    of a paired sample seen at both `states` that is no input's, the truth's change from
     the first state to the last marks the moved pixels (an RGB channel changes by more
     than `moved_at`). Per model: `response`, its mean |change| over the moved pixels as
     a share of the truth's (0: the same at every q; 1: as much as the truth);
     `agreement`, the cosine of its change and the truth's there (1: the same way);
     `still`, its mean |change| elsewhere in the foreground (0 is right)."""
-    first, last = round(states[0], 6), round(states[-1], 6)
-    sums = {label: np.zeros(4) for label in models}   # |d pred|, d.d, |d pred|^2, still
-    truth_abs = truth_sq = 0.0
-    moved_px = still_px = cameras = 0
-    size = next(iter(models.values())).state["config"]["data"]["size"]
-    for key in keys:
-        given = inputs_from_build(build, key, size=size, seed=seed)
-        every = given.sample
-        pairs = [v for v in _cameras_at(every["meta"]["views"], (first, last)).values()
-                 if not {v[first], v[last]} & set(every["inputs"])]
+    name = "state_response"
+
+    def __init__(self, models: dict[str, Predictor], states=(0.0, 1.0),
+                 moved_at: float = 0.1):
+        self.models, self.moved_at = models, moved_at
+        self.first, self.last = round(states[0], 6), round(states[-1], 6)
+        self.sums = {label: np.zeros(4) for label in models}  # |d|, d.true, |d|^2, still
+        self.truth_abs = self.truth_sq = 0.0
+        self.moved_px = self.still_px = self.cameras = 0
+
+    def add(self, sample: Paired) -> None:
+        first, last = self.first, self.last
+        pairs = sample.cameras((first, last))
         if not pairs:
-            continue
-        rgb = every["rgb"].float().permute(0, 2, 3, 1).numpy() / 255
-        true = np.stack([rgb[v[last]] - rgb[v[first]] for v in pairs])     # (N, H, W, 3)
-        moved = np.abs(true).max(-1) > moved_at
-        still = ~moved & np.stack([every["fg"][v[first], 0].numpy()
-                                   | every["fg"][v[last], 0].numpy() for v in pairs])
-        truth_abs += np.abs(true)[moved].sum()
-        truth_sq += (true[moved] ** 2).sum()
-        moved_px, still_px, cameras = moved_px + moved.sum(), still_px + still.sum(), \
-            cameras + len(pairs)
-        cams = [every["cameras"][v[first]] for v in pairs]
-        for label, predictor in models.items():
-            a = np.stack([p["rgb"] for p in predictor(given, cams, [first] * len(cams))])
-            b = np.stack([p["rgb"] for p in predictor(given, cams, [last] * len(cams))])
-            d = (b.astype(np.float32) - a) / 255
-            sums[label] += [np.abs(d)[moved].sum(), (d * true)[moved].sum(),
-                            (d[moved] ** 2).sum(), np.abs(d)[still].sum()]
-    if not cameras:
-        raise DataError(f"{build}: no camera seen at q = {first:g} and {last:g} apart "
-                        "from the inputs' (state response needs a paired build)")
-    out = {"cameras": cameras, "moved_share": float(moved_px / max(cameras, 1)
-                                                    / (size * size))}
-    for label, (d_abs, dot, d_sq, d_still) in sums.items():
-        out[label] = {"response": float(d_abs / max(truth_abs, 1e-9)),
-                      "agreement": float(dot / max(np.sqrt(d_sq * truth_sq), 1e-9)),
-                      "still": float(d_still / max(still_px, 1) / 3)}
-    return out
+            return
+        a, b = [v[first] for v in pairs], [v[last] for v in pairs]
+        true = sample.rgb[b] - sample.rgb[a]                           # (N, H, W, 3)
+        moved = np.abs(true).max(-1) > self.moved_at
+        still = ~moved & (sample.fg[a] | sample.fg[b])
+        self.truth_abs += np.abs(true)[moved].sum()
+        self.truth_sq += (true[moved] ** 2).sum()
+        self.moved_px += moved.sum()
+        self.still_px += still.sum()
+        self.cameras += len(pairs)
+        for label, predictor in self.models.items():
+            d = (sample.predict(predictor, a, [last] * len(a))
+                 - sample.predict(predictor, a, [first] * len(a)))
+            self.sums[label] += [np.abs(d)[moved].sum(), (d * true)[moved].sum(),
+                                 (d[moved] ** 2).sum(), np.abs(d)[still].sum()]
+
+    def result(self, build: str, size: int) -> dict:
+        if not self.cameras:
+            raise DataError(f"{build}: no camera seen at q = {self.first:g} and "
+                            f"{self.last:g} apart from the inputs' (state response needs "
+                            "a paired build)")
+        out = {"cameras": self.cameras,
+               "moved_share": float(self.moved_px / self.cameras / (size * size))}
+        for label, (d_abs, dot, d_sq, d_still) in self.sums.items():
+            out[label] = {
+                "response": float(d_abs / max(self.truth_abs, 1e-9)),
+                "agreement": float(dot / max(np.sqrt(d_sq * self.truth_sq), 1e-9)),
+                "still": float(d_still / max(self.still_px, 1) / 3)}
+        return out
 
 
 REGIONS = ("swept", "still_fg", "background")
 
 
-def region_psnr(models: dict[str, Predictor], build: str, keys: list[str],
-                states=STRIP_STATES, moved_at: float = 0.1, seed: int = 0) -> dict:
-    """Where is each model's RGB error at the intermediate states? On paired samples, at
-    every camera seen at all of `states` that is no input's, the pixels split into
+class RegionPSNR:
+    """Where is each model's RGB error at the intermediate states? At every camera of a
+    paired sample seen at all of `states` that is no input's, the pixels split into
     `swept` (the truth changes by more than `moved_at` in some channel between two of
     the states: where the part is or passes), `still_fg` (the rest of the foreground at
     any state) and `background`. Per model: the PSNR of its predictions at the states
     strictly between 0 and 1 over each region's pixels, pooled (None for an empty
     region); `share`: each region's share of those pixels."""
-    mid = [q for q in states if 0 < q < 1]
-    errors = {label: np.zeros(len(REGIONS)) for label in models}
-    counts, cameras = np.zeros(len(REGIONS)), 0
+    name = "regions"
+
+    def __init__(self, models: dict[str, Predictor], states=STRIP_STATES,
+                 moved_at: float = 0.1):
+        self.models, self.states, self.moved_at = models, states, moved_at
+        self.mid = [q for q in states if 0 < q < 1]
+        self.errors = {label: np.zeros(len(REGIONS)) for label in models}
+        self.counts, self.cameras = np.zeros(len(REGIONS)), 0
+
+    def add(self, sample: Paired) -> None:
+        seen = sample.cameras(self.states)
+        if not seen:
+            return
+        views = np.array([[s[round(q, 6)] for q in self.states] for s in seen])  # (N, S)
+        rgb = sample.rgb[views]                                       # (N, S, H, W, 3)
+        swept = (rgb.max(1) - rgb.min(1)).max(-1) > self.moved_at
+        seen_fg = sample.fg[views].any(1)
+        masks = (swept, seen_fg & ~swept, ~seen_fg & ~swept)          # each (N, H, W)
+        self.counts += [m.sum() * len(self.mid) for m in masks]
+        self.cameras += len(seen)
+        mid = [i for i, q in enumerate(self.states) if 0 < q < 1]
+        truths = rgb[:, mid]                                          # (N, M, H, W, 3)
+        cams = np.repeat(views[:, 0], len(mid)).tolist()
+        for label, predictor in self.models.items():
+            pred = sample.predict(predictor, cams, self.mid * len(seen))
+            error = ((pred.reshape(truths.shape) - truths) ** 2).mean(-1).sum(1)
+            self.errors[label] += [error[m].sum() for m in masks]
+
+    def result(self, build: str, size: int) -> dict:
+        if not self.cameras:
+            raise DataError(f"{build}: no camera seen at every q of {list(self.states)} "
+                            "apart from the inputs' (region PSNR needs a paired build)")
+        out = {"cameras": self.cameras, "states": self.mid,
+               "share": dict(zip(REGIONS, (self.counts / self.counts.sum()).tolist()))}
+        for label, sums in self.errors.items():
+            out[label] = {r: float(-10 * np.log10(max(e / n, 1e-10))) if n else None
+                          for r, e, n in zip(REGIONS, sums, self.counts)}
+        return out
+
+
+def paired_scores(models: dict[str, Predictor], build: str, keys: list[str],
+                  seed: int = 0, measures=(StateResponse, RegionPSNR)) -> dict:
+    """Each of `measures` ({name: result}) over the paired samples `keys` of `build`,
+    every sample loaded once for all of them."""
     size = next(iter(models.values())).state["config"]["data"]["size"]
+    running = [measure(models) for measure in measures]
     for key in keys:
-        given = inputs_from_build(build, key, size=size, seed=seed)
-        every = given.sample
-        rgb = every["rgb"].float().permute(0, 2, 3, 1).numpy() / 255
-        fg = every["fg"][:, 0].numpy().astype(bool)
-        for seen in _cameras_at(every["meta"]["views"], states).values():
-            views = [seen[round(q, 6)] for q in states]
-            if set(views) & set(every["inputs"]):
-                continue
-            swept = (rgb[views].max(0) - rgb[views].min(0)).max(-1) > moved_at
-            seen_fg = fg[views].any(0)
-            masks = (swept, seen_fg & ~swept, ~seen_fg & ~swept)
-            counts += [m.sum() * len(mid) for m in masks]
-            cameras += 1
-            truths = [rgb[seen[round(q, 6)]] for q in mid]
-            cams = [every["cameras"][views[0]]] * len(mid)
-            for label, predictor in models.items():
-                for pred, truth in zip(predictor(given, cams, mid), truths):
-                    error = ((pred["rgb"].astype(np.float32) / 255 - truth) ** 2).mean(-1)
-                    errors[label] += [error[m].sum() for m in masks]
-    if not cameras:
-        raise DataError(f"{build}: no camera seen at every q of {list(states)} apart from "
-                        "the inputs' (region PSNR needs a paired build)")
-    out = {"cameras": cameras, "states": mid,
-           "share": dict(zip(REGIONS, (counts / counts.sum()).tolist()))}
-    for label, sums in errors.items():
-        out[label] = {r: float(-10 * np.log10(max(e / n, 1e-10))) if n else None
-                      for r, e, n in zip(REGIONS, sums, counts)}
-    return out
+        sample = Paired.load(build, key, size, seed)
+        for measure in running:
+            measure.add(sample)
+    return {measure.name: measure.result(build, size) for measure in running}
 
 
 def format_regions(result: dict) -> str:
-    """:func:`region_psnr` as text lines."""
+    """:class:`RegionPSNR` results as text lines."""
     w = _width(k for k, row in result.items() if isinstance(row, dict) and k != "share")
     share = ", ".join(f"{r} {result['share'][r]:.1%}" for r in REGIONS)
     lines = [f"RGB PSNR at q = {', '.join(f'{q:g}' for q in result['states'])} by region, "
@@ -284,7 +336,7 @@ def format_regions(result: dict) -> str:
 
 
 def format_response(result: dict) -> str:
-    """:func:`state_response` as text lines."""
+    """:class:`StateResponse` results as text lines."""
     w = _width(k for k, row in result.items() if isinstance(row, dict))
     lines = [f"state response, q = 0 -> 1 at {result['cameras']} cameras (moved pixels: "
              f"{result['moved_share']:.1%} of the image)",
