@@ -570,18 +570,27 @@ def test_region_psnr_puts_a_frozen_objects_error_where_the_part_sweeps(paired):
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
             return super().__call__(given, cameras, [0.0] * len(qs))
+
+    class Snapping(Oracle):        # the truth at the input state nearest to q
+        def __call__(self, given, cameras, qs):
+            return super().__call__(given, cameras, [float(q >= 0.5) for q in qs])
     keys = [e["key"] for e in BuildFolder(paired).index()]
-    models = {"oracle": Oracle(), "frozen": Frozen()}
+    models = {"oracle": Oracle(), "frozen": Frozen(), "snapping": Snapping()}
     r = paired_scores(models, str(paired), keys, measures=[RegionPSNR])["regions"]
-    assert r["cameras"] >= 2 and r["states"] == [0.25, 0.5, 0.75]
+    assert r["cameras"] >= 2 and r["states"] == [0.0, 0.25, 0.5, 0.75, 1.0]
     assert sum(r["share"].values()) == pytest.approx(1)
     assert 0.01 < r["share"]["swept"] < 0.5 and r["share"]["background"] > 0.3
-    assert min(r["oracle"].values()) == pytest.approx(100)      # the floor: no error
-    frozen = r["frozen"]
-    # outside the swept pixels no channel moves by more than 0.1: at least 20 dB
-    assert frozen["still_fg"] >= 20 and frozen["background"] >= 20
-    assert frozen["swept"] < 20 and frozen["swept"] < frozen["still_fg"] - 10
-    assert "still_fg" in format_regions(r).splitlines()[1]
+    for label in models:
+        for group in ("input_state", "intermediate"):
+            row = r[label][group]
+            if label == "oracle" or (label, group) == ("snapping", "input_state"):
+                assert min(row.values()) == pytest.approx(100)     # the floor: no error
+                continue
+            # outside the swept pixels no channel moves by more than 0.1: >= 20 dB
+            assert row["still_fg"] >= 20 and row["background"] >= 20
+            assert row["swept"] < 20 and row["swept"] < row["still_fg"] - 10
+    lines = format_regions(r).splitlines()
+    assert "still_fg" in lines[1] and len(lines) == 2 + 3 * 2     # 3 models x 2 groups
 
 
 def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path, capsys):

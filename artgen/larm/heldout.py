@@ -261,21 +261,24 @@ REGIONS = ("swept", "still_fg", "background")
 
 
 class RegionPSNR:
-    """Where is each model's RGB error at the intermediate states? At every camera of a
-    paired sample seen at all of `states` that is no input's, the pixels split into
-    `swept` (the truth changes by more than `moved_at` in some channel between two of
-    the states: where the part is or passes), `still_fg` (the rest of the foreground at
-    any state) and `background`. Per model: the PSNR of its predictions at the states
-    strictly between 0 and 1 over each region's pixels, pooled (None for an empty
-    region); `share`: each region's share of those pixels."""
+    """Where is each model's RGB error? At every camera of a paired sample seen at all
+    of `states` that is no input's, the pixels split into `swept` (the truth changes by
+    more than `moved_at` in some channel between two of the states: where the part is
+    or passes), `still_fg` (the rest of the foreground at any state) and `background`.
+    Per model and state group (input states q = 0 and 1, intermediate ones): the PSNR of
+    its predictions over each region's pixels, pooled (None for an empty region).
+    Whether a loss on the still pixels is the same at the input states tells q leaking
+    into the picture (it would grow between them) from a model that draws the still
+    object worse whatever q is. `share`: each region's share of the pixels."""
     name = "regions"
 
     def __init__(self, models: dict[str, Predictor], states=STRIP_STATES,
                  moved_at: float = 0.1):
         self.models, self.states, self.moved_at = models, states, moved_at
-        self.mid = [q for q in states if 0 < q < 1]
-        self.errors = {label: np.zeros(len(REGIONS)) for label in models}
-        self.counts, self.cameras = np.zeros(len(REGIONS)), 0
+        self.groups = [g for g in GROUPS if any(group_of(q) == g for q in states)]
+        self.errors = {label: np.zeros((len(self.groups), len(REGIONS))) for label in models}
+        self.counts = np.zeros((len(self.groups), len(REGIONS)))
+        self.cameras = 0
 
     def add(self, sample: Paired) -> None:
         seen = sample.cameras(self.states)
@@ -286,25 +289,29 @@ class RegionPSNR:
         swept = (rgb.max(1) - rgb.min(1)).max(-1) > self.moved_at
         seen_fg = sample.fg[views].any(1)
         masks = (swept, seen_fg & ~swept, ~seen_fg & ~swept)          # each (N, H, W)
-        self.counts += [m.sum() * len(self.mid) for m in masks]
         self.cameras += len(seen)
-        mid = [i for i, q in enumerate(self.states) if 0 < q < 1]
-        truths = rgb[:, mid]                                          # (N, M, H, W, 3)
-        cams = np.repeat(views[:, 0], len(mid)).tolist()
-        for label, predictor in self.models.items():
-            pred = sample.predict(predictor, cams, self.mid * len(seen))
-            error = ((pred.reshape(truths.shape) - truths) ** 2).mean(-1).sum(1)
-            self.errors[label] += [error[m].sum() for m in masks]
+        for g, group in enumerate(self.groups):
+            at = [i for i, q in enumerate(self.states) if group_of(q) == group]
+            self.counts[g] += [m.sum() * len(at) for m in masks]
+            truths = rgb[:, at]                                       # (N, A, H, W, 3)
+            cams = np.repeat(views[:, 0], len(at)).tolist()
+            qs = [self.states[i] for i in at] * len(seen)
+            for label, predictor in self.models.items():
+                pred = sample.predict(predictor, cams, qs).reshape(truths.shape)
+                error = ((pred - truths) ** 2).mean(-1).sum(1)        # (N, H, W)
+                self.errors[label][g] += [error[m].sum() for m in masks]
 
     def result(self, build: str, size: int) -> dict:
         if not self.cameras:
             raise DataError(f"{build}: no camera seen at every q of {list(self.states)} "
                             "apart from the inputs' (region PSNR needs a paired build)")
-        out = {"cameras": self.cameras, "states": self.mid,
-               "share": dict(zip(REGIONS, (self.counts / self.counts.sum()).tolist()))}
+        total = self.counts.sum(0)
+        out = {"cameras": self.cameras, "states": list(self.states),
+               "share": dict(zip(REGIONS, (total / total.sum()).tolist()))}
         for label, sums in self.errors.items():
-            out[label] = {r: float(-10 * np.log10(max(e / n, 1e-10))) if n else None
-                          for r, e, n in zip(REGIONS, sums, self.counts)}
+            out[label] = {group: {r: float(-10 * np.log10(max(e / n, 1e-10))) if n else None
+                                  for r, e, n in zip(REGIONS, row, counts)}
+                          for group, row, counts in zip(self.groups, sums, self.counts)}
         return out
 
 
@@ -323,15 +330,17 @@ def paired_scores(models: dict[str, Predictor], build: str, keys: list[str],
 
 def format_regions(result: dict) -> str:
     """:class:`RegionPSNR` results as text lines."""
-    w = _width(k for k, row in result.items() if isinstance(row, dict) and k != "share")
+    rows = [(label, group, row) for label, groups in result.items()
+            if isinstance(groups, dict) and label != "share"
+            for group, row in groups.items()]
+    w = _width(label for label, _, _ in rows)
     share = ", ".join(f"{r} {result['share'][r]:.1%}" for r in REGIONS)
-    lines = [f"RGB PSNR at q = {', '.join(f'{q:g}' for q in result['states'])} by region, "
+    lines = [f"RGB PSNR by region at q = {', '.join(f'{q:g}' for q in result['states'])}, "
              f"{result['cameras']} cameras ({share} of the pixels)",
-             f"{'source':<{w}s} " + " ".join(f"{r:>10s}" for r in REGIONS)]
-    for label, row in result.items():
-        if isinstance(row, dict) and label != "share":
-            lines.append(f"{label:<{w}s} " + " ".join(
-                f"{'-':>10s}" if row[r] is None else f"{row[r]:>10.4f}" for r in REGIONS))
+             f"{'group':<12s} {'source':<{w}s} " + " ".join(f"{r:>10s}" for r in REGIONS)]
+    for label, group, row in sorted(rows, key=lambda r: GROUPS.index(r[1])):
+        lines.append(f"{group:<12s} {label:<{w}s} " + " ".join(
+            f"{'-':>10s}" if row[r] is None else f"{row[r]:>10.4f}" for r in REGIONS))
     return "\n".join(lines)
 
 
