@@ -3,7 +3,8 @@ table, curves, strips and end-to-end reconstruction, at the scale of a 2-core CP
 
     .venv/bin/python benchmarks/larm_small.py                 # about 2 h 10 min here
     .venv/bin/python benchmarks/larm_small.py --quick         # a 5-minute smoke run
-    .venv/bin/python benchmarks/larm_small.py --seeds 0 1     # + both trainings, seed 1
+    .venv/bin/python benchmarks/larm_small.py --seeds 0 1     # + both trainings, seed 1;
+                                                              # a table per seed at the end
     .venv/bin/python benchmarks/larm_small.py --memorise      # trained-on objects instead
     .venv/bin/python benchmarks/larm_small.py --steps 8000    # both trainings, 2.7x as long
     .venv/bin/python benchmarks/larm_small.py --together      # the two trainings at once
@@ -221,6 +222,35 @@ def memorised(stages: Stages, out: Path, folders: dict[str, Path], tag: str,
     print("\n" + (table / "heldout.txt").read_text())
 
 
+def seed_table(out: Path, name: str, seeds: list[int], variant: str,
+               steps: int | None) -> str:
+    """The model against the ablation per seed and on average (model minus ablation),
+    from each seed's `name` table (test, test_real), for each group and measure; '' when
+    a seed's table is missing."""
+    from artgen.larm.heldout import GROUPS, METRICS
+    tables = {}
+    for seed in seeds:
+        path = out / f"{name}{variant}{suffix(seed, steps)}" / "heldout.json"
+        if not path.is_file():
+            return ""
+        groups = json.loads(path.read_text())["groups"]
+        tables[seed] = {g: (groups[g][f"model{variant}{suffix(seed, steps)}"],
+                            groups[g][f"nostate{suffix(seed, steps)}"]) for g in GROUPS}
+    head = " ".join(f"{f'seed {s}: model  ablation   diff':>30s}" for s in seeds)
+    lines = [f"{name}: model{variant} against the ablation, {len(seeds)} seeds",
+             f"{'group':<13s}{'measure':<10s}{head} {'mean diff':>10s}"]
+    for g in GROUPS:
+        for m in METRICS:
+            cells, diffs = [], []
+            for seed in seeds:
+                model, ablation = (row[m] for row in tables[seed][g])
+                diffs.append(model - ablation)
+                cells.append(f"{model:>14.4f} {ablation:>8.4f} {diffs[-1]:>+6.3f}")
+            lines.append(f"{g:<13s}{m:<10s}" + " ".join(cells)
+                         + f" {sum(diffs) / len(diffs):>+10.3f}")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "larm_small")
@@ -323,6 +353,11 @@ def main() -> None:
             table = out / f"{name}{variant}{suffix(seed, args.steps)}" / "heldout.txt"
             if table.is_file():
                 print("\n" + table.read_text())
+    if len(args.seeds) > 1:
+        for name in ("test", "test_real"):
+            text = seed_table(out, name, args.seeds, variant, args.steps)
+            if text:
+                print("\n" + text)
 
 
 if __name__ == "__main__":
