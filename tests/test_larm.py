@@ -541,6 +541,37 @@ def test_part_psnr_sees_a_wrong_state_that_whole_image_psnr_averages_away(paired
     assert "        -" in format_table(table).splitlines()[-1]
 
 
+def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_object(
+        paired):
+    from artgen.larm.heldout import NEAREST, evaluate, format_paired, paired_difference
+
+    # two objects, two targets each: differences 1, 1 and 3, 3 -> 2 ± 1 (the standard
+    # error of the mean of two object means 1 and 3)
+    r = paired_difference([1, 1, 3, 3], [0, 0, 0, 0], ["a", "a", "b", "b"])
+    assert r == {"diff": 2.0, "se": pytest.approx(1.0), "objects": 2}
+    # more targets of the same objects are not more evidence: the error stays
+    r10 = paired_difference([1] * 10 + [3] * 10, [0] * 20, ["a"] * 10 + ["b"] * 10)
+    assert r10["diff"] == 2.0 and r10["se"] == pytest.approx(1.0)
+    # NaN (a hidden part) is left out; one object has no spread to measure
+    r = paired_difference([1, math.nan, 2], [0, 0, 0], ["a", "a", "a"])
+    assert r["diff"] == 1.5 and math.isnan(r["se"]) and r["objects"] == 1
+    assert paired_difference([math.nan], [0.0], ["a"]) is None
+
+    class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
+        def __call__(self, given, cameras, qs):
+            return super().__call__(given, cameras, [0.0] * len(qs))
+    result = evaluate({"oracle": Oracle(), "frozen": Frozen()}, str(paired), "train")
+    groups, by = result["groups"]["intermediate"], result["paired"]["intermediate"]
+    assert list(by) == ["oracle - frozen", f"oracle - {NEAREST}", f"frozen - {NEAREST}"]
+    for pair, row in by.items():
+        a, b = pair.split(" - ")
+        for m, cell in row.items():
+            assert cell["diff"] == pytest.approx(groups[a][m] - groups[b][m])
+    cell = by["oracle - frozen"]["psnr"]      # the fixture's one object: no error to give
+    assert cell["diff"] > 5 and cell["objects"] == 1 and math.isnan(cell["se"])
+    assert "oracle - frozen" in format_paired(result)
+
+
 def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired):
     from artgen.buildfolder import BuildFolder
     from artgen.larm.heldout import StateResponse, paired_scores

@@ -134,6 +134,7 @@ def cmd_test(args) -> int:
     from artgen.files import write_bytes, write_json
     from artgen.larm.heldout import (
         evaluate,
+        format_paired,
         format_regions,
         format_response,
         format_table,
@@ -152,6 +153,8 @@ def cmd_test(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     table = format_table(result)
+    if format_paired(result):
+        table += "\n\n" + format_paired(result)
     paired = args.strips_build or args.build
     keys = paired_keys(paired, args.split) if args.strips or args.strips_build else []
     if (args.strips or args.strips_build) and not keys:

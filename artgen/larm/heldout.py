@@ -92,19 +92,25 @@ def nearest_input(given: Inputs, t: Target) -> int:
 def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
              samples: int | None = None, seed: int = 0) -> dict:
     """Per group, the mean of every metric for each model (label -> predictor; none:
-    only the baseline) and for the nearest-input baseline, and the number of targets."""
-    keys = [e["key"] for e in BuildFolder(build).index(split)]
-    if not keys:
+    only the baseline) and for the nearest-input baseline, and the number of targets;
+    under "paired", per group, each model minus every source after it (the models
+    listed later, then the baseline) as :func:`paired_difference` per metric."""
+    entries = BuildFolder(build).index(split)
+    if not entries:
         raise DataError(f"{build}: no samples in split '{split}'")
-    keys = keys[:samples] if samples else keys
+    entries = entries[:samples] if samples else entries
+    keys = [e["key"] for e in entries]
     sizes = {p.state["config"]["data"]["size"] for p in models.values()}
     if len(sizes) > 1:
         raise DataError(f"the checkpoints were trained at different sizes {sorted(sizes)}")
     size = sizes.pop() if sizes else None
     rows = {g: {who: [] for who in [*models, NEAREST]} for g in GROUPS}
-    for key in keys:
-        given, targets = sample_views(build, key, seed=seed, size=size)
+    objects: dict[str, list[str]] = {g: [] for g in GROUPS}   # each target's object
+    for entry in entries:
+        given, targets = sample_views(build, entry["key"], seed=seed, size=size)
         every = given.sample
+        for t in targets:
+            objects[group_of(t.q)].append(entry["object"])
         for label, predictor in models.items():
             items = predictor(given, [t.camera for t in targets], [t.q for t in targets])
             for t, item in zip(targets, items):
@@ -116,13 +122,58 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
                 every["rgb"][n].permute(1, 2, 0).numpy(), every["depth"][n, 0].numpy(),
                 every["fg"][n, 0].numpy(), every["part"][n, 0].numpy(), t))
     out = {"build": str(build), "split": split, "samples": len(keys), "seed": seed,
-           "groups": {}}
+           "groups": {}, "paired": {}}
     for g, by in rows.items():
         if by[NEAREST]:
             out["groups"][g] = {"targets": len(by[NEAREST]), **{
                 who: {m: _mean([r[m] for r in got]) for m in METRICS}
                 for who, got in by.items()}}
+            sources = list(by)
+            out["paired"][g] = {
+                f"{a} - {b}": {m: paired_difference([r[m] for r in by[a]],
+                                                    [r[m] for r in by[b]], objects[g])
+                               for m in METRICS}
+                for i, a in enumerate(sources) for b in sources[i + 1:] if a in models}
     return out
+
+
+def paired_difference(a: list[float], b: list[float], objects: list[str]) -> dict | None:
+    """The mean over targets of a - b (the difference of the table's two means), with
+    its standard error clustered by object: the targets of one object share its shape
+    and are not independent, the objects are. `objects`: each target's object; targets
+    where either is NaN are left out; None when none is left."""
+    d = np.array(a, dtype=float) - np.array(b, dtype=float)
+    kept = ~np.isnan(d)
+    if not kept.any():
+        return None
+    d, groups = d[kept], np.array(objects)[kept]
+    residual = d - d.mean()
+    per_object = np.array([residual[groups == o].sum() for o in np.unique(groups)])
+    n = len(per_object)
+    se = math.sqrt(n / (n - 1) * (per_object ** 2).sum()) / len(d) if n > 1 else math.nan
+    return {"diff": float(d.mean()), "se": se, "objects": n}
+
+
+def _plus_minus(cell: dict) -> str:
+    return f"{cell['diff']:+.3f}±{cell['se']:.3f}"
+
+
+def format_paired(result: dict) -> str:
+    """The paired differences of :func:`evaluate` as text: model minus each later
+    source, per group and metric, as diff±se (se clustered by object)."""
+    pairs = [(g, pair, row) for g, by in result.get("paired", {}).items()
+             for pair, row in by.items()]
+    if not pairs:
+        return ""
+    w = max(_width(pair for _, pair, _ in pairs), 20)
+    objects = max(c["objects"] for _, _, row in pairs for c in row.values() if c)
+    lines = [f"paired differences, mean over targets ± standard error over "
+             f"{objects} objects",
+             f"{'group':<13s} {'difference':<{w}s} " + " ".join(f"{m:>15s}" for m in METRICS)]
+    for g, pair, row in pairs:
+        lines.append(f"{g:<13s} {pair:<{w}s} " + " ".join(
+            f"{'-' if row[m] is None else _plus_minus(row[m]):>15s}" for m in METRICS))
+    return "\n".join(lines)
 
 
 def _mean(values: list[float]) -> float | None:
