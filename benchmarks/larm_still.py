@@ -24,7 +24,13 @@ from scipy.ndimage import distance_transform_edt
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from artgen.larm.heldout import REGIONS, STRIP_STATES, Paired, paired_keys  # noqa: E402
+from artgen.larm.heldout import (  # noqa: E402
+    REGIONS,
+    STRIP_STATES,
+    Paired,
+    paired_keys,
+    region_masks,
+)
 from artgen.larm.infer import Predictor  # noqa: E402
 
 EDGES = (1, 2, 4, 8)     # background distance bins: <=1, (1,2], (2,4], (4,8], >8 px
@@ -53,10 +59,8 @@ def main() -> None:
         sample = Paired.load(args.build, key, size, args.seed)
         given = sample.given
         for seen in sample.cameras(STRIP_STATES):
-            rgb = sample.rgb[[seen[q] for q in STRIP_STATES]]
-            swept = (rgb.max(0) - rgb.min(0)).max(-1) > 0.1
-            fg_any = sample.fg[[seen[q] for q in STRIP_STATES]].any(0)
-            masks = (swept, fg_any & ~swept, ~fg_any & ~swept)
+            views = [seen[q] for q in STRIP_STATES]
+            masks = region_masks(sample.rgb[views], sample.fg[views])
             cameras += 1
             for q in (0.0, 1.0):
                 view = seen[q]

@@ -101,9 +101,10 @@ foreground and part IoU, for each checkpoint and for the nearest input view (the
 whose camera is nearest the target's, at the nearer input state). On a paired build
 (--strips-build, or --strips on the build itself), the state response too: how much
 each model's RGB changes from q=0 to q=1 at one camera where the object does, against
-the truth's change, and each model's RGB PSNR at q = 0.25, 0.5, 0.75 split by region:
-where the part sweeps, the rest of the object, the background. Writes heldout.json and
-heldout.txt to --out, and with --strips N
+the truth's change, and each model's RGB PSNR split by region (where the part sweeps,
+the rest of the object, the background) at the input states and between them. Under
+the table: each checkpoint minus every later source, ± a standard error clustered by
+object. Writes heldout.json and heldout.txt to --out, and with --strips N
 pictures of N paired samples."""
 
 
@@ -152,9 +153,7 @@ def cmd_test(args) -> int:
                              for (label, p), path in zip(models.items(), args.checkpoints)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    table = format_table(result)
-    if format_paired(result):
-        table += "\n\n" + format_paired(result)
+    table = "\n\n".join(filter(None, [format_table(result), format_paired(result)]))
     paired = args.strips_build or args.build
     keys = paired_keys(paired, args.split) if args.strips or args.strips_build else []
     if (args.strips or args.strips_build) and not keys:

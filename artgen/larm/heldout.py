@@ -99,7 +99,6 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
     if not entries:
         raise DataError(f"{build}: no samples in split '{split}'")
     entries = entries[:samples] if samples else entries
-    keys = [e["key"] for e in entries]
     sizes = {p.state["config"]["data"]["size"] for p in models.values()}
     if len(sizes) > 1:
         raise DataError(f"the checkpoints were trained at different sizes {sorted(sizes)}")
@@ -121,7 +120,7 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
             rows[group_of(t.q)][NEAREST].append(scores(
                 every["rgb"][n].permute(1, 2, 0).numpy(), every["depth"][n, 0].numpy(),
                 every["fg"][n, 0].numpy(), every["part"][n, 0].numpy(), t))
-    out = {"build": str(build), "split": split, "samples": len(keys), "seed": seed,
+    out = {"build": str(build), "split": split, "samples": len(entries), "seed": seed,
            "groups": {}, "paired": {}}
     for g, by in rows.items():
         if by[NEAREST]:
@@ -311,6 +310,16 @@ class StateResponse:
 REGIONS = ("swept", "still_fg", "background")
 
 
+def region_masks(rgb: np.ndarray, fg: np.ndarray, moved_at: float = 0.1) -> tuple:
+    """The :data:`REGIONS` of the pixels of cameras seen at several states: rgb
+    (..., S, H, W, 3) and fg (..., S, H, W), the S states on the axis before the image.
+    `swept`: some channel changes by more than `moved_at` between two states;
+    `still_fg`: the rest of the foreground at any state; `background`: the rest."""
+    swept = (rgb.max(-4) - rgb.min(-4)).max(-1) > moved_at
+    seen_fg = fg.any(-3)
+    return swept, seen_fg & ~swept, ~seen_fg & ~swept
+
+
 class RegionPSNR:
     """Where is each model's RGB error? At every camera of a paired sample seen at all
     of `states` that is no input's, the pixels split into `swept` (the truth changes by
@@ -337,9 +346,7 @@ class RegionPSNR:
             return
         views = np.array([[s[round(q, 6)] for q in self.states] for s in seen])  # (N, S)
         rgb = sample.rgb[views]                                       # (N, S, H, W, 3)
-        swept = (rgb.max(1) - rgb.min(1)).max(-1) > self.moved_at
-        seen_fg = sample.fg[views].any(1)
-        masks = (swept, seen_fg & ~swept, ~seen_fg & ~swept)          # each (N, H, W)
+        masks = region_masks(rgb, sample.fg[views], self.moved_at)    # each (N, H, W)
         self.cameras += len(seen)
         for g, group in enumerate(self.groups):
             at = [i for i, q in enumerate(self.states) if group_of(q) == group]
