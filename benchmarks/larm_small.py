@@ -42,8 +42,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shlex
+import statistics
 import subprocess
 import sys
 import time
@@ -224,9 +226,10 @@ def memorised(stages: Stages, out: Path, folders: dict[str, Path], tag: str,
 
 def seed_table(out: Path, name: str, seeds: list[int], variant: str,
                steps: int | None) -> str:
-    """The model against the ablation per seed and on average (model minus ablation),
-    from each seed's `name` table (test, test_real), for each group and measure; '' when
-    a seed's table is missing."""
+    """The model against the ablation per seed and on average (model minus ablation, ±
+    the standard error over seeds: the training's own randomness), from each seed's
+    `name` table (test, test_real), for each group and measure; '' when a seed's table
+    is missing."""
     from artgen.larm.heldout import GROUPS, METRICS
     tables = {}
     for seed in seeds:
@@ -238,7 +241,7 @@ def seed_table(out: Path, name: str, seeds: list[int], variant: str,
                             groups[g][f"nostate{suffix(seed, steps)}"]) for g in GROUPS}
     head = " ".join(f"{f'seed {s}: model  ablation   diff':>30s}" for s in seeds)
     lines = [f"{name}: model{variant} against the ablation, {len(seeds)} seeds",
-             f"{'group':<13s}{'measure':<10s}{head} {'mean diff':>10s}"]
+             f"{'group':<13s}{'measure':<10s}{head} {'mean diff ± se':>16s}"]
     for g in GROUPS:
         for m in METRICS:
             cells, diffs = [], []
@@ -246,8 +249,9 @@ def seed_table(out: Path, name: str, seeds: list[int], variant: str,
                 model, ablation = (row[m] for row in tables[seed][g])
                 diffs.append(model - ablation)
                 cells.append(f"{model:>14.4f} {ablation:>8.4f} {diffs[-1]:>+6.3f}")
+            se = statistics.stdev(diffs) / math.sqrt(len(diffs))
             lines.append(f"{g:<13s}{m:<10s}" + " ".join(cells)
-                         + f" {sum(diffs) / len(diffs):>+10.3f}")
+                         + f" {statistics.fmean(diffs):>+9.3f}±{se:.3f}")
     return "\n".join(lines)
 
 
