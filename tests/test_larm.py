@@ -594,6 +594,22 @@ def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired
     assert r["reversed"]["agreement"] == pytest.approx(-1)
 
 
+def test_region_masks_count_foreground_at_any_state_and_colour_change_as_swept():
+    from artgen.larm.heldout import region_masks
+    rgb = np.zeros((2, 1, 4, 3))                 # 2 states of a 1x4 image
+    fg = np.zeros((2, 1, 4), bool)
+    rgb[1, 0, 0] = 0.5                           # pixel 0 changes colour: swept
+    fg[0, 0, 1] = True                           # pixel 1 is object at state 0 only
+    fg[:, 0, 2] = True                           # pixel 2 is object at both
+    rgb[1, 0, 3] = 0.05                          # pixel 3 moves under the threshold
+    swept, still, background = region_masks(rgb, fg, moved_at=0.1)
+    assert swept[0].tolist() == [True, False, False, False]
+    assert still[0].tolist() == [False, True, True, False]
+    assert background[0].tolist() == [False, False, False, True]
+    # a leading camera axis reduces the same way
+    assert (region_masks(rgb[None], fg[None])[1] == still[None]).all()
+
+
 def test_region_psnr_puts_a_frozen_objects_error_where_the_part_sweeps(paired):
     from artgen.buildfolder import BuildFolder
     from artgen.larm.heldout import RegionPSNR, format_regions, paired_scores
