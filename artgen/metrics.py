@@ -40,11 +40,12 @@ def _blur(x: np.ndarray, g: np.ndarray) -> np.ndarray:
     return windows(x, len(g), axis=1) @ g                 # (H', W', C)
 
 
-def ssim(pred: np.ndarray, truth: np.ndarray, window: int = 11, sigma: float = 1.5
-         ) -> float:
+def ssim(pred: np.ndarray, truth: np.ndarray, window: int = 11, sigma: float = 1.5,
+         mask: np.ndarray | None = None) -> float:
     """Mean SSIM of two (H, W) or (H, W, C) images (Wang et al. 2004: a Gaussian
     window of 11 pixels, sigma 1.5, C1 = 0.01^2, C2 = 0.03^2, over the window's valid
-    area; the mean over channels and positions)."""
+    area; the mean over channels and positions). With `mask` (H, W) bool, the mean over
+    the windows centred on its pixels only (NaN when none is)."""
     p, t = _unit(pred), _unit(truth)
     if p.shape != t.shape:
         raise ValueError(f"ssim: images of shapes {p.shape} and {t.shape}")
@@ -62,4 +63,8 @@ def ssim(pred: np.ndarray, truth: np.ndarray, window: int = 11, sigma: float = 1
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     value = ((2 * mu_p * mu_t + c1) * (2 * cov + c2)) / (
         (mu_p ** 2 + mu_t ** 2 + c1) * (var_p + var_t + c2))
-    return float(value.mean())
+    if mask is None:
+        return float(value.mean())
+    r = window // 2
+    inside = np.asarray(mask, bool)[r:r + value.shape[0], r:r + value.shape[1]]
+    return float(value[inside].mean()) if inside.any() else float("nan")

@@ -58,6 +58,7 @@ def index_of(out):
     ({"plan": {"camera": {"fov_deg": [10, 200]}}}, "plan"),
     ({"plan": {"camera": {"widht": 64}}}, "plan.camera.widht"),
     ({"split": {"test_share": 1.5}}, "split.test_share"),
+    ({"split": {"test_share": 0.5, "val_share": 0.6}}, "split.val_share"),
 ])
 def test_bad_recipes_name_the_field(table, field):
     with pytest.raises(SpecError) as err:
@@ -310,3 +311,24 @@ def test_splits_are_by_object_and_share_one_holds_every_object_out(tmp_path, sha
         by_object.setdefault(job.object, set()).add(job.split)
     assert len(by_object) == 6 and all(len(s) == 1 for s in by_object.values())
     assert sum(s == {"test"} for s in by_object.values()) == test_objects
+
+
+@pytest.mark.parametrize("test, val, counts", [(0.2, 0.0, (1, 0)), (0.2, 0.2, (1, 1)),
+                                               (0.5, 0.5, (3, 3)), (0.0, 0.01, (0, 1))])
+def test_a_val_share_takes_objects_from_train_and_leaves_test_as_it_was(tmp_path, test, val,
+                                                                        counts):
+    from artgen.builder.plan import plan_build
+
+    def splits(val_share):
+        recipe = tiny(tmp_path, specs=("table", "safe", "trash_can"),
+                      extra=f"[split]\ntest_share = {test}\nval_share = {val_share}\n")
+        recipe.objects.per_spec = 2
+        return {j.object: j.split for j in plan_build(recipe, tmp_path / "out").jobs}
+    plain, with_val = splits(0.0), splits(val)
+    got = [sum(s == name for s in with_val.values()) for name in ("test", "val")]
+    assert tuple(got) == counts
+    assert {o for o, s in plain.items() if s == "test"} == \
+        {o for o, s in with_val.items() if s == "test"}
+    assert all(plain[o] == "train" for o, s in with_val.items() if s == "val")
+    if test + val < 1:
+        assert "train" in with_val.values()

@@ -214,13 +214,15 @@ def test_hugging_face_datasets_loads_a_build_map_style_and_streaming(tmp_path):
 @pytest.mark.slow
 def test_the_shipped_larm_recipe_exports_without_complaint(partnet_root, tmp_path):
     """asset_specs/larm_paired.toml as shipped (one real object, one variant, pyrender
-    instead of Cycles for time) builds data the LARM export takes as it is."""
+    instead of Cycles and 128 px instead of 512, for time: neither is a field the
+    export checks) builds data the LARM export takes as it is."""
     from artgen import resources
     recipe = load_recipe(resources.folder("asset_specs") / "larm_paired.toml",
                          data_root=str(partnet_root))
     recipe.objects.ids, recipe.objects.categories = ["40147"], []
     recipe.variants.per_joint, recipe.render.backend, recipe.render.settings = 1, "pyrender", {}
     recipe.split.test_share = 0.0
+    recipe.plan.camera.width = recipe.plan.camera.height = 128
     Build(recipe, tmp_path / "b").run(progress=False)
     result = export(tmp_path / "b", "larm", tmp_path / "x")
     assert result["samples"] == 2                         # door and drawer

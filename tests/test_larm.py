@@ -28,6 +28,7 @@ from artgen.larm.config import LossConfig, ModelConfig, parse_config  # noqa: E4
 from artgen.larm.losses import balanced_bce, bbox_region, depth_l1, larm_loss, view_psnr  # noqa: E402,E501
 from artgen.larm.model import LARM, Views, patchify, unpatchify  # noqa: E402
 from artgen.larm.perceptual import OFFLINE, VGG19, Perceptual  # noqa: E402
+from shared_builds import shared_build  # noqa: E402
 
 # the published constants, written out so that a wrong value in the modules fails
 CRN_LAYERS = (3, 8, 13, 22, 31)            # ReLU after conv1_2 .. conv5_2 in vgg19
@@ -41,15 +42,7 @@ KEY = "refrigerator-0_joint_0_000"
 
 @pytest.fixture(scope="module")
 def build(tmp_path_factory):
-    """The demo recipe on two of its objects, one variant per joint, 16 views at 64 px."""
-    table = tomllib.loads((REPO / "asset_specs" / "demo.toml").read_text())
-    table["objects"]["specs"] = ["refrigerator", "storage_furniture"]
-    table["variants"]["per_joint"] = 1
-    table["plan"]["camera"] = {"width": 64, "height": 64}
-    table["split"] = {"test_share": 0.0}
-    out = tmp_path_factory.mktemp("larm") / "build"
-    Build(parse_recipe(table, "demo.toml"), out).run(workers=2, progress=False)
-    return out
+    return shared_build(tmp_path_factory, "demo")
 
 
 def views(b=2, v=3, h=16, w=16, rgb=True, seed=0):
@@ -142,6 +135,29 @@ def test_pixel_state_is_the_token_state_with_its_weight_spread_over_the_pixels()
     torch.testing.assert_close(moved, token(inputs, targets))
     change = (moved["input"]["rgb"] - before["input"]["rgb"]).abs().amax((0, 2, 3, 4))
     assert change[4] > 1e-3 and change[4] > 10 * change[[0, 1, 2, 3, 5]].max()
+
+
+def test_a_scaled_token_state_starts_as_the_plain_one_and_moves_q_scale_times_faster():
+    """state_scale s: the same function at initialisation (q's weights start / s) and,
+    under Adam, s times the step in what q contributes (w * s), the rest unchanged."""
+    models = {}
+    for scale in (1.0, 64.0):
+        torch.manual_seed(0)
+        models[scale] = LARM(ModelConfig(**TINY, state_scale=scale))
+    inputs, targets = views(v=6), views(v=2, rgb=False, seed=1)
+    torch.testing.assert_close(models[1.0](inputs, targets), models[64.0](inputs, targets))
+    moved = {}
+    for scale, model in models.items():
+        w = model.target_tokenizer.weight
+        before = w.detach().clone()
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        model(inputs, targets)["target"]["rgb"].square().mean().backward()
+        opt.step()
+        moved[scale] = ((w.detach() - before)[:, -1] * scale, (w.detach() - before)[:, :-1])
+    torch.testing.assert_close(moved[64.0][0], 64 * moved[1.0][0], rtol=1e-2, atol=1e-8)
+    torch.testing.assert_close(moved[64.0][1], moved[1.0][1], rtol=1e-2, atol=1e-8)
+    with pytest.raises(SpecError, match="model.state_scale"):
+        parse_config({"model": {"state_scale": 4.0, "state_encoding": "pixel"}})
 
 
 def test_gradient_checkpointing_gives_the_same_gradients():
@@ -431,16 +447,7 @@ def test_cli_trains_then_infers_from_a_build_and_from_posed_images(build, tmp_pa
 
 @pytest.fixture(scope="module")
 def paired(tmp_path_factory):
-    """One refrigerator variant, 8 cameras at q = 0, 0.25, 0.5, 0.75, 1, 64 px."""
-    table = tomllib.loads((REPO / "asset_specs" / "demo.toml").read_text())
-    table["objects"]["specs"] = ["refrigerator"]
-    table["joints"] = {"types": ["revolute"]}
-    table["variants"]["per_joint"] = 1
-    table["plan"] = {"mode": "paired", "views": 8, "camera": {"width": 64, "height": 64}}
-    table["split"] = {"test_share": 0.0}
-    out = tmp_path_factory.mktemp("paired") / "build"
-    Build(parse_recipe(table, "paired.toml"), out).run(workers=1, progress=False)
-    return out
+    return shared_build(tmp_path_factory, "paired")
 
 
 def paired_key(build) -> str:
@@ -449,15 +456,17 @@ def paired_key(build) -> str:
 
 
 class Oracle:
-    """A predictor that answers every target with the stored truth of its view."""
+    """A predictor that answers every target with the stored truth of its camera at
+    the stored state nearest to the asked q (ties to the lower): exact at a stored
+    state, and rendering the state as well as the build's states allow elsewhere."""
     state = {"config": {"data": {"size": 64}, "model": {"aux_heads": True}}}
 
     def __call__(self, given, cameras, qs):
         every = given.sample
         out = []
         for cam, q in zip(cameras, qs):
-            i = next(i for i, c in enumerate(every["cameras"])
-                     if np.allclose(c.c2w, cam.c2w) and abs(float(every["q"][i]) - q) < 1e-6)
+            seen = [i for i, c in enumerate(every["cameras"]) if np.allclose(c.c2w, cam.c2w)]
+            i = min(seen, key=lambda i: (abs(float(every["q"][i]) - q), float(every["q"][i])))
             fg, part = every["fg"][i, 0].numpy(), every["part"][i, 0].numpy()
             out.append({"rgb": every["rgb"][i].permute(1, 2, 0).numpy(),
                         "depth": every["depth"][i, 0].numpy() * fg, "fg": fg.astype(np.float32),
@@ -491,7 +500,8 @@ def test_calibration_finds_the_threshold_that_separates_an_inflated_part(paired)
 
 def test_heldout_scores_every_non_input_view_in_its_group(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.evaluation.heldout import NEAREST, evaluate, nearest_input, sample_views
+    from artgen.evaluation.baselines import MEAN, NEAREST, SILHOUETTE, nearest_input
+    from artgen.evaluation.heldout import evaluate, sample_views
     result = evaluate({"oracle": Oracle()}, str(paired), "train", samples=1)
     meta = BuildFolder(paired).sample(BuildFolder(paired).index()[0].key)[0]
     qs = [v["q"] for v in meta["views"]]
@@ -500,9 +510,16 @@ def test_heldout_scores_every_non_input_view_in_its_group(paired):
     assert groups["input_state"]["targets"] == ends - 6 == 10
     assert groups["intermediate"]["targets"] == len(qs) - ends == 24
     for g in groups.values():
-        assert g["oracle"] == {"psnr": 100.0, "part_psnr": 100.0, "ssim": pytest.approx(1.0),
+        assert g["oracle"] == {"psnr": 100.0, "part_psnr": 100.0, "fg_psnr": 100.0,
+                               "ssim": pytest.approx(1.0), "fg_ssim": pytest.approx(1.0),
                                "depth_err": 0.0, "fg_iou": 1.0, "part_iou": 1.0}
         assert 10 < g[NEAREST]["psnr"] < 40 and g[NEAREST]["fg_iou"] < 1
+        # the silhouette oracle's mask is the truth's, its colour the inputs' mean
+        assert g[SILHOUETTE]["fg_iou"] == 1.0 and g[SILHOUETTE]["fg_psnr"] < 30
+        assert g[MEAN]["fg_iou"] < 1 and g[MEAN]["psnr"] < g[SILHOUETTE]["psnr"]
+        # every depth is an object depth: the nearest view's holes are filled, so it
+        # scores inside the object as the mean image's flat depth does, not as 0 would
+        assert g[NEAREST]["depth_err"] < 0.5 and g[MEAN]["depth_err"] < 0.5
     # the baseline takes an input of the target's own camera where one is at its state
     given, targets = sample_views(str(paired), meta["key"])
     camera_of = [v["camera_index"] for v in meta["views"]]
@@ -541,9 +558,47 @@ def test_part_psnr_sees_a_wrong_state_that_whole_image_psnr_averages_away(paired
     assert "        -" in format_table(table).splitlines()[-1]
 
 
+def test_the_counterfactual_test_tells_a_model_that_renders_q_from_one_that_ignores_it(
+        paired):
+    from artgen.evaluation.counterfactual import (
+        Counterfactual,
+        format_counterfactual,
+        recovered_error,
+    )
+    from artgen.evaluation.heldout import evaluate, sample_views
+    from artgen.shards.folder import BuildFolder
+
+    class Frozen(Oracle):
+        def __call__(self, given, cameras, qs):
+            return super().__call__(given, cameras, [0.0] * len(qs))
+    grid = np.linspace(0, 1, 11)
+    assert recovered_error(np.array([3.0, 1.0, 1.0, 2.0]), np.array([0, 0.2, 0.4, 0.6]),
+                           0.25) == pytest.approx(0.1)      # a tie: the mean of 0.05, 0.15
+    result = evaluate({"oracle": Oracle(), "frozen": Frozen()}, str(paired), "train")
+    cf = result["counterfactual"]
+    near, frozen = cf["oracle"], cf["frozen"]
+    assert near["targets"] == frozen["targets"] == result["groups"]["intermediate"]["targets"]
+    # blind to q: every grid q ties, so q is found at chance and nothing drops
+    assert frozen["q_error"] == pytest.approx(frozen["q_chance"]) and frozen["q_gain"] == 0
+    assert frozen["part_iou_drop"] == pytest.approx(0, abs=1e-12)
+    # the truth at the true q: exact there, worse at q 0.25 or more away, q found to
+    # within the grid's spacing (the build's 5 states are all it can show)
+    assert near["part_iou_true"] == 1.0 and near["part_iou_drop"] > 0.2
+    assert near["part_psnr_true"] == 100.0 and near["part_psnr_drop"] > 10
+    assert near["q_error"] < 0.1 < near["q_chance"] - 0.15
+    # by hand, for one sample's targets at q = 0.5: the grid's 0.4, 0.5 and 0.6 all show
+    # the stored q = 0.5 and tie, |q_hat - q| = (0.1 + 0 + 0.1) / 3
+    given, targets = sample_views(str(paired), BuildFolder(paired).index()[0].key)
+    one = Counterfactual({"oracle": Oracle()}, grid)
+    one.add(given, [t for t in targets if t.q == 0.5])
+    assert one.result()["oracle"]["q_error"] == pytest.approx(0.2 / 3)
+    assert "q_chance" in format_counterfactual(cf) and "frozen" in format_counterfactual(cf)
+
+
 def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_object(
         paired):
-    from artgen.evaluation.heldout import NEAREST, evaluate, format_paired, paired_difference
+    from artgen.evaluation.baselines import BASELINES
+    from artgen.evaluation.heldout import evaluate, format_paired, paired_difference
 
     # two objects, two targets each: differences 1, 1 and 3, 3 -> 2 ± 1 (the standard
     # error of the mean of two object means 1 and 3)
@@ -562,7 +617,8 @@ def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_o
             return super().__call__(given, cameras, [0.0] * len(qs))
     result = evaluate({"oracle": Oracle(), "frozen": Frozen()}, str(paired), "train")
     groups, by = result["groups"]["intermediate"], result["paired"]["intermediate"]
-    assert list(by) == ["oracle - frozen", f"oracle - {NEAREST}", f"frozen - {NEAREST}"]
+    assert list(by) == ["oracle - frozen", *(f"{a} - {b}" for a in ("oracle", "frozen")
+                                             for b in BASELINES)]
     for pair, row in by.items():
         a, b = pair.split(" - ")
         for m, cell in row.items():
@@ -657,7 +713,10 @@ def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path,
     assert "state response" in printed
     result = json.loads((out / "heldout.json").read_text())
     rows = result["groups"]["intermediate"]
-    assert set(rows) == {"targets", "tiny", "tiny-2", "nearest input"}
+    assert set(rows) == {"targets", "tiny", "tiny-2", "nearest input", "inputs' mean",
+                         "true silhouette"}
+    assert "counterfactual state" in printed
+    assert result["counterfactual"]["tiny"]["targets"] == rows["targets"]
     assert rows["tiny"] == rows["tiny-2"]            # the same checkpoint twice
     assert result["checkpoints"]["tiny"]["step"] == 2
     assert result["state_response"]["tiny"] == result["state_response"]["tiny-2"]

@@ -52,5 +52,10 @@ def test_ssim_matches_a_direct_2d_convolution():
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     ref = ((2 * mp * mt + c1) * (2 * cov + c2)) / ((mp ** 2 + mt ** 2 + c1) * (vp + vt + c2))
     assert ssim(p, t) == pytest.approx(float(ref.mean()), abs=1e-9)
+    mask = np.zeros(p.shape[:2], bool)
+    mask[8:12, 14:20] = True                  # windows centred there: ref[0, :, 3:7, 9:15]
+    assert ssim(p, t, mask=mask) == pytest.approx(float(ref[0, :, 3:7, 9:15].mean()),
+                                                  abs=1e-9)
+    assert np.isnan(ssim(p, t, mask=np.zeros_like(mask)))
     with pytest.raises(ValueError, match="smaller than the window"):
         ssim(p[:5], t[:5])

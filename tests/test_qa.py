@@ -1,6 +1,7 @@
 """QA: a good sample passes every check; each fault injected on purpose is caught by
 the check meant for it."""
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from artgen.imageio import decode_exr, encode_exr
 from artgen.qa import check_sample
 from artgen.render import plan_views
 from artgen.render.plan import CameraConfig, PlanConfig
+from shared_builds import shared_build
 
 
 @pytest.fixture(scope="module")
@@ -169,20 +171,21 @@ def test_schema_1_samples_are_still_read(good):
 
 
 @pytest.mark.slow
-def test_a_clean_build_of_every_shared_real_object_passes(partnet_root, tmp_path):
+def test_a_clean_build_of_every_shared_real_object_passes(partnet_root, tmp_path,
+                                                          tmp_path_factory):
     """No false alarms on real objects, the refrigerator whose door swings 180 degrees
     (seen edge-on: its points once landed "in front" of what that view shows) among
     them; the labels themselves are exact (tests/test_render_pyrender.py)."""
     from artgen.builder import Build, load_recipe
     from artgen.qa.run import run_qa
-    for name, extra in (("all", ""), ("fridge", 'ids = ["11231"]\n')):
-        path = tmp_path / f"{name}.toml"
-        path.write_text(f'name = "{name}"\n[objects]\nsource = "partnet"\n'
-                        f'data_root = "{partnet_root}"\n{extra}[variants]\n'
-                        f'per_joint = {8 if extra else 1}\n[plan]\nviews = 16\n'
-                        '[plan.camera]\nwidth = 128\nheight = 128\n')
-        out = tmp_path / name
-        Build(load_recipe(path), out).run(workers=2, progress=False)
+    path = tmp_path / "fridge.toml"
+    path.write_text(f'name = "fridge"\n[objects]\nsource = "partnet"\n'
+                    f'data_root = "{partnet_root}"\nids = ["11231"]\n[variants]\n'
+                    'per_joint = 8\n[plan]\nviews = 16\n'
+                    '[plan.camera]\nwidth = 128\nheight = 128\n')
+    Build(load_recipe(path), tmp_path / "fridge").run(workers=2, progress=False)
+    shutil.copytree(shared_build(tmp_path_factory, "real", partnet_root), tmp_path / "all")
+    for out in (tmp_path / "all", tmp_path / "fridge"):    # QA writes its report there
         report = run_qa(out)
         assert report["samples_checked"] >= 8 and report["failing_samples"] == [], \
             {k: [r for r in report["samples"][k] if not r["passed"]]

@@ -1,5 +1,5 @@
-"""The README's training snippets run as written (on a fresh build in place of
-out/demo): plain PyTorch DDP through torchrun, Hugging Face `datasets`, webdataset."""
+"""The README's training snippets run as written (on the tests' shared demo build in
+place of out/demo): plain PyTorch DDP through torchrun, Hugging Face `datasets`, webdataset."""
 import re
 import shutil
 import subprocess
@@ -8,28 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from artgen.builder import Build, load_recipe
 from conftest import REPO
-
-RECIPE = """
-name = "readme"
-[objects]
-source = "procedural"
-specs = ["storage_furniture", "table"]
-[variants]
-per_joint = 2
-[plan]
-views = 8
-endpoint_share = 0.375
-[plan.camera]
-width = 64
-height = 64
-[split]
-test_share = 0.0
-[shards]
-samples_per_shard = 2
-"""
-
+from shared_builds import shared_build
 
 def snippets() -> list[str]:
     text = (REPO / "README.md").read_text()
@@ -39,10 +19,7 @@ def snippets() -> list[str]:
 
 @pytest.fixture(scope="module")
 def build(tmp_path_factory):
-    root = tmp_path_factory.mktemp("readme")
-    (root / "r.toml").write_text(RECIPE)
-    Build(load_recipe(root / "r.toml"), root / "demo").run(progress=False)
-    return root / "demo"
+    return shared_build(tmp_path_factory, "demo")
 
 
 def run(code: str, build: Path, tmp_path: Path, torchrun: bool = False) -> str:

@@ -215,7 +215,7 @@ def test_the_joint_type_of_every_limited_joint_is_told_from_the_views(
         objects, partnet_root, pyrender_renderer):
     """Revolute or prismatic, for every limited joint of the shared real objects and of
     the procedural ones: those the accuracy test above leaves out, from quicker
-    estimates (no part-aimed views)."""
+    estimates (no part-aimed views, 128 px views)."""
     real = {p.name: load_object(p) for p in sorted(partnet_root.iterdir())
             if (p / "mobility.urdf").is_file()}
     wrong, checked = [], 0
@@ -224,7 +224,8 @@ def test_the_joint_type_of_every_limited_joint_is_told_from_the_views(
             if (name, v.joint) in CASES:
                 continue
             checked += 1
-            est = estimate_joint(OracleSource(v, pyrender_renderer), "auto", zoom=False)
+            est = estimate_joint(OracleSource(v, pyrender_renderer), "auto", zoom=False,
+                                 size=128)
             if est.type != v.object.joints[v.joint].type:
                 wrong.append((name, v.joint, est.details["type_choice"]))
     assert checked >= 12 and not wrong

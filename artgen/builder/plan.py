@@ -2,10 +2,12 @@
 
 The job list depends only on the recipe (and the objects it finds), never on the
 executor, so every executor produces the same keys. Splits are by object: held-out
-categories go to ``heldout``; of the rest, ``round(test_share * n)`` objects (at least
-one in each split when 0 < share < 1 and there are two or more objects; all of them at
-share 1, for an evaluation-only build), chosen by a seeded hash of their ids, go to
-``test`` and the others to ``train``. Within a split, jobs are
+categories go to ``heldout``; of the rest, in the order of a seeded hash of their ids,
+``round(test_share * n)`` objects go to ``test`` (at least one in each split when 0 <
+share < 1 and there are two or more objects; all of them at share 1, for an
+evaluation-only build), the next ``round(val_share * n)`` of the others to ``val`` (a
+validation split for monitoring and choices; none by default) and the rest to
+``train``. Adding a val share never moves an object into or out of ``test``. Within a split, jobs are
 sorted by key and cut into shards of ``samples_per_shard``.
 """
 from __future__ import annotations
@@ -165,13 +167,19 @@ def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:
             e.split = "heldout"
         else:
             rest.append(e)
-    n = len(rest)
-    k = int(round(recipe.split.test_share * n))
-    if 0 < recipe.split.test_share < 1 and n >= 2:     # both splits get an object
+    n, share = len(rest), recipe.split
+    k = int(round(share.test_share * n))
+    if 0 < share.test_share < 1 and n >= 2:     # both splits get an object
         k = min(max(k, 1), n - 1)
+    v = 0
+    if share.val_share > 0:           # one at least, and train keeps one unless no share is left
+        left = n - k - (share.test_share + share.val_share < 1)
+        v = max(0, min(max(int(round(share.val_share * n)), 1), left))
     order = sorted(rest, key=lambda e: (zlib.crc32(f"{recipe.seed}:{e.name}".encode()), e.name))
     for e in order[:k]:
         e.split = "test"
+    for e in order[k:k + v]:
+        e.split = "val"
 
 
 def _check_size(entries: list[ObjectEntry], recipe: Recipe) -> None:

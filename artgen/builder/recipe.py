@@ -80,6 +80,7 @@ class RenderConfig:
 @dataclass
 class SplitConfig:
     test_share: float = 0.2           # share of objects (not views) in "test"
+    val_share: float = 0.0            # share in "val": for monitoring and choices
     held_out_categories: list = field(default_factory=list)   # whole categories -> "heldout"
 
 
@@ -166,6 +167,8 @@ def _check(path: str, r: Recipe) -> None:
     _check_render(bad, r.render)
     if not 0 <= r.split.test_share <= 1:
         bad("split.test_share", "must lie in [0, 1]")
+    if not 0 <= r.split.val_share <= 1 - r.split.test_share:
+        bad("split.val_share", f"must lie in [0, {1 - r.split.test_share:g}] (1 - test_share)")
     if not 1 <= r.shards.samples_per_shard <= MAX_PER_SHARD:
         bad("shards.samples_per_shard", f"{r.shards.samples_per_shard}: must lie in [1, "
             f"{MAX_PER_SHARD}]")

@@ -133,6 +133,7 @@ def cmd_test(args) -> int:
     from PIL import Image
 
     from artgen.files import write_bytes, write_json
+    from artgen.evaluation.counterfactual import format_counterfactual
     from artgen.evaluation.heldout import (
         evaluate,
         format_paired,
@@ -153,7 +154,9 @@ def cmd_test(args) -> int:
                              for (label, p), path in zip(models.items(), args.checkpoints)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    table = "\n\n".join(filter(None, [format_table(result), format_paired(result)]))
+    table = "\n\n".join(filter(None, [
+        format_table(result), format_paired(result),
+        format_counterfactual(result["counterfactual"]) if models else ""]))
     paired = args.strips_build or args.build
     keys = paired_keys(paired, args.split) if args.strips or args.strips_build else []
     if (args.strips or args.strips_build) and not keys:

@@ -20,12 +20,14 @@ import numpy as np
 from artgen.shards.folder import BuildFolder
 from artgen.cameras import Camera
 from artgen.errors import DataError
+from artgen.evaluation.baselines import BASELINES, predict
+from artgen.evaluation.counterfactual import Counterfactual
 from artgen.larm.infer import Inputs, Predictor, inputs_from_build
 from artgen.metrics import iou, psnr, psnr_from_mse, ssim
 
 GROUPS = ("input_state", "intermediate")
-METRICS = ("psnr", "part_psnr", "ssim", "depth_err", "fg_iou", "part_iou")
-NEAREST = "nearest input"
+METRICS = ("psnr", "part_psnr", "fg_psnr", "ssim", "fg_ssim", "depth_err", "fg_iou",
+           "part_iou")
 STRIP_STATES = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
@@ -50,10 +52,13 @@ def scores(rgb: np.ndarray, depth: np.ndarray, fg: np.ndarray, part: np.ndarray,
            t: Target) -> dict[str, float]:
     """The metrics of one prediction (rgb uint8, depth, fg and part bool) of `t`.
     `part_psnr` is the RGB PSNR on the true part's pixels alone (NaN where the part is
-    hidden): where the joint state shows, which whole-image PSNR all but averages away."""
+    hidden): where the joint state shows, which whole-image PSNR all but averages away;
+    `fg_psnr` and `fg_ssim` the same inside the true foreground (at small sizes much of
+    a whole-image score is the background)."""
     return {"psnr": psnr(rgb, t.rgb),
             "part_psnr": psnr(rgb[t.part], t.rgb[t.part]) if t.part.any() else math.nan,
-            "ssim": ssim(rgb, t.rgb),
+            "fg_psnr": psnr(rgb[t.fg], t.rgb[t.fg]) if t.fg.any() else math.nan,
+            "ssim": ssim(rgb, t.rgb), "fg_ssim": ssim(rgb, t.rgb, mask=t.fg),
             "depth_err": float(np.abs(depth - t.depth)[t.fg].mean()) if t.fg.any() else 0.0,
             "fg_iou": iou(fg, t.fg), "part_iou": iou(part, t.part)}
 
@@ -70,21 +75,13 @@ def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
     return given, targets
 
 
-def nearest_input(given: Inputs, t: Target) -> int:
-    """The input view nearest to `t`'s camera among those at the input state nearest
-    to its q."""
-    state = 0.0 if t.q <= 0.5 else 1.0
-    pool = [i for i, q in zip(given.sample["inputs"], given.q) if q == state]
-    return min(pool, key=lambda i: np.linalg.norm(given.sample["cameras"][i].c2w[:3, 3]
-                                                  - t.camera.c2w[:3, 3]))
-
-
 def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
              samples: int | None = None, seed: int = 0) -> dict:
     """Per group, the mean of every metric for each model (label -> predictor; none:
-    only the baseline) and for the nearest-input baseline, and the number of targets;
-    under "paired", per group, each model minus every source after it (the models
-    listed later, then the baseline) as :func:`paired_difference` per metric."""
+    only the baselines) and for each of :data:`~artgen.evaluation.baselines.BASELINES`,
+    and the number of targets; under "paired", per group, each model minus every source
+    after it (the models listed later, then the baselines) as :func:`paired_difference`
+    per metric; under "counterfactual", the models' counterfactual state test."""
     entries = BuildFolder(build).index(split)
     if not entries:
         raise DataError(f"{build}: no samples in split '{split}'")
@@ -93,11 +90,11 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
     if len(sizes) > 1:
         raise DataError(f"the checkpoints were trained at different sizes {sorted(sizes)}")
     size = sizes.pop() if sizes else None
-    rows = {g: {who: [] for who in [*models, NEAREST]} for g in GROUPS}
+    rows = {g: {who: [] for who in [*models, *BASELINES]} for g in GROUPS}
+    counterfactual = Counterfactual(models)
     objects: dict[str, list[str]] = {g: [] for g in GROUPS}   # each target's object
     for entry in entries:
         given, targets = sample_views(build, entry.key, seed=seed, size=size)
-        every = given.sample
         for t in targets:
             objects[group_of(t.q)].append(entry.object)
         for label, predictor in models.items():
@@ -105,16 +102,19 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
             for t, item in zip(targets, items):
                 rows[group_of(t.q)][label].append(scores(
                     item["rgb"], item["depth"], item["fg_mask"], item["part_mask"], t))
+        counterfactual.add(given, targets)
         for t in targets:
-            n = nearest_input(given, t)
-            rows[group_of(t.q)][NEAREST].append(scores(
-                every["rgb"][n].permute(1, 2, 0).numpy(), every["depth"][n, 0].numpy(),
-                every["fg"][n, 0].numpy(), every["part"][n, 0].numpy(), t))
+            for name in BASELINES:
+                item = predict(name, given, t)
+                rows[group_of(t.q)][name].append(scores(
+                    item["rgb"], item["depth"], item["fg_mask"], item["part_mask"], t))
     out = {"build": str(build), "split": split, "samples": len(entries), "seed": seed,
            "groups": {}, "paired": {}}
+    if models:
+        out["counterfactual"] = counterfactual.result()
     for g, by in rows.items():
-        if by[NEAREST]:
-            out["groups"][g] = {"targets": len(by[NEAREST]), **{
+        if by[BASELINES[0]]:
+            out["groups"][g] = {"targets": len(by[BASELINES[0]]), **{
                 who: {m: _mean([r[m] for r in got]) for m in METRICS}
                 for who, got in by.items()}}
             sources = list(by)
@@ -187,7 +187,7 @@ def format_table(result: dict) -> str:
         for who, row in values.items():
             if who != "targets":
                 lines.append(f"{g:<13s} {values['targets']:>7d} {who:<{w}s} " +
-                             " ".join("        -" if row[m] is None else f"{row[m]:>9.4f}"
+                             " ".join("        -" if row.get(m) is None else f"{row[m]:>9.4f}"
                                       for m in METRICS))
     return "\n".join(lines)
 

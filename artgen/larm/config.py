@@ -32,6 +32,10 @@ class ModelConfig:
     # image channel, so p * p times per patch vector, on the footing of a ray channel
     # (under Adam each copy's weight moves as fast as one pixel's: see docs/larm.md)
     state_encoding: str = "token"
+    # "token" only: q enters as q * state_scale and its tokenizer weights start divided
+    # by it, so the model starts as at 1 and q's weights move state_scale times as fast
+    # under Adam (64 at patch 8 follows "pixel"'s path: its p * p copies share gradients)
+    state_scale: float = 1.0
     # "full": each target forms one sequence with the inputs, attention bidirectional
     # over all of it (the paper); "shared": inputs attend only to inputs, are encoded
     # once per sample, and every target attends to their cached keys and values.
@@ -90,7 +94,7 @@ class LogConfig:
     checkpoint_every: int = 1000
     keep_checkpoints: int = 3
     eval_every: int = 0           # held-out target PSNR every N steps (0 = never) ...
-    eval_split: str = "test"      # ... on the first `eval_samples` samples of this split
+    eval_split: str = "val"       # ... on the first `eval_samples` samples of this split
     eval_samples: int = 8
 
 
@@ -130,6 +134,10 @@ def check_model(m: ModelConfig, path: str = "<config>", prefix: str = "model.") 
     if m.state_encoding not in STATE_ENCODINGS:
         bad("state_encoding",
             f"'{m.state_encoding}': expected one of {', '.join(STATE_ENCODINGS)}")
+    if not (math.isfinite(m.state_scale) and 0 < m.state_scale <= 1e4):
+        bad("state_scale", f"{m.state_scale}: must lie in (0, 10000]")
+    if m.state_scale != 1 and m.state_encoding != "token":
+        bad("state_scale", f"{m.state_scale}: only the token encoding scales q")
     lo, hi = m.depth_range
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
         bad("depth_range", f"{[lo, hi]}: need 0 <= lo < hi, finite")

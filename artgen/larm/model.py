@@ -105,6 +105,10 @@ class LARM(nn.Module):
         self.head_norm = nn.LayerNorm(c.width, bias=False)
         self.head = nn.Linear(c.width, self.channels * p2, bias=False)
         self.apply(self._init)
+        if c.joint_state and c.state_encoding == "token":
+            with torch.no_grad():         # q's weight column, so q * scale starts as q
+                for tokenizer in (self.input_tokenizer, self.target_tokenizer):
+                    tokenizer.weight[:, -1] /= c.state_scale
 
     @property
     def outputs(self) -> tuple[str, ...]:
@@ -128,6 +132,7 @@ class LARM(nn.Module):
         t = patchify(pixels, self.config.patch)
         if encoding == "token":
             per_view = t.shape[1] // q.shape[1]
+            q = q * self.config.state_scale
             t = torch.cat([t, q.repeat_interleave(per_view, 1)[..., None].to(t.dtype)], -1)
         return self.token_norm(tokenizer(t))
 

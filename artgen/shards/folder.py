@@ -27,7 +27,7 @@ from artgen.contract import is_shard_name
 from artgen.files import open_own, parse_json, read_jsonl
 from artgen.shards.tar import iter_shard, read_tar
 
-SPLITS = ("train", "test", "heldout")
+SPLITS = ("train", "val", "test", "heldout")
 INDEX_NAME = "index.jsonl"
 
 
