@@ -167,7 +167,7 @@ def eval_targets(build: Path, limit: int) -> tuple[list[Path], list[str]]:
     target joint name (one `artgen eval --joint NAME` for all of them), and that
     name: `artgen eval` reconstructs a joint in about a minute here."""
     folder = BuildFolder(build)
-    category = {o["name"]: o["category"] for o in folder.manifest()["objects"]}
+    category = {o["name"]: o["category"] for o in folder.manifest().objects}
     entries = sorted(folder.index("test"), key=lambda e: e.key)
     names = [e.joint for e in entries]
     joint = max(sorted(set(names)), key=names.count)

@@ -332,3 +332,25 @@ def test_a_val_share_takes_objects_from_train_and_leaves_test_as_it_was(tmp_path
     assert all(plain[o] == "train" for o, s in with_val.items() if s == "val")
     if test + val < 1:
         assert "train" in with_val.values()
+
+
+@pytest.mark.slow
+def test_a_ray_node_that_does_not_see_the_output_folder_ends_the_build_naming_it(
+        tmp_path, monkeypatch):
+    """Every Ray worker checks at start that it sees a file the driver wrote into the
+    build folder. A node on another filesystem (here: a check file that is nowhere)
+    stops the build with its address and the requirement, before any shard is run."""
+    ray = pytest.importorskip("ray")
+    from artgen.builder import BuildError, ray_executor
+    monkeypatch.setattr(ray_executor, "write_token",
+                        lambda out: tmp_path / "elsewhere" / "node-check")
+    recipe = tiny(tmp_path, specs=("table",), per_joint=1)
+    try:
+        with pytest.raises(BuildError, match=r"Ray node [\d.]+ does not see the output"):
+            Build(recipe, tmp_path / "out").run(workers=1, executor="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert not list((tmp_path / "out").glob("*.tar"))
+    monkeypatch.undo()
+    real = ray_executor.write_token(tmp_path / "out2")     # the real one: in the build
+    assert real.is_file() and real.parent == BuildFolder(tmp_path / "out2").partial_dir()

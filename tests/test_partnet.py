@@ -171,3 +171,37 @@ def test_posed_mesh_face_link_ids_follow_the_links(partnet_root):
                                np.sort(expected, axis=0), atol=1e-12)
     assert len(face_link) == len(mesh.faces)
     assert set(np.unique(face_link)) == {names.index(n) for n, l in obj.links.items() if l.parts}
+
+
+def test_reading_the_files_alone_gives_the_plan_what_a_full_load_gives(partnet_root,
+                                                                       tmp_path):
+    """Category, joints (type, limits, axis) and link labels from the URDF, meta.json
+    and semantics.txt, without a mesh, for every shared object; a folder without any
+    mesh still reads (the full load refuses it later, in a worker)."""
+    import shutil
+
+    from artgen.assets.partnet import read_articulation
+    from artgen.builder.plan import target_joints
+    from artgen.builder.recipe import Recipe
+    folders = sorted(p for p in partnet_root.iterdir() if (p / "mobility.urdf").is_file())
+    assert len(folders) >= 12
+    recipe = Recipe()
+    for folder in folders:
+        full, light = load_object(folder), read_articulation(folder)
+        assert light.category == full.category and light.category, folder.name
+        assert target_joints(light, recipe) == target_joints(full, recipe), folder.name
+        for name, j in full.joints.items():
+            k = light.joints[name]
+            assert (k.type, k.lower, k.upper, k.limited) == (j.type, j.lower, j.upper,
+                                                              j.limited)
+            np.testing.assert_allclose(k.axis, j.axis)
+        assert {n: link.label for n, link in light.links.items()} == \
+            {n: link.label for n, link in full.links.items()}
+        assert not any(link.parts for link in light.links.values())
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("mobility.urdf", "meta.json"):
+        shutil.copy(folders[0] / name, bare / name)
+    assert read_articulation(bare).joints.keys() == load_object(folders[0]).joints.keys()
+    with pytest.raises(Exception, match="no visual geometry"):
+        load_object(bare)

@@ -87,3 +87,52 @@ def test_aiming_leaves_plans_that_need_none_as_they_were(builds):
 def test_bad_small_part_settings_are_refused(bad, message):
     with pytest.raises(PlanError, match=message):
         CameraConfig(**bad).validate()
+
+
+def test_the_projected_bound_never_undercounts_and_changes_no_plan(partnet_root,
+                                                                  procedural_dir,
+                                                                  pyrender_renderer,
+                                                                  monkeypatch):
+    """part_pixels_bound lets a plan refuse a camera without measuring it: it is never
+    below the part pixels the label pass measures (random cameras about a real object
+    with a 0.8 cm button, and a procedural oven's knob), and plans drawn with it are the
+    plans drawn without it (the same cameras, the same refusals)."""
+    import artgen.render.plan as plan
+    from artgen.assets import load_object
+    from artgen.augment import AugmentConfig, make_variant
+    from artgen.render import plan_views
+    cases = [(load_object(partnet_root / "7128"), "joint_1"),
+             (load_object(procedural_dir / "oven-0"), "joint_1")]
+    rng = np.random.default_rng(0)
+    checked = 0
+    for obj, joint in cases:
+        variant = make_variant(obj, joint, 0, 0, AugmentConfig(augment=False))
+        scene = pyrender_renderer.scene(variant)
+        config = CameraConfig(96, 96, small_parts="refuse")
+        slots = plan._Slots(variant, plan.PlanConfig(views=4, camera=config), None)
+        cams = [plan.sample_camera(rng, config, slots.shared) for _ in range(40)]
+        qs = list(rng.uniform(0, 1, len(cams)))
+        _, part = pyrender_renderer.measure(scene, cams, qs)
+        for cam, q, share in zip(cams, qs, part):
+            bound = plan.part_pixels_bound(cam, slots.part_at(float(q)))
+            assert bound >= share * 96 * 96 - 1e-9, (obj.name, bound, share * 96 * 96)
+            checked += share > 0
+    assert checked >= 10                        # the part was in view in many of them
+
+    def plans(config):
+        out = []
+        for obj, joint in cases:
+            variant = make_variant(obj, joint, 0, 0, AugmentConfig(augment=False))
+            try:
+                got = plan_views(variant, plan.PlanConfig(views=8, camera=config),
+                                 pyrender_renderer)
+                out.append([v.camera.c2w.tobytes() for v in got.views])
+            except PlanError as exc:
+                out.append(str(exc))
+        return out
+    for mode in ("refuse", "aim"):
+        config = CameraConfig(64, 64, small_parts=mode)
+        with_bound = plans(config)
+        monkeypatch.setattr(plan, "part_pixels_bound", lambda camera, points: np.inf)
+        assert plans(config) == with_bound, mode
+        monkeypatch.undo()

@@ -95,35 +95,57 @@ def load_object(folder: str | Path,
     Repairs are listed in the returned object's ``warnings`` (callers log or record
     them); fatal problems raise AssetError.
     """
-    layout = PartNetFolder(folder)
-    folder, urdf_path = layout.path, layout.urdf
-    if not folder.is_dir():
-        raise AssetError(folder, "object folder does not exist")
-    robot = read_urdf(urdf_path).robot
-    warnings: list[str] = []
-    poses = link_poses(robot)
-    semantics = read_semantics(layout.semantics, warnings)
-    joints = {j.name: _joint(j, poses, semantics, continuous_range, urdf_path, warnings)
-              for j in robot.joints}
+    found = _Read(folder, continuous_range)
     cache: dict[Path, LoadedMesh | AssetError] = {}
-    links = {link.name: Link(link.name, semantics.get(link.name, ("", ""))[1],
-                             _link_parts(link, poses[link.name], folder, urdf_path, cache,
-                                         warnings))
-             for link in robot.links}
-    doubled = _mesh_warnings(cache, warnings)
+    links = {link.name: Link(link.name, found.semantics.get(link.name, ("", ""))[1],
+                             _link_parts(link, found.poses[link.name], found.layout.path,
+                                         found.layout.urdf, cache, found.warnings))
+             for link in found.robot.links}
+    doubled = _mesh_warnings(cache, found.warnings)
     if not any(link.parts for link in links.values()):
-        raise AssetError(urdf_path, "no visual geometry could be loaded")
-
-    meta = _read_json(layout.meta, warnings) or {}
-    mobility = _read_json(folder / "mobility_v2.json", warnings)
-    obj = ArticulatedObject(
-        name=folder.name, links=links, joints=joints,
-        category=str(meta.get("model_cat", "")), source=str(folder),
-        meta={"meta": meta, "mobility_v2": mobility, "doubled_faces_removed": doubled,
-              "mesh_files": len(cache)},
-        warnings=warnings)
-    check_ranges(obj, urdf_path)
+        raise AssetError(found.layout.urdf, "no visual geometry could be loaded")
+    mobility = _read_json(found.layout.path / "mobility_v2.json", found.warnings)
+    obj = found.object(links, {"meta": found.meta, "mobility_v2": mobility,
+                               "doubled_faces_removed": doubled, "mesh_files": len(cache)})
+    check_ranges(obj, found.layout.urdf)
     return obj
+
+
+def read_articulation(folder: str | Path,
+                      continuous_range: tuple[float, float] = DEFAULT_CONTINUOUS_RANGE
+                      ) -> ArticulatedObject:
+    """The object's category, links and joints from ``mobility.urdf``, ``meta.json``
+    and ``semantics.txt`` alone, without reading a mesh: what a build plan needs, in a
+    few milliseconds. Its links have no parts; the full :func:`load_object` (which may
+    still refuse the object, e.g. for having no loadable mesh) runs in the workers."""
+    found = _Read(folder, continuous_range)
+    links = {link.name: Link(link.name, found.semantics.get(link.name, ("", ""))[1], [])
+             for link in found.robot.links}
+    return found.object(links, {"meta": found.meta})
+
+
+class _Read:
+    """What both readings share: the validated URDF, link poses, semantics, joints,
+    meta.json and the warnings so far."""
+
+    def __init__(self, folder, continuous_range):
+        self.layout = PartNetFolder(folder)
+        if not self.layout.path.is_dir():
+            raise AssetError(self.layout.path, "object folder does not exist")
+        self.robot = read_urdf(self.layout.urdf).robot
+        self.warnings: list[str] = []
+        self.poses = link_poses(self.robot)
+        self.semantics = read_semantics(self.layout.semantics, self.warnings)
+        self.joints = {j.name: _joint(j, self.poses, self.semantics, continuous_range,
+                                      self.layout.urdf, self.warnings)
+                       for j in self.robot.joints}
+        self.meta = _read_json(self.layout.meta, self.warnings) or {}
+
+    def object(self, links: dict, meta: dict) -> ArticulatedObject:
+        return ArticulatedObject(name=self.layout.path.name, links=links, joints=self.joints,
+                                 category=str(self.meta.get("model_cat", "")),
+                                 source=str(self.layout.path), meta=meta,
+                                 warnings=self.warnings)
 
 
 def link_poses(robot) -> dict[str, np.ndarray]:

@@ -143,6 +143,16 @@ def load_entry(folder: str | Path, recipe: Recipe):
                 static=recipe.objects.source == "static")
 
 
+def plan_entry(folder: str | Path, recipe: Recipe):
+    """What planning needs of an object, its category and joints: read from its URDF and
+    meta.json without a mesh (a static mesh file is loaded); the workers load it whole."""
+    from artgen.assets.partnet import read_articulation
+    if recipe.objects.source == "static":
+        return load_entry(folder, recipe)
+    return read_articulation(
+        folder, continuous_range=tuple(np.radians(recipe.joints.continuous_range_deg)))
+
+
 def _partnet_objects(recipe: Recipe) -> list[tuple[str, Path]]:
     root = Path(recipe.objects.data_root)
     if not root.is_dir():
@@ -220,7 +230,7 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
                                        error=f"object name '{name}' {problem}"))
             continue
         try:
-            obj = load_entry(folder, recipe)
+            obj = plan_entry(folder, recipe)
         except Exception as exc:            # a broken object is recorded, the build goes on
             if storage_error(exc, out):
                 raise storage_error(exc, out) from exc

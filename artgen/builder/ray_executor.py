@@ -2,9 +2,10 @@
 
 Without an address it starts a local Ray with `workers` CPUs; with ``--ray-address``
 (``auto``, ``ray://host:10001``, ``host:6379``) it joins that cluster. Actors write
-staged variants and finished shards straight to the output folder (which must be
-shared by the cluster's nodes); the driver only collects index entries and owns the
-manifest. An actor whose shard runs past ``render.timeout_s`` per variant (plus a
+staged variants and finished shards straight to the output folder, which must be on
+a filesystem every node mounts at the same path: each worker checks at start that it
+sees a file the driver wrote there, and a node that does not ends the build with an
+error naming it. The driver only collects index entries and owns the manifest. An actor whose shard runs past ``render.timeout_s`` per variant (plus a
 start-up allowance), or that dies, is killed and replaced; its shard is queued again,
 and after ``render.retries`` further attempts the variant it was on is recorded as
 failed.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
+import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,9 +35,14 @@ class _ShardActor:
         from artgen.builder.shard_worker import ShardWorker
         self.worker = ShardWorker(recipe, out)
 
-    def ready(self) -> bool:
-        """Answers once the actor has a node and its worker is made."""
-        return True
+    def ready(self, token: str) -> str | None:
+        """Answers once the actor has a node and its worker is made: None when this node
+        sees `token` (a file the driver wrote into the output folder), else the node's
+        address."""
+        if Path(token).is_file():
+            return None
+        import ray
+        return ray.util.get_node_ip_address()
 
     def run_shard(self, shard, jobs):
         started = []
@@ -50,6 +57,15 @@ class _ShardActor:
         return result
 
 
+def write_token(out: Path) -> Path:
+    """A fresh empty file in the build folder `out` (its partial folder) that every
+    node's worker must see."""
+    token = BuildFolder(out).partial_dir() / f"node-check-{uuid.uuid4().hex}"
+    token.parent.mkdir(parents=True, exist_ok=True)
+    token.write_bytes(b"")
+    return token
+
+
 @dataclass
 class RayExecutor:
     recipe: Recipe
@@ -58,6 +74,7 @@ class RayExecutor:
     address: str | None = None
     attempts: dict[str, int] = field(default_factory=dict)
     starting: dict = field(default_factory=dict)    # ready ref -> (replacement, asked at)
+    token: Path | None = None                       # the file every node must see
 
     def _init(self):
         import ray
@@ -81,6 +98,12 @@ class RayExecutor:
                         self.workers, cpus, cpus)
         n = max(1, min(self.workers, len(tasks), cpus))
         actors = [actor_cls.remote(self.recipe, str(self.out)) for _ in range(n)]
+        self.token = write_token(self.out)
+        try:
+            self._check_seen(ray.get([a.ready.remote(str(self.token)) for a in actors],
+                                     timeout=READY_S))
+        except ray.exceptions.GetTimeoutError:
+            pass                        # a slow start: the workers are taken as they come
         idle = deque(actors)
         queue = deque(tasks)
         running: dict = {}                      # ref -> (actor, task, submitted at)
@@ -120,6 +143,14 @@ class RayExecutor:
             for actor in [*idle, *(a for a, _, _ in running.values()),
                           *(a for a, _ in self.starting.values())]:
                 ray.kill(actor)
+            self.token.unlink(missing_ok=True)
+
+    def _check_seen(self, answers) -> None:
+        unseen = sorted({a for a in answers if a})
+        if unseen:
+            raise BuildError(f"{self.out}: Ray node {', '.join(unseen)} does not see the "
+                             "output folder; every node writes its shards there, so it "
+                             "must be on a filesystem all nodes mount at the same path")
 
     def _replace(self, ray, actor_cls, actor, task, queue, why: str) -> None:
         """Kill `actor`, count the attempt, queue the shard again, and ask for a fresh
@@ -130,7 +161,7 @@ class RayExecutor:
                            self.recipe.render.retries, why)
         queue.appendleft(task)
         fresh = actor_cls.remote(self.recipe, str(self.out))
-        self.starting[fresh.ready.remote()] = (fresh, time.monotonic())
+        self.starting[fresh.ready.remote(str(self.token))] = (fresh, time.monotonic())
 
     def _take_started(self, ray, idle, running, queue) -> None:
         """Replacements that started join `idle`; one that no node takes within
@@ -141,6 +172,7 @@ class RayExecutor:
             ready, _ = ray.wait(list(self.starting), num_returns=len(self.starting),
                                 timeout=0)
             for ref in ready:
+                self._check_seen([ray.get(ref)])
                 idle.append(self.starting.pop(ref)[0])
             for ref, (actor, since) in list(self.starting.items()):
                 if time.monotonic() - since > READY_S:

@@ -148,7 +148,9 @@ def cmd_test(args) -> int:
     models: dict = {}
     for path in args.checkpoints:
         models[_label(path, set(models))] = Predictor(path, args.device)
-    result = evaluate(models, args.build, args.split, args.samples, args.seed)
+    result = evaluate(models, args.build, args.split, args.samples, args.seed,
+                      grid=tuple(np.linspace(0.0, 1.0, args.grid).round(6)),
+                      counterfactual_targets=args.grid_targets)
     result["checkpoints"] = {label: {"path": str(path), "step": p.state["step"],
                                      "thresholds": p.thresholds}
                              for (label, p), path in zip(models.items(), args.checkpoints)}
@@ -251,6 +253,12 @@ def add_parsers(sub) -> None:
                    "(1 or more)")
     p.add_argument("--seed", type=whole(0, 2**63 - 1), default=0,
                    help="draws the inputs (default 0)")
+    p.add_argument("--grid", type=whole(2, 101), default=11, metavar="N",
+                   help="q grid of the counterfactual state test: N values over [0, 1] "
+                   "(default 11)")
+    p.add_argument("--grid-targets", type=whole(1), metavar="N",
+                   help="counterfactual test on N intermediate targets per sample, spread "
+                   "over its views (default: all; each costs a prediction per grid q)")
     p.add_argument("--strips", type=whole(0, 1000), default=0, metavar="N",
                    help="pictures of N paired samples: inputs, predictions at q = 0, "
                    "0.25, 0.5, 0.75, 1 and the truth")

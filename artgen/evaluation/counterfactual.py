@@ -39,17 +39,22 @@ class Counterfactual:
     gives per model the mean of each of :data:`FIGURES` and the number of targets."""
     name = "counterfactual"
 
-    def __init__(self, models: dict, grid=GRID, wrong_by: float = WRONG_BY):
-        self.models, self.wrong_by = models, wrong_by
+    def __init__(self, models: dict, grid=GRID, wrong_by: float = WRONG_BY,
+                 per_sample: int | None = None):
+        self.models, self.wrong_by, self.per_sample = models, wrong_by, per_sample
         self.grid = np.asarray(grid, dtype=np.float64)
         self.rows: dict[str, list[dict]] = {label: [] for label in models}
 
     def add(self, given, targets: list) -> None:
         """Score the intermediate ones of `targets` (evaluation Targets of one sample,
-        whose inputs are `given`)."""
+        whose inputs are `given`): all, or `per_sample` of them spread evenly over the
+        sample's views (each costs a prediction per grid q)."""
         mid = [t for t in targets if 0.0 < t.q < 1.0]
         if not mid:
             return
+        if self.per_sample is not None and len(mid) > self.per_sample:
+            mid = [mid[k] for k in np.linspace(0, len(mid) - 1, self.per_sample).round()
+                   .astype(int)]
         k = len(self.grid)
         cameras = [t.camera for t in mid for _ in range(k + 1)]
         qs = [q for t in mid for q in (t.q, *self.grid)]

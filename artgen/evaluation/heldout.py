@@ -21,7 +21,7 @@ from artgen.shards.folder import BuildFolder
 from artgen.cameras import Camera
 from artgen.errors import DataError
 from artgen.evaluation.baselines import BASELINES, predict
-from artgen.evaluation.counterfactual import Counterfactual
+from artgen.evaluation.counterfactual import GRID, Counterfactual
 from artgen.larm.infer import Inputs, Predictor, inputs_from_build
 from artgen.metrics import iou, psnr, psnr_from_mse, ssim
 
@@ -76,12 +76,15 @@ def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
 
 
 def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
-             samples: int | None = None, seed: int = 0) -> dict:
+             samples: int | None = None, seed: int = 0, grid=GRID,
+             counterfactual_targets: int | None = None) -> dict:
     """Per group, the mean of every metric for each model (label -> predictor; none:
     only the baselines) and for each of :data:`~artgen.evaluation.baselines.BASELINES`,
     and the number of targets; under "paired", per group, each model minus every source
     after it (the models listed later, then the baselines) as :func:`paired_difference`
-    per metric; under "counterfactual", the models' counterfactual state test."""
+    per metric; under "counterfactual", the models' counterfactual state test over the
+    q values of `grid` (on `counterfactual_targets` intermediate targets per sample, or
+    all)."""
     entries = BuildFolder(build).index(split)
     if not entries:
         raise DataError(f"{build}: no samples in split '{split}'")
@@ -91,7 +94,7 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
         raise DataError(f"the checkpoints were trained at different sizes {sorted(sizes)}")
     size = sizes.pop() if sizes else None
     rows = {g: {who: [] for who in [*models, *BASELINES]} for g in GROUPS}
-    counterfactual = Counterfactual(models)
+    counterfactual = Counterfactual(models, grid, per_sample=counterfactual_targets)
     objects: dict[str, list[str]] = {g: [] for g in GROUPS}   # each target's object
     for entry in entries:
         given, targets = sample_views(build, entry.key, seed=seed, size=size)
