@@ -78,6 +78,7 @@ def main() -> None:
           f"(max {1e3 * max(loads):.0f}): {full / per_object:.0f}x the plan's time per "
           f"object; loading {args.objects} objects would take "
           f"{full * args.objects / 60:.1f} min")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     write_json(args.out, result)
     print(f"written to {args.out}")
 

@@ -71,6 +71,7 @@ def main() -> None:
             print(f"{n} nodes x 1 worker: {row['wall_s']:.1f} s, {row['views_per_s']:.1f} "
                   f"views/s ({row['speedup']:.2f}x), driver CPU {row['driver_cpu_s']:.1f} s "
                   f"({row['driver_share']:.1%} of the wall time)", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     write_json(args.out, {"cores": os.cpu_count(), "recipe": RECIPE, "rows": rows})
     print(f"written to {args.out}")
 
