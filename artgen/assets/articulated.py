@@ -243,14 +243,14 @@ class ArticulatedObject:
         held = dict(held or {})
         if joint is None:
             rest = self.link_transforms(q=held)
-            return np.concatenate([trimesh.transform_points(hull_points(
+            return np.concatenate([trimesh.transform_points(_hull_points(
                 self.link_vertices(n)), rest[n]) for n in self.links])
         j = self._movable(joint)
         moved = set(self.moved_links(joint))
         if steps is None:
             span = np.degrees(abs(j.upper - j.lower) * (q_range[1] - q_range[0]))
             steps = 2 if j.type == "prismatic" else max(2, int(np.ceil(span / 2)) + 1)
-        hulls = {n: hull_points(self.link_vertices(n)) for n in self.links}
+        hulls = {n: _hull_points(self.link_vertices(n)) for n in self.links}
         rest = self.link_transforms(q=held)
         points = [trimesh.transform_points(hulls[n], rest[n])
                   for n in self.links if n not in moved and not moved_only]
@@ -324,7 +324,7 @@ def _aabb(points: np.ndarray) -> np.ndarray:
     return np.stack([points.min(axis=0), points.max(axis=0)])
 
 
-def hull_points(points: np.ndarray) -> np.ndarray:
+def _hull_points(points: np.ndarray) -> np.ndarray:
     """Vertices of the convex hull (what bounds and farthest-point queries need)."""
     if len(points) < 5:
         return points

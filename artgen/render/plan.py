@@ -155,32 +155,6 @@ def sample_camera(rng: np.random.Generator, config: CameraConfig,
     return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
 
 
-#: measurers measure a camera at its resolution, scaled down to this many pixels on its
-#: long side when it is larger (small parts need the real resolution)
-MEASURE_SIZE = 256
-
-
-def measured_camera(camera: Camera, size: int = MEASURE_SIZE) -> Camera:
-    """`camera` at the resolution a measurer measures it."""
-    s = min(1.0, size / max(camera.width, camera.height))
-    return camera.scaled(max(1, round(camera.width * s)), max(1, round(camera.height * s)))
-
-
-def part_pixels_bound(camera: Camera, points: np.ndarray) -> float:
-    """At most how many pixels of the measured `camera` a surface within the convex
-    hull of `points` covers: the pixel centres inside their projected bounding box,
-    one pixel wider on every side (inf when a point is not in front of the camera).
-    A label pass samples pixel centres, so no measure of that surface exceeds it."""
-    cam = measured_camera(camera)
-    local = points @ cam.w2c[:3, :3].T + cam.w2c[:3, 3]
-    if not len(local) or local[:, 2].min() <= 1e-6:
-        return math.inf
-    uv, _ = cam.pixels(local)
-    lo, hi = np.ceil(uv.min(0) - 1.5), np.floor(uv.max(0) + 0.5)   # pixel indices
-    lo, hi = np.maximum(lo, 0), np.minimum(hi, [cam.width - 1, cam.height - 1])
-    return float(np.prod(np.maximum(hi - lo + 1, 0)))
-
-
 def largest_part_pixels(config: CameraConfig, radius: float) -> float:
     """Pixels a part of `radius` covers at most in a whole-object view (a disc at the
     nearest distance and narrowest field of view of the ranges)."""
@@ -335,7 +309,6 @@ class _Slots:
         self.best = np.full(n, -1.0)            # best coverage measured; -1: none in frame
         self.part_min = cam.min_part_pixels / (cam.width * cam.height)   # as a share
         self.need_part = 0 if self.static else int(np.ceil(cam.part_visible_share * n))
-        self._hulls, self._part_points = None, {}
 
     def measured(self, drawn: list[tuple[int, Camera]]) -> tuple[np.ndarray, np.ndarray]:
         """(object share, part share) of each drawn camera, the least over its states."""
@@ -387,38 +360,12 @@ class _Slots:
                 else:
                     pending.append(i)
 
-    def part_at(self, q: float) -> np.ndarray:
-        """Hull points of the links the joint moves, posed at q (cached per q)."""
-        if q not in self._part_points:
-            from artgen.assets.articulated import hull_points
-            obj, joint = self.variant.object, self.variant.joint
-            if self._hulls is None:
-                self._hulls = {n: hull_points(obj.link_vertices(n))
-                               for n in obj.moved_links(joint)}
-            posed = obj.link_transforms(q={**(self.held or {}), joint: q})
-            self._part_points[q] = np.concatenate(
-                [h @ posed[n][:3, :3].T + posed[n][:3, 3] for n, h in self._hulls.items()])
-        return self._part_points[q]
-
-    def may_see_part(self, i: int, camera: Camera) -> bool:
-        """False when slot i's camera cannot show min_part_pixels of the part at one of
-        its states (:func:`part_pixels_bound`): no measure is needed to refuse it."""
-        if self.measure is None:
-            return True
-        small = measured_camera(camera)
-        need = self.part_min * small.width * small.height
-        return all(part_pixels_bound(camera, self.part_at(q)) >= need for q in self.states[i])
-
     def redraw_for_part(self, slots, aim=None) -> None:
-        """Draw `slots` again until each sees the part or runs out of draws; a camera
-        that cannot show enough of the part (by its projected bound) is not measured."""
+        """Draw `slots` again until each sees the part or runs out of draws."""
         while self.part_seen.sum() < self.need_part:
             drawn = self.draw([i for i in slots if not self.part_seen[i]], aim)
             if not drawn:
                 return
-            drawn = [(i, c) for i, c in drawn if self.may_see_part(i, c)]
-            if not drawn:
-                continue
             fg, part = self.measured(drawn)
             for (i, c), f, p in zip(drawn, fg, part):
                 if f >= self.cam.min_coverage and p >= self.part_min:

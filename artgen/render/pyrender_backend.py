@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from artgen.cameras import CV_TO_GL, Camera  # noqa: E402
 from artgen.render.base import BackendUnavailable, Renderer, RenderSettings  # noqa: E402
-from artgen.render.plan import MEASURE_SIZE, View, measured_camera  # noqa: E402
+from artgen.render.plan import View  # noqa: E402
 from artgen.render.scene import Scene, ScenePart, concatenate  # noqa: E402
 
 
@@ -219,14 +219,15 @@ class PyrenderRenderer(Renderer):
         return rgb, depth, ids
 
     def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
-                size: int = MEASURE_SIZE) -> tuple[np.ndarray, np.ndarray]:
+                size: int = 256) -> tuple[np.ndarray, np.ndarray]:
         """Pixel shares covered by the object and by the part, from label passes at the
         cameras' resolution up to `size` (small parts need the real resolution)."""
         prs, nodes, labels = self._upload(scene)
         part_ids = np.asarray(scene.part_links) + 1
         fg, part, poses = [], [], {}
         for cam, q in zip(cameras, states):
-            small = measured_camera(cam, size)
+            s = min(1.0, size / max(cam.width, cam.height))
+            small = cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
             self._place(prs, nodes, scene, small, q, poses)
             ids, _ = self.labels(prs, labels, small.width, small.height)
             fg.append(float((ids > 0).mean()))
@@ -234,14 +235,15 @@ class PyrenderRenderer(Renderer):
         return np.array(fg), np.array(part)
 
     def occlusion(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
-                  size: int = MEASURE_SIZE) -> np.ndarray:
+                  size: int = 256) -> np.ndarray:
         """(L,) for each link, how many pixels of the part it hides over the views:
         the label pass of the part's links alone against that of the whole scene."""
         prs, nodes, labels = self._upload(scene)
         part_ids = {k + 1 for k in scene.part_links}
         hidden, poses = np.zeros(len(scene.link_names) + 1, np.int64), {}
         for cam, q in zip(cameras, states):
-            small = measured_camera(cam, size)
+            s = min(1.0, size / max(cam.width, cam.height))
+            small = cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
             self._place(prs, nodes, scene, small, q, poses)
             alone, _ = self.labels(prs, labels, small.width, small.height, only=part_ids)
             ids, _ = self.labels(prs, labels, small.width, small.height)
