@@ -16,9 +16,9 @@ test):
 
 The perceptual term is off in every arm: no trained VGG can be had offline here, and a
 random one is no perceptual loss. Monitoring, mask thresholds (`larm calibrate`) and the
-choice of the arm that goes end to end use the val split; the test split is scored
-once, by `artgen larm test` on every checkpoint (the baselines and the counterfactual
-state test included). End to end, `artgen eval` at the models' 64 px on held-out test
+choice of the arm that goes end to end (the best last val PSNR over its seeds) use the
+val split; the test split is scored once, by `artgen larm test` on every checkpoint
+(the baselines and the counterfactual state test included). End to end, `artgen eval` at the models' 64 px on held-out test
 objects: the oracle's views, the chosen arm's, the ablation's, and the chosen arm's
 with the joint type given.
 
@@ -62,14 +62,17 @@ def run_name(arm: str, seed: int) -> str:
     return f"{arm}_seed{seed}"
 
 
-def choose_arm(val: dict, arms: list[str]) -> str:
-    """The state-encoding arm with the best mean part IoU at intermediate states on the
-    val split (over its seeds); the arm that goes end to end."""
-    rows = val["groups"]["intermediate"]
+def last_val_psnr(run: Path) -> float | None:
+    """The run's last held-out PSNR (training monitors the val split)."""
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    return next((m["heldout_psnr"] for m in reversed(lines) if "heldout_psnr" in m), None)
 
+
+def choose_arm(val_psnr: dict[str, float], arms: list[str]) -> str:
+    """The state-encoding arm with the best mean last val PSNR over its seeds: the arm
+    that goes end to end (chosen on val, never on test)."""
     def score(arm):
-        got = [row["part_iou"] for label, row in rows.items()
-               if isinstance(row, dict) and label.startswith(arm + "_seed")]
+        got = [v for name, v in val_psnr.items() if name.startswith(arm + "_seed")]
         return sum(got) / len(got)
     return max((a for a in arms if a != "ablation"), key=score)
 
@@ -85,14 +88,12 @@ def main() -> None:
     parser.add_argument("--val-share", type=float, default=0.15)
     parser.add_argument("--parallel", type=int, default=2,
                         help="trainings at once, one thread each")
-    parser.add_argument("--test-samples", type=int, default=32)
-    parser.add_argument("--val-samples", type=int, default=12,
-                        help="val samples scored to choose the end-to-end arm")
+    parser.add_argument("--test-samples", type=int, default=24)
     parser.add_argument("--grid", type=int, default=6,
                         help="q values of the counterfactual grid over [0, 1]")
     parser.add_argument("--grid-targets", type=int, default=4,
                         help="intermediate targets per sample in the counterfactual test")
-    parser.add_argument("--eval-objects", type=int, default=2)
+    parser.add_argument("--eval-objects", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--quick", action="store_true",
                         help="a smoke run of every stage; writes no results")
@@ -140,15 +141,13 @@ def main() -> None:
         stages.run(f"calibrate {name}", "larm", "calibrate", lasts[name], "--build",
                    out / "data", "--split", "val", "--out", calibrated, done=calibrated)
         ckpts.append(calibrated)
-    for split, n in (("val", args.val_samples), ("test", args.test_samples)):
-        stages.run(f"score {split}", "larm", "test", *ckpts, "--build", out / "data",
-                   "--split", split, "--samples", 1 if args.quick else n,
-                   "--grid", args.grid, "--grid-targets", args.grid_targets,
-                   "--out", out / split,
-                   done=out / split / "heldout.json")
-    val = json.loads((out / "val" / "heldout.json").read_text())
+    stages.run("score test", "larm", "test", *ckpts, "--build", out / "data", "--split",
+               "test", "--samples", 1 if args.quick else args.test_samples, "--grid",
+               args.grid, "--grid-targets", args.grid_targets, "--out", out / "test",
+               done=out / "test" / "heldout.json")
     test = json.loads((out / "test" / "heldout.json").read_text())
-    chosen = choose_arm(val, args.arms) if len(args.arms) > 1 else args.arms[0]
+    val_psnr = {name: last_val_psnr(out / name) for name in names}
+    chosen = choose_arm(val_psnr, args.arms) if len(args.arms) > 1 else args.arms[0]
 
     results.mkdir(parents=True, exist_ok=True)
     manifest = BuildFolder(out / "data").manifest()
@@ -158,17 +157,14 @@ def main() -> None:
     for name in names:
         arm, seed = name.rsplit("_seed", 1)
         run = json.loads((out / name / "run.json").read_text())
-        metrics = [json.loads(x) for x in (out / name / "metrics.jsonl").read_text().splitlines()]
         write_json(results / f"{name}.json", {
             "arm": arm, "seed": int(seed), "steps": steps, "commit": commit(),
             "config": run.get("config"), "train_seconds": stages.record[f"train {name}"][
                 "seconds"] if f"train {name}" in stages.record else None,
-            "val_psnr_last": next((m["heldout_psnr"] for m in reversed(metrics)
-                                   if "heldout_psnr" in m), None),
+            "val_psnr_last": val_psnr[name],
             "data": data,
             "test": {g: test["groups"][g][name] for g in test["groups"]},
-            "counterfactual": test["counterfactual"][name],
-            "val_part_iou_intermediate": val["groups"]["intermediate"][name]["part_iou"]})
+            "counterfactual": test["counterfactual"][name]})
     write_json(results / "baselines.json", {
         "commit": commit(), "data": data,
         "test": {b: {g: test["groups"][g][b] for g in test["groups"]} for b in BASELINES},
