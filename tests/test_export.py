@@ -214,8 +214,8 @@ def test_hugging_face_datasets_loads_a_build_map_style_and_streaming(tmp_path):
 @pytest.mark.slow
 def test_the_shipped_larm_recipe_exports_without_complaint(partnet_root, tmp_path):
     """asset_specs/larm_paired.toml as shipped (one real object, one variant, pyrender
-    instead of Cycles and 128 px instead of 512, for time: neither is a field the
-    export checks) builds data the LARM export takes as it is."""
+    instead of Cycles and 128 px instead of 512, for time; exported for a LARM config
+    at that resolution) builds data the LARM export takes as it is."""
     from artgen import resources
     recipe = load_recipe(resources.folder("asset_specs") / "larm_paired.toml",
                          data_root=str(partnet_root))
@@ -224,7 +224,7 @@ def test_the_shipped_larm_recipe_exports_without_complaint(partnet_root, tmp_pat
     recipe.split.test_share = 0.0
     recipe.plan.camera.width = recipe.plan.camera.height = 128
     Build(recipe, tmp_path / "b").run(progress=False)
-    result = export(tmp_path / "b", "larm", tmp_path / "x")
+    result = export(tmp_path / "b", "larm", tmp_path / "x", resolution=128)
     assert result["samples"] == 2                         # door and drawer
     line = (tmp_path / "x" / "list.txt").read_text().splitlines()[0]
     assert sorted(read_like_larm(line)) == ["0.00", "0.25", "0.50", "0.75", "1.00"]
