@@ -23,7 +23,7 @@ class OverSeeds:
     @property
     def holds(self) -> bool:
         """Nonzero at two standard errors (never with fewer than two seeds)."""
-        return self.n >= 2 and abs(self.mean) > 2 * self.se
+        return self.n >= 2 and abs(self.mean) > max(2 * self.se, 1e-9)   # not float noise
 
     def text(self, digits: int = 3, sign: bool = True) -> str:
         """"mean ± se" (signed for differences; "-" without a value)."""
