@@ -28,6 +28,8 @@ MEASURES = ("psnr", "fg_psnr", "part_psnr", "ssim", "fg_ssim", "depth_err", "fg_
             "part_iou")
 PAIRS = (("token", "ablation"), ("token_x64", "ablation"), ("pixel", "ablation"),
          ("token_x64", "token"), ("pixel", "token"), ("pixel", "token_x64"))
+TABLES = ("runs", "counterfactual", "heldout_intermediate", "heldout_input_state",
+          "differences", "end_to_end")
 NONE_YET = ("_No committed results yet: run `.venv/bin/python benchmarks/larm_evidence.py`, "
             "commit docs/results/larm_evidence/, then this script._")
 
@@ -128,9 +130,7 @@ def tables(results: Path = RESULTS) -> dict[str, str]:
     """Every table's markdown, by name."""
     runs, baselines, end_to_end = load(results)
     if not runs:
-        return {name: NONE_YET for name in ("runs", "counterfactual", "heldout_intermediate",
-                                            "heldout_input_state", "differences",
-                                            "end_to_end")}
+        return {name: NONE_YET for name in TABLES}
     out = {"runs": runs_table(runs), "counterfactual": counterfactual_table(runs),
            "heldout_intermediate": heldout_table(runs, baselines, "intermediate"),
            "heldout_input_state": heldout_table(runs, baselines, "input_state"),

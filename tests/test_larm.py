@@ -589,8 +589,9 @@ def test_the_counterfactual_test_tells_a_model_that_renders_q_from_one_that_igno
     # by hand, for one sample's targets at q = 0.5: the grid's 0.4, 0.5 and 0.6 all show
     # the stored q = 0.5 and tie, |q_hat - q| = (0.1 + 0 + 0.1) / 3
     given, targets = sample_views(str(paired), BuildFolder(paired).index()[0].key)
-    one = Counterfactual({"oracle": Oracle()}, grid)
-    one.add(given, [t for t in targets if t.q == 0.5])
+    one, half = Counterfactual({"oracle": Oracle()}, grid), [t for t in targets if t.q == 0.5]
+    one.add(given, half, {"oracle": Oracle()(given, [t.camera for t in half],
+                                              [t.q for t in half])})
     assert one.result()["oracle"]["q_error"] == pytest.approx(0.2 / 3)
     assert "q_chance" in format_counterfactual(cf) and "frozen" in format_counterfactual(cf)
 

@@ -205,3 +205,10 @@ def test_reading_the_files_alone_gives_the_plan_what_a_full_load_gives(partnet_r
     assert read_articulation(bare).joints.keys() == load_object(folders[0]).joints.keys()
     with pytest.raises(Exception, match="no visual geometry"):
         load_object(bare)
+    # a build plans it from those files alone: its jobs are made, no object error
+    from artgen.builder.plan import plan_build
+    recipe.objects.source, recipe.objects.data_root = "partnet", str(tmp_path)
+    plan = plan_build(recipe, tmp_path / "build")
+    assert [e.error for e in plan.objects] == [""]
+    assert {j.joint for j in plan.jobs} == set(target_joints(load_object(folders[0]),
+                                                             recipe))

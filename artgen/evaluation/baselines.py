@@ -36,32 +36,36 @@ def _view(given, i: int) -> tuple[np.ndarray, ...]:
             every["fg"][i, 0].numpy().astype(bool), every["part"][i, 0].numpy().astype(bool))
 
 
-def _inputs(given) -> tuple[np.ndarray, ...]:
-    """The input views' (rgb (V, H, W, 3) float, depth, fg, part (V, H, W))."""
-    views = [_view(given, i) for i in given.sample["inputs"]]
-    rgb, depth, fg, part = (np.stack(a) for a in zip(*views))
-    return rgb.astype(np.float64), depth, fg, part
-
-
 def _median_depth(depth: np.ndarray, fg: np.ndarray) -> float:
     return float(np.median(depth[fg])) if fg.any() else 0.0
 
 
-def predict(name: str, given, t) -> dict:
-    """Baseline `name`'s answer for target `t`: rgb uint8, depth, fg_mask, part_mask."""
-    if name == NEAREST:
-        rgb, depth, fg, part = _view(given, nearest_input(given, t))
-        depth = np.where(fg, depth, _median_depth(depth, fg)).astype(np.float32)
-        return {"rgb": rgb, "depth": depth, "fg_mask": fg, "part_mask": part}
-    rgb, depth, fg, part = _inputs(given)
-    flat = np.full(t.depth.shape, _median_depth(depth, fg), np.float32)
-    if name == MEAN:
-        return {"rgb": (rgb.mean(0) + 0.5).astype(np.uint8), "depth": flat,
-                "fg_mask": fg.mean(0) > 0.5, "part_mask": part.mean(0) > 0.5}
-    if name == SILHOUETTE:
-        inside = rgb[fg].mean(0) if fg.any() else rgb.reshape(-1, 3).mean(0)
-        outside = rgb[~fg].mean(0) if (~fg).any() else inside
-        image = np.where(t.fg[..., None], inside, outside)
-        return {"rgb": (image + 0.5).astype(np.uint8), "depth": flat, "fg_mask": t.fg,
-                "part_mask": _view(given, nearest_input(given, t))[3]}
-    raise KeyError(f"no baseline named {name!r}: expected one of {', '.join(BASELINES)}")
+class Baselines:
+    """The baselines' answers for the targets of one sample: its input views are read,
+    averaged and measured once, not once per target."""
+
+    def __init__(self, given):
+        self.given = given
+        views = [_view(given, i) for i in given.sample["inputs"]]
+        rgb, depth, fg, part = (np.stack(a) for a in zip(*views))
+        rgb = rgb.astype(np.float64)
+        self.depth = _median_depth(depth, fg)            # the inputs' object depth
+        self.mean = {"rgb": (rgb.mean(0) + 0.5).astype(np.uint8),
+                     "fg_mask": fg.mean(0) > 0.5, "part_mask": part.mean(0) > 0.5}
+        self.inside = rgb[fg].mean(0) if fg.any() else rgb.reshape(-1, 3).mean(0)
+        self.outside = rgb[~fg].mean(0) if (~fg).any() else self.inside
+
+    def predict(self, name: str, t) -> dict:
+        """Baseline `name`'s answer for target `t`: rgb uint8, depth, fg_mask, part_mask."""
+        flat = np.full(t.depth.shape, self.depth, np.float32)
+        if name == NEAREST:
+            rgb, depth, fg, part = _view(self.given, nearest_input(self.given, t))
+            depth = np.where(fg, depth, _median_depth(depth, fg)).astype(np.float32)
+            return {"rgb": rgb, "depth": depth, "fg_mask": fg, "part_mask": part}
+        if name == MEAN:
+            return {**self.mean, "depth": flat}
+        if name == SILHOUETTE:
+            image = np.where(t.fg[..., None], self.inside, self.outside)
+            return {"rgb": (image + 0.5).astype(np.uint8), "depth": flat, "fg_mask": t.fg,
+                    "part_mask": _view(self.given, nearest_input(self.given, t))[3]}
+        raise KeyError(f"no baseline named {name!r}: expected one of {', '.join(BASELINES)}")

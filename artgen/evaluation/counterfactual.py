@@ -37,7 +37,6 @@ def recovered_error(mse: np.ndarray, grid: np.ndarray, q: float) -> float:
 class Counterfactual:
     """Accumulates the test over samples (:meth:`add`) for each model; :meth:`result`
     gives per model the mean of each of :data:`FIGURES` and the number of targets."""
-    name = "counterfactual"
 
     def __init__(self, models: dict, grid=GRID, wrong_by: float = WRONG_BY,
                  per_sample: int | None = None):
@@ -45,24 +44,25 @@ class Counterfactual:
         self.grid = np.asarray(grid, dtype=np.float64)
         self.rows: dict[str, list[dict]] = {label: [] for label in models}
 
-    def add(self, given, targets: list) -> None:
+    def add(self, given, targets: list, at_truth: dict[str, list[dict]]) -> None:
         """Score the intermediate ones of `targets` (evaluation Targets of one sample,
-        whose inputs are `given`): all, or `per_sample` of them spread evenly over the
-        sample's views (each costs a prediction per grid q)."""
-        mid = [t for t in targets if 0.0 < t.q < 1.0]
+        whose inputs are `given`; `at_truth`: each model's predictions of them at their
+        own q, as the held-out table made them): all, or `per_sample` of them spread
+        evenly over the sample's views (each costs a prediction per grid q)."""
+        mid = [n for n, t in enumerate(targets) if 0.0 < t.q < 1.0]
         if not mid:
             return
         if self.per_sample is not None and len(mid) > self.per_sample:
             mid = [mid[k] for k in np.linspace(0, len(mid) - 1, self.per_sample).round()
                    .astype(int)]
         k = len(self.grid)
-        cameras = [t.camera for t in mid for _ in range(k + 1)]
-        qs = [q for t in mid for q in (t.q, *self.grid)]
+        cameras = [targets[n].camera for n in mid for _ in range(k)]
+        qs = [float(q) for _ in mid for q in self.grid]
         for label, predictor in self.models.items():
             items = predictor(given, cameras, qs)
-            for n, t in enumerate(mid):
-                true, *at_grid = items[n * (k + 1):(n + 1) * (k + 1)]
-                self.rows[label].append(self._row(t, true, at_grid))
+            for j, n in enumerate(mid):
+                self.rows[label].append(self._row(targets[n], at_truth[label][n],
+                                                  items[j * k:(j + 1) * k]))
 
     def _row(self, t, true: dict, at_grid: list[dict]) -> dict:
         wrong = np.abs(self.grid - t.q) >= self.wrong_by

@@ -20,7 +20,7 @@ import numpy as np
 from artgen.shards.folder import BuildFolder
 from artgen.cameras import Camera
 from artgen.errors import DataError
-from artgen.evaluation.baselines import BASELINES, predict
+from artgen.evaluation.baselines import BASELINES, Baselines
 from artgen.evaluation.counterfactual import GRID, Counterfactual
 from artgen.larm.infer import Inputs, Predictor, inputs_from_build
 from artgen.metrics import iou, psnr, psnr_from_mse, ssim
@@ -100,15 +100,18 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
         given, targets = sample_views(build, entry.key, seed=seed, size=size)
         for t in targets:
             objects[group_of(t.q)].append(entry.object)
-        for label, predictor in models.items():
-            items = predictor(given, [t.camera for t in targets], [t.q for t in targets])
+        predicted = {label: predictor(given, [t.camera for t in targets],
+                                      [t.q for t in targets])
+                     for label, predictor in models.items()}
+        for label, items in predicted.items():
             for t, item in zip(targets, items):
                 rows[group_of(t.q)][label].append(scores(
                     item["rgb"], item["depth"], item["fg_mask"], item["part_mask"], t))
-        counterfactual.add(given, targets)
+        counterfactual.add(given, targets, predicted)
+        baselines = Baselines(given)
         for t in targets:
             for name in BASELINES:
-                item = predict(name, given, t)
+                item = baselines.predict(name, t)
                 rows[group_of(t.q)][name].append(scores(
                     item["rgb"], item["depth"], item["fg_mask"], item["part_mask"], t))
     out = {"build": str(build), "split": split, "samples": len(entries), "seed": seed,

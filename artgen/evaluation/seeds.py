@@ -26,7 +26,7 @@ class OverSeeds:
         return self.n >= 2 and abs(self.mean) > max(2 * self.se, 1e-9)   # not float noise
 
     def text(self, digits: int = 3, sign: bool = True) -> str:
-        """"mean ± se" (signed for differences; "-" without a value)."""
+        """The text "mean ± se" (signed for differences; "-" without a value)."""
         if math.isnan(self.mean):
             return "-"
         se = "" if math.isnan(self.se) else f" ± {self.se:.{digits}f}"
