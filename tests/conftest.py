@@ -5,9 +5,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
-# Hugging Face `datasets` caches a folder's rows under its name and card, not its
-# contents: a build rebuilt at a path of the same name read back stale rows from a
-# user's cache. The tests read their own builds only.
+# The tests' Hugging Face `datasets` reads go to a cache of their own, not the user's.
 if "HF_DATASETS_CACHE" not in os.environ:
     import tempfile
     os.environ["HF_DATASETS_CACHE"] = tempfile.mkdtemp(prefix="artgen-tests-hf-")

@@ -14,6 +14,7 @@ from artgen.errors import DataError  # noqa: E402
 from artgen.shards.folder import BuildFolder  # noqa: E402
 from artgen.shards.hub import collate, concatenate, larm_sample  # noqa: E402
 from artgen.shards.loader import LarmShards  # noqa: E402
+from artgen.shards.tar import read_tar  # noqa: E402
 
 ARTICULATED = """
 name = "hub"
@@ -98,3 +99,32 @@ def test_static_and_articulated_builds_concatenate_in_either_order(builds):
     six = datasets.load_dataset(str(builds["six"]), split="train")
     with pytest.raises(DataError, match="6 views against 4"):
         concatenate([a, six], ["articulated", "six"])
+
+
+def test_another_build_in_a_folder_of_the_same_name_is_not_read_from_the_cache(
+        builds, tmp_path):
+    """`datasets` keys a local folder's cache by its name and card: the card's sample
+    fingerprint is what tells two `out` folders of one recipe apart."""
+    first = datasets.load_dataset(str(builds["articulated"]), split="train")
+    other = _build(tmp_path / "b", "seed = 1\n" + ARTICULATED.format(views=4))
+    assert other.name == builds["articulated"].name
+    second = datasets.load_dataset(str(other), split="train")
+    expected = {e.key: e.sha256 for e in BuildFolder(other).index("train")}
+    assert sorted(second["__key__"]) == sorted(expected)
+    assert [r["meta.json"] for r in first] != [r["meta.json"] for r in second]
+    folder = BuildFolder(other)
+    on_disk = {k: json.loads(m["meta.json"]) for e in folder.index("train")
+               for k, m in read_tar(folder.shard_path(e.shard)).items()}
+    # datasets' Json column keeps 10 decimals (pandas' JSON): equal to 1e-9
+    assert all(_close(r["meta.json"], on_disk[r["__key__"]]) for r in second)
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and \
+            all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(map(_close, a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return abs(a - b) <= 1e-9 * max(1.0, abs(b))
+    return a == b

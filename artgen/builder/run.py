@@ -24,7 +24,7 @@ from artgen.builder.recipe import Recipe
 from artgen.contract import SCHEMA_VERSION
 from artgen.errors import BuildError, DataError, StorageError, storage_error
 from artgen.files import append_jsonl, parse_json, read_jsonl, write_bytes, write_json
-from artgen.shards.card import CARD, card_text
+from artgen.shards.card import CARD, card_text, fingerprint
 from artgen.shards.folder import SPLITS, BuildFolder, IndexEntry, Manifest
 
 log = logging.getLogger(__name__)
@@ -247,7 +247,8 @@ class Build:
             self.recipe.name, self.recipe.objects.source, self.recipe.plan.total_views,
             self.recipe.render.links, {s: v["samples"] for s, v in splits.items()},
             dict(Counter(o.category for o in usable)), len(usable), __version__,
-            SCHEMA_VERSION).encode())
+            SCHEMA_VERSION, fingerprint((k, e.sha256) for k, e in index.items()
+                                        if k not in lost)).encode())
 
 
 def run_tasks(recipe, out, tasks, on_result, on_start, workers: int, executor: str,

@@ -8,12 +8,18 @@ same for every build of the contract with the same views per sample: ``meta.json
 JSON (its nested records differ between static and articulated builds, renderers and
 lights, which inferred types cannot reconcile), each view's RGB and masks as images and
 its depth EXR as bytes (`artgen.shards.hub` decodes rows to the loader's tensors).
+The config's description carries a fingerprint of the samples: `datasets` keys its
+cache of a local folder by the card and the shard-name patterns, not by the shards, so
+without it a build rebuilt in place (or another of the same folder name) read back the
+first build's rows.
 The body says what was built, from what, and under which terms. Plain text, written
 by hand: no YAML or `datasets` import on the build's path.
 """
 from __future__ import annotations
 
+import hashlib
 import json
+from collections.abc import Iterable
 
 from artgen.contract import VIEW_KINDS, member
 from artgen.shards.folder import BuildFolder
@@ -39,15 +45,22 @@ def features(views: int, links: bool = False) -> list[tuple[str, str]]:
     return cols
 
 
+def fingerprint(samples: Iterable[tuple[str, str]]) -> str:
+    """16 hex digits of sha256 over the (key, sample sha256) pairs, in key order."""
+    lines = "".join(f"{key} {sha}\n" for key, sha in sorted(samples))
+    return hashlib.sha256(lines.encode()).hexdigest()[:16]
+
+
 def _quoted(text: str) -> str:
     return json.dumps(str(text))        # a JSON string is a valid YAML scalar
 
 
 def card_text(recipe: str, source: str, views: int, links: bool, splits: dict[str, int],
               categories: dict[str, int], objects: int, artgen_version: str,
-              schema_version: int) -> str:
+              schema_version: int, samples_fingerprint: str) -> str:
     """The whole README.md: `splits` maps split -> samples (splits without samples are
-    left out of the configs), `categories` category -> objects."""
+    left out of the configs), `categories` category -> objects, `samples_fingerprint`
+    from `fingerprint`."""
     licence, terms = SOURCE_TERMS.get(source, ("other", f"the terms of source '{source}'"))
     present = [s for s, n in splits.items() if n]
     lines = ["---", f"license: {licence}"]
@@ -55,7 +68,9 @@ def card_text(recipe: str, source: str, views: int, links: bool, splits: dict[st
         lines += [f"license_name: {source}-terms"]
     lines += [f"pretty_name: {_quoted(f'artgen build {recipe}')}",
               "tags:", "- articulated-objects", "- novel-view-synthesis", "- webdataset",
-              "configs:", "- config_name: default", "  data_files:"]
+              "configs:", "- config_name: default",
+              f"  description: {_quoted(f'artgen samples {samples_fingerprint}')}",
+              "  data_files:"]
     for split in present:
         lines += [f"  - split: {split}", f"    path: {_quoted(f'{split}-*.tar')}"]
     lines += ["dataset_info:", "  features:"]
