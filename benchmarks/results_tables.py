@@ -135,6 +135,42 @@ def mixed_table() -> list[str]:
                     x["median_textures"]] for x in r["sources"]])
 
 
+def farm_table() -> list[str]:
+    r = _load("farm")
+    if r is None:
+        return _missing("farm.py")
+    return _table(["root", "folders", "objects in the recipe", "target joints", "variants",
+                   "views", "s/view", "shards", "core-hours", "core-hours per object",
+                   "MB per object"],
+                  [[x["root"], f"{x['folders']:,}", f"{x['objects_in_recipe']:,}",
+                    f"{x['target_joints']:,}", f"{x['variants']:,}", f"{x['views']:,}",
+                    r["seconds_per_view"], _gb(x["bytes"]), f"{x['core_hours']:,}",
+                    x["core_hours_per_object_in_recipe"],
+                    round(x["bytes_per_object_in_recipe"] / 1e6)] for x in r["roots"]])
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.0f} MB"
+
+
+def farm_readme() -> list[str]:
+    """The README's line on what the paper recipe costs."""
+    r = _load("farm")
+    if r is None:
+        return _missing("farm.py")
+    shared, big = r["roots"]
+    return [f"`--dry-run` prints views, bytes and core-hours from this machine's measured "
+            f"rate: the paper's recipe ({r['backend']}, {r['size'][0]} px, "
+            f"{r['views_per_variant']} views per variant) came to "
+            f"{shared['core_hours_per_object_in_recipe']} core-hours and "
+            f"{round(shared['bytes_per_object_in_recipe'] / 1e6)} MB of shards per object in "
+            f"its categories; a PartNet-Mobility-sized root of {big['folders']:,} folders "
+            f"(copies of the shared objects, {big['objects_in_recipe']:,} in the recipe's "
+            f"categories) about {round(big['core_hours'], -1):,.0f} core-hours and "
+            f"{_gb(big['bytes'])} ([docs/benchmarks.md](docs/benchmarks.md#planning-a-farm-"
+            "from-a-dry-run))."]
+
+
 def mixed_readme() -> list[str]:
     """The README's lines on the mixed build."""
     r = _load("mixed_sources")
@@ -150,12 +186,13 @@ def mixed_readme() -> list[str]:
                     f"{r['failures']} refused at plan time, {r['qa_failing']} failing QA"]
 
 
-TABLES = {"plan": plan_table, "infinigen": infinigen_table, "mixed_sources": mixed_table, "depth_pixels": depth_table, "depth_timing": depth_timing_table,
-          "census": census_table, "ray_scaling": ray_table}
+TABLES = {"plan": plan_table, "farm": farm_table, "infinigen": infinigen_table,
+          "mixed_sources": mixed_table, "depth_pixels": depth_table,
+          "depth_timing": depth_timing_table, "census": census_table, "ray_scaling": ray_table}
 
 
 README = ROOT / "README.md"
-README_TABLES = {"mixed_readme": mixed_readme}
+README_TABLES = {"mixed_readme": mixed_readme, "farm_readme": farm_readme}
 
 
 def tables(which: dict | None = None) -> dict[str, str]:

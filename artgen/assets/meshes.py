@@ -197,6 +197,15 @@ def remove_doubled_faces(pieces: list[trimesh.Trimesh]) -> tuple[list[trimesh.Tr
     return [result[i] for i in sorted(result)], removed
 
 
+def image_key(image) -> str:
+    """A name for a texture image's content (kept on the image: hashing a 1024^2 image
+    costs milliseconds)."""
+    if "artgen_key" not in image.info:
+        digest = hashlib.blake2b(image.tobytes(), digest_size=6).hexdigest()
+        image.info["artgen_key"] = "image:" + digest
+    return image.info["artgen_key"]
+
+
 def material_key(mesh: trimesh.Trimesh) -> str:
     """A name for the look of a piece: its texture image's content, else its colour.
 
@@ -206,11 +215,7 @@ def material_key(mesh: trimesh.Trimesh) -> str:
     material = getattr(mesh.visual, "material", None)
     image = getattr(material, "image", None)
     if image is not None:
-        # hashing a 1024^2 image costs milliseconds: remember the key on the image
-        if "artgen_key" not in image.info:
-            digest = hashlib.blake2b(image.tobytes(), digest_size=6).hexdigest()
-            image.info["artgen_key"] = "image:" + digest
-        return image.info["artgen_key"]
+        return image_key(image)
     if material is not None and hasattr(material, "main_color"):
         r, g, b, _ = (int(c) for c in material.main_color)
         return f"color:{r:02x}{g:02x}{b:02x}"

@@ -38,6 +38,13 @@ class Census:
     def record(self) -> dict:
         return {"objects": self.rows, "categories": self.categories}
 
+    def plannable(self) -> tuple[set, set]:
+        """(object id, joint) pairs: those whose plan was found, and those not checked
+        within the census's time bound (a build plans them or records the failure)."""
+        ok = {(r["id"], p["joint"]) for r in self.rows for p in r["plans"] if p["ok"]}
+        unchecked = {(r["id"], j) for r in self.rows for j in r.get("unchecked", [])}
+        return ok, unchecked
+
 
 def object_folders(root: str | Path) -> list[Path]:
     """Every PartNet-format object folder directly under `root`, sorted by name."""

@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import copy
+import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 
 from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
@@ -30,3 +32,35 @@ def seconds_per_view(recipe: Recipe, job: Job, views: int = 4) -> tuple[float, f
     finally:
         worker.close()
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What `views` views of a recipe cost on a farm, from one calibration render on
+    this machine (`seconds_per_view` with all of its `cores` busy)."""
+    views: int
+    seconds_per_view: float
+    bytes_per_view: float
+    cores: int
+
+    @property
+    def bytes(self) -> float:
+        return self.bytes_per_view * self.views
+
+    @property
+    def core_hours(self) -> float:
+        return self.seconds_per_view * self.views * self.cores / 3600
+
+    def minutes(self, workers: int) -> float:
+        """Wall minutes on this machine with `workers` workers."""
+        return self.seconds_per_view * self.views / max(1, workers) / 60
+
+    def scaled(self, views: int) -> "Estimate":
+        """The same rates for another number of views."""
+        return Estimate(views, self.seconds_per_view, self.bytes_per_view, self.cores)
+
+
+def estimate(recipe: Recipe, job: Job, views: int) -> Estimate:
+    """`views` views of `recipe` at the rate measured on `job` (`seconds_per_view`)."""
+    seconds, per_view_bytes = seconds_per_view(recipe, job)
+    return Estimate(views, seconds, per_view_bytes, os.cpu_count() or 1)

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import tempfile
 from pathlib import Path
 
@@ -51,7 +50,7 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
     when they were made with the same plan settings, and where new rows are kept;
     `object_seconds` bounds each object's census (joints left unchecked count as
     plannable)."""
-    from artgen.builder.estimate import seconds_per_view
+    from artgen.builder.estimate import estimate
     from artgen.builder.plan import check_variant_count
     info = plan.summary()
     jobs = plan.jobs
@@ -62,10 +61,8 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
                             folders=[o.folder for o in plan.objects], progress=True,
                             seconds=object_seconds)
         print(format_table(census))
-        ok = {(r["id"], p["joint"]) for r in census.rows for p in r["plans"] if p["ok"]}
-        unchecked = {(r["id"], j) for r in census.rows for j in r.get("unchecked", [])}
-        plannable = ok | unchecked
-        jobs = [j for j in plan.jobs if (j.object, j.joint) in plannable]
+        ok, unchecked = census.plannable()
+        jobs = [j for j in plan.jobs if (j.object, j.joint) in ok | unchecked]
         print(f"\n{len(ok)} of {info['joints']} target joints can be planned; the others "
               "would be recorded as plan failures"
               + (f" ({len(unchecked)} not checked in time are counted as plannable)"
@@ -92,15 +89,14 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
           f"{views} views of {recipe.plan.camera.width}x{recipe.plan.camera.height} on "
           f"{recipe.render.backend}, {shards} shards")
     if jobs:
-        per_view, per_view_bytes = seconds_per_view(recipe, jobs[0])
-        total = per_view * views / max(1, workers)
-        cores = os.cpu_count() or 1
-        print(f"calibration: {per_view:.3f} s/view and {per_view_bytes / 1e3:.0f} kB/view "
-              f"on this machine -> about {total / 60:.1f} min with {workers} worker(s) and "
-              f"{human_bytes(per_view_bytes * views)} of shards")
-        print(f"for a farm: {views} views, {human_bytes(per_view_bytes * views)}, about "
-              f"{per_view * views * cores / 3600:.3g} core-hours on {recipe.render.backend} "
-              f"({per_view:.3f} s/view with this machine's {cores} cores; "
+        est = estimate(recipe, jobs[0], views)
+        print(f"calibration: {est.seconds_per_view:.3f} s/view and "
+              f"{est.bytes_per_view / 1e3:.0f} kB/view on this machine -> about "
+              f"{est.minutes(workers):.1f} min with {workers} worker(s) and "
+              f"{human_bytes(est.bytes)} of shards")
+        print(f"for a farm: {views} views, {human_bytes(est.bytes)}, about "
+              f"{est.core_hours:.3g} core-hours on {recipe.render.backend} "
+              f"({est.seconds_per_view:.3f} s/view with this machine's {est.cores} cores; "
               + ("GPU-hours: measure on a GPU machine with benchmarks/gpu.sh)"
                  if recipe.render.backend != "sapien" else "a Vulkan GPU renders it)"))
     return 0

@@ -15,6 +15,7 @@ import trimesh
 from PIL import Image
 
 from artgen.assets.articulated import ArticulatedObject
+from artgen.assets.meshes import image_key
 from artgen.seeding import seed_sequence
 
 HDRI_SUFFIXES = (".hdr", ".exr")
@@ -160,8 +161,12 @@ def build_scene(variant, lighting: LightingConfig | None = None,
     names = list(obj.links)
     parts = []
     for k, name in enumerate(names):
-        plain: dict[tuple, list] = {}       # untextured meshes of this link by colour
-        coloured = []                       # meshes of this link coloured per vertex
+        # a link's meshes of one look drawn as one: PartNet parts come one OBJ file each,
+        # each with its own copy of a texture image the others share (40147: 55 pieces,
+        # 5 images), and a renderer's cost goes per draw call, not per triangle
+        textured: dict[tuple, list] = {}    # by image content and colour
+        plain: dict[tuple, list] = {}       # untextured, by colour
+        coloured = []                       # coloured per vertex
         for p in obj.links[name].parts:
             uv, image, colour = _material(p.mesh)
             vertices = np.asarray(p.mesh.vertices, dtype=np.float32)
@@ -172,7 +177,12 @@ def build_scene(variant, lighting: LightingConfig | None = None,
             elif image is None:
                 plain.setdefault(tuple(colour), []).append((vertices, faces))
             else:
-                parts.append(ScenePart(k, vertices, faces, uv, image, colour))
+                textured.setdefault((image_key(image), tuple(colour)), []).append(
+                    (vertices, faces, uv, image))
+        for (_, colour), meshes in textured.items():
+            parts.append(ScenePart(k, *concatenate([(v, f) for v, f, _, _ in meshes]),
+                                   np.concatenate([uv for _, _, uv, _ in meshes]),
+                                   meshes[0][3], np.array(colour)))
         parts += [ScenePart(k, *concatenate(meshes), None, None, np.array(colour))
                   for colour, meshes in plain.items()]
         if coloured:

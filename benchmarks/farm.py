@@ -1,0 +1,83 @@
+"""The paper recipe's cost on a farm: `python benchmarks/farm.py`.
+
+What `artgen build asset_specs/larm_paper.toml --dry-run` computes, kept: the recipe
+planned over the shared real objects (../shared/partnet_mobility), their census (which
+target joints can be planned), and one calibration render of a real variant on the
+recipe's backend (Cycles, 512 px, 64 samples) for seconds and shard bytes per view.
+Then the same recipe planned over a PartNet-Mobility-sized root (2,346 folders, object
+k a copy of shared object k mod 12, as benchmarks/plan.py makes it), each copy
+plannable where its original is, and costed at the same rates. Written to
+docs/results/farm.json; the tables in docs/benchmarks.md and the README's line are
+made from it by benchmarks/results_tables.py.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from artgen import resources  # noqa: E402
+from artgen.assets.partnet_folder import PartNetFolder  # noqa: E402
+from artgen.builder import load_recipe, plan_build  # noqa: E402
+from artgen.builder.census import run_census  # noqa: E402
+from artgen.builder.estimate import Estimate, estimate  # noqa: E402
+from artgen.files import write_json  # noqa: E402
+from plan import SHARED, synthetic_root  # noqa: E402
+
+OUT = ROOT / "docs" / "results" / "farm.json"
+
+
+def _costs(name: str, folders: int, jobs, est: Estimate) -> dict:
+    objects = {j.object for j in jobs}
+    return {"root": name, "folders": folders, "objects_in_recipe": len(objects),
+            "target_joints": len({(j.object, j.joint) for j in jobs}),
+            "variants": len(jobs), "views": est.views, "bytes": round(est.bytes),
+            "core_hours": round(est.core_hours, 1),
+            "core_hours_per_object_in_recipe": round(est.core_hours / max(1, len(objects)), 2),
+            "bytes_per_object_in_recipe": round(est.bytes / max(1, len(objects)))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", type=int, default=2346, help="size of the big root")
+    parser.add_argument("--workers", type=int, default=2, help="census workers")
+    args = parser.parse_args()
+    recipe = load_recipe(resources.folder("asset_specs") / "larm_paper.toml",
+                         data_root=str(SHARED))
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = plan_build(recipe, Path(tmp) / "shared")
+        census = run_census(SHARED, recipe, workers=args.workers,
+                            folders=[o.folder for o in plan.objects])
+        ok, unchecked = census.plannable()
+        jobs = [j for j in plan.jobs if (j.object, j.joint) in ok | unchecked]
+        rate = estimate(recipe, jobs[0], len(jobs) * recipe.plan.total_views)
+        print(f"calibration on {jobs[0].key}: {rate.seconds_per_view:.2f} s/view, "
+              f"{rate.bytes_per_view / 1e3:.0f} kB/view, {rate.cores} cores")
+        originals = [f.path.name for f in PartNetFolder.under(SHARED)]
+        shared = _costs("the shared objects", len(originals), jobs, rate)
+        big_root = synthetic_root(args.objects, Path(tmp) / "root")
+        big = plan_build(load_recipe(resources.folder("asset_specs") / "larm_paper.toml",
+                                     data_root=str(big_root)), Path(tmp) / "big")
+        big_jobs = [j for j in big.jobs
+                    if (originals[int(j.object) % len(originals)], j.joint) in ok | unchecked]
+        sized = _costs("PartNet-Mobility-sized", args.objects, big_jobs,
+                       rate.scaled(len(big_jobs) * recipe.plan.total_views))
+    result = {"recipe": recipe.name, "backend": recipe.render.backend,
+              "settings": recipe.render.settings,
+              "size": [recipe.plan.camera.width, recipe.plan.camera.height],
+              "views_per_variant": recipe.plan.total_views, "calibrated_on": jobs[0].key,
+              "seconds_per_view": round(rate.seconds_per_view, 3),
+              "bytes_per_view": round(rate.bytes_per_view), "cores": rate.cores,
+              "plannable": len(ok), "unchecked": len(unchecked), "roots": [shared, sized]}
+    for r in result["roots"]:
+        print(r)
+    write_json(OUT, result)
+    print(f"written to {OUT}")
+
+
+if __name__ == "__main__":
+    main()
