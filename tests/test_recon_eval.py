@@ -115,7 +115,8 @@ def test_eval_cli_with_the_oracle_and_with_a_tiny_checkpoint(tmp_path, capsys):
     assert results["lpips"] == "not computed: no LPIPS weights given"
     assert results["clip"].startswith("CLIP image similarity")
     assert 0.5 < results["rows"][0]["appearance_clip"] <= 1.0 + 1e-6
-    # an untrained checkpoint runs end to end and is scored as what it is
+    # an untrained checkpoint runs end to end and is scored as what it is (the plumbing:
+    # 128 px views, 3 states)
     config = parse_config({"model": {"width": 32, "layers": 1, "heads": 4},
                            "data": {"size": 64}})
     torch.manual_seed(0)
@@ -125,6 +126,7 @@ def test_eval_cli_with_the_oracle_and_with_a_tiny_checkpoint(tmp_path, capsys):
     from helpers import lpips_files
     _, backbone, linear = lpips_files(tmp_path)
     assert main(["eval", str(spec), "--points", "5000", "--checkpoint", str(ckpt),
+                 "--size", "128", "--states", "3",
                  "--lpips-backbone", str(backbone), "--lpips-linear", str(linear),
                  "--out", str(tmp_path / "m")]) == 0
     results = json.loads((tmp_path / "m" / "results.json").read_text())

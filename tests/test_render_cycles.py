@@ -12,6 +12,7 @@ from artgen.augment import make_variant
 from artgen.metrics import iou
 from artgen.render import RenderError, get_renderer, plan_views
 from artgen.render.plan import CameraConfig, Plan, PlanConfig, View
+from artgen.render.raycast import depth_disagreement
 from artgen.render.scene import LightingConfig
 
 if importlib.util.find_spec("bpy") is None:   # never import bpy here: it lives in the worker
@@ -55,6 +56,16 @@ def test_cycles_and_pyrender_agree_on_labels(partnet_root, cycles):
     fg = a.fg > 0
     assert abs(float(a.rgb[fg].mean()) - float(b.rgb[fg].mean())) < 60
     assert b.meta["renderer"]["name"] == "cycles" and "bpy" in b.meta["renderer"]["version"]
+
+
+def test_every_depth_pixel_agrees_with_an_independent_ray_cast(partnet_root, cycles):
+    """Cycles too: no pixel both it and a ray cast of the posed object see is off by
+    more than 0.01 (the cabinet whose lid pyrender's rasterized depth left by 0.5)."""
+    variant = make_variant(load_object(partnet_root / "40147"), "joint_0", 0, seed=0)
+    plan = plan_views(variant, PlanConfig(views=8, camera=CameraConfig(96, 96)))
+    got = depth_disagreement(cycles.render(variant, plan), variant)
+    assert got["bad_pixels"] == got["ties"] + got["cracks"] <= 1, got
+    assert got["worst"] < 0.05 and got["fg_only"] <= 2, got
 
 
 def test_worker_is_reused_recycled_and_replaced_when_it_dies(box_variant):
