@@ -112,8 +112,7 @@ def agreement(a: Observation, b: Observation, points: np.ndarray, motions: np.nd
     with np.errstate(invalid="ignore"):
         inside = (z > 0) & (u >= 0) & (v >= 0) & (u < w) & (v < h)
         pixel = np.where(inside, v * w + u, h * w).astype(np.intp)
-    surface = np.append(np.where(b.part, b.depth, np.nan).ravel(), np.nan)  # NaN: no part
-    return (np.abs(surface[pixel] - z) < tol).mean(1)
+    return (np.abs(b.part_surface()[pixel] - z) < tol).mean(1)
 
 
 def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.ndarray,
@@ -175,12 +174,14 @@ def refine_joint(rows: list[list[Observation]], axis: np.ndarray, origin: np.nda
 
     def score(x) -> float:
         a, c, kk = joint(x)
-        total = 0.0
+        total, motions = 0.0, {}                 # one motion per step in q
         for obs_a, obs_b, points, tol in sets:
-            m = np.eye(4)
-            m[:3, :3] = Rotation.from_rotvec(kk * (obs_b.q - obs_a.q) * a).as_matrix()
-            m[:3, 3] = c - m[:3, :3] @ c
-            total += agreement(obs_a, obs_b, points, m[None], tol)[0]
+            dq = obs_b.q - obs_a.q
+            if dq not in motions:
+                m = motions[dq] = np.eye(4)[None]
+                m[0, :3, :3] = Rotation.from_rotvec(kk * dq * a).as_matrix()
+                m[0, :3, 3] = c - m[0, :3, :3] @ c
+            total += agreement(obs_a, obs_b, points, motions[dq], tol)[0]
         return total / len(sets)
 
     start = score(np.zeros(5))

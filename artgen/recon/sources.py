@@ -9,7 +9,7 @@ planar depth, foreground and part masks. Two exist:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
 import numpy as np
@@ -26,6 +26,15 @@ class Observation:
     depth: np.ndarray        # (H, W) float32, 0 = no surface
     fg: np.ndarray           # (H, W) bool
     part: np.ndarray         # (H, W) bool
+    _surface: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+
+    def part_surface(self) -> np.ndarray:
+        """The part's depth per pixel, flattened, NaN off the part, and one NaN past the
+        end (where points outside the image look). Kept: render and compare asks for it
+        at every step of its searches."""
+        if self._surface is None:
+            self._surface = np.append(np.where(self.part, self.depth, np.nan).ravel(), np.nan)
+        return self._surface
 
 
 class ViewSource(Protocol):
