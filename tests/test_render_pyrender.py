@@ -243,3 +243,19 @@ def test_a_variant_renders_bit_for_bit_in_every_process(partnet_root):
                            capture_output=True, text=True, check=True).stdout
             for _ in range(3)}
     assert len(runs) == 1
+
+
+def test_a_links_meshes_of_one_look_are_one_part(partnet_root):
+    """PartNet-Mobility gives every piece its own copy of a shared texture image: the
+    scene draws one part per link and look (image content, colour), every face kept."""
+    from artgen.assets.meshes import image_key
+    from artgen.render.scene import build_scene
+    obj = load_object(partnet_root / "40147")
+    scene = build_scene(make_variant(obj, "joint_0", 0, seed=0))
+    looks = {(p.link, image_key(p.texture) if p.texture is not None else None,
+              tuple(p.colour)) for p in scene.parts}
+    pieces = [p for link in obj.links.values() for p in link.parts]
+    assert len(scene.parts) == len(looks) < len(pieces) // 3          # 13 of 57
+    assert sum(len(p.faces) for p in scene.parts) == sum(len(p.mesh.faces) for p in pieces)
+    for p in scene.parts:
+        assert p.uv is None or len(p.uv) == len(p.vertices)
