@@ -13,6 +13,7 @@ made from it by benchmarks/results_tables.py.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tempfile
 from pathlib import Path
@@ -29,6 +30,12 @@ from artgen.files import write_json  # noqa: E402
 from plan import SHARED, synthetic_root  # noqa: E402
 
 OUT = ROOT / "docs" / "results" / "farm.json"
+
+
+def _over(recipe, root: Path):
+    """`recipe` with its objects read from `root`."""
+    return dataclasses.replace(recipe, objects=dataclasses.replace(recipe.objects,
+                                                                   data_root=str(root)))
 
 
 def _costs(name: str, folders: int, jobs, est: Estimate) -> dict:
@@ -53,17 +60,17 @@ def main() -> None:
         census = run_census(SHARED, recipe, workers=args.workers,
                             folders=[o.folder for o in plan.objects])
         ok, unchecked = census.plannable()
-        jobs = [j for j in plan.jobs if (j.object, j.joint) in ok | unchecked]
+        plannable = ok | unchecked
+        jobs = [j for j in plan.jobs if (j.object, j.joint) in plannable]
         rate = estimate(recipe, jobs[0], len(jobs) * recipe.plan.total_views)
         print(f"calibration on {jobs[0].key}: {rate.seconds_per_view:.2f} s/view, "
               f"{rate.bytes_per_view / 1e3:.0f} kB/view, {rate.cores} cores")
         originals = [f.path.name for f in PartNetFolder.under(SHARED)]
         shared = _costs("the shared objects", len(originals), jobs, rate)
         big_root = synthetic_root(args.objects, Path(tmp) / "root")
-        big = plan_build(load_recipe(resources.folder("asset_specs") / "larm_paper.toml",
-                                     data_root=str(big_root)), Path(tmp) / "big")
+        big = plan_build(_over(recipe, big_root), Path(tmp) / "big")
         big_jobs = [j for j in big.jobs
-                    if (originals[int(j.object) % len(originals)], j.joint) in ok | unchecked]
+                    if (originals[int(j.object) % len(originals)], j.joint) in plannable]
         sized = _costs("PartNet-Mobility-sized", args.objects, big_jobs,
                        rate.scaled(len(big_jobs) * recipe.plan.total_views))
     result = {"recipe": recipe.name, "backend": recipe.render.backend,

@@ -21,6 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from evidence_tables import _head, _row, fill, stale  # noqa: E402
 
+from artgen.render.plan import human_bytes  # noqa: E402
+
 RESULTS = ROOT / "docs" / "results"
 DOC = ROOT / "docs" / "benchmarks.md"
 
@@ -144,13 +146,9 @@ def farm_table() -> list[str]:
                    "MB per object"],
                   [[x["root"], f"{x['folders']:,}", f"{x['objects_in_recipe']:,}",
                     f"{x['target_joints']:,}", f"{x['variants']:,}", f"{x['views']:,}",
-                    r["seconds_per_view"], _gb(x["bytes"]), f"{x['core_hours']:,}",
+                    r["seconds_per_view"], human_bytes(x["bytes"]), f"{x['core_hours']:,}",
                     x["core_hours_per_object_in_recipe"],
                     round(x["bytes_per_object_in_recipe"] / 1e6)] for x in r["roots"]])
-
-
-def _gb(n: float) -> str:
-    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.0f} MB"
 
 
 def farm_readme() -> list[str]:
@@ -167,7 +165,7 @@ def farm_readme() -> list[str]:
             f"its categories; a PartNet-Mobility-sized root of {big['folders']:,} folders "
             f"(copies of the shared objects, {big['objects_in_recipe']:,} in the recipe's "
             f"categories) about {round(big['core_hours'], -1):,.0f} core-hours and "
-            f"{_gb(big['bytes'])} ([docs/benchmarks.md](docs/benchmarks.md#planning-a-farm-"
+            f"{human_bytes(big['bytes'])} ([docs/benchmarks.md](docs/benchmarks.md#planning-a-farm-"
             "from-a-dry-run))."]
 
 

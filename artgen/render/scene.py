@@ -164,8 +164,7 @@ def build_scene(variant, lighting: LightingConfig | None = None,
         # a link's meshes of one look drawn as one: PartNet parts come one OBJ file each,
         # each with its own copy of a texture image the others share (40147: 55 pieces,
         # 5 images), and a renderer's cost goes per draw call, not per triangle
-        textured: dict[tuple, list] = {}    # by image content and colour
-        plain: dict[tuple, list] = {}       # untextured, by colour
+        looks: dict[tuple, list] = {}       # (image content or None, colour) -> meshes
         coloured = []                       # coloured per vertex
         for p in obj.links[name].parts:
             uv, image, colour = _material(p.mesh)
@@ -174,17 +173,16 @@ def build_scene(variant, lighting: LightingConfig | None = None,
             per_vertex = _vertex_colours(p.mesh)
             if per_vertex is not None:
                 coloured.append((vertices, faces, per_vertex))
-            elif image is None:
-                plain.setdefault(tuple(colour), []).append((vertices, faces))
             else:
-                textured.setdefault((image_key(image), tuple(colour)), []).append(
-                    (vertices, faces, uv, image))
-        for (_, colour), meshes in textured.items():
+                key = (None if image is None else image_key(image), tuple(colour))
+                looks.setdefault(key, []).append((vertices, faces, uv, image))
+        # textured looks first, then plain colours, each in order of first appearance
+        for (_, colour), meshes in sorted(looks.items(), key=lambda kv: kv[0][0] is None):
+            image = meshes[0][3]
             parts.append(ScenePart(k, *concatenate([(v, f) for v, f, _, _ in meshes]),
+                                   None if image is None else
                                    np.concatenate([uv for _, _, uv, _ in meshes]),
-                                   meshes[0][3], np.array(colour)))
-        parts += [ScenePart(k, *concatenate(meshes), None, None, np.array(colour))
-                  for colour, meshes in plain.items()]
+                                   image, np.array(colour)))
         if coloured:
             parts.append(ScenePart(k, *concatenate([(v, f) for v, f, _ in coloured]), None,
                                    None, np.ones(4), np.concatenate([c for _, _, c in coloured])))
