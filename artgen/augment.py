@@ -6,7 +6,7 @@ image or a colour change together). Scaling is applied at the URDF zero configur
 with joint lines mapped as lines (see :meth:`ArticulatedObject.transformed`), so the
 articulated motion is that of the scaled object for any axis direction, and prismatic
 travel scales with the stretch along its axis. Pieces without UVs that get a texture
-are given UVs by xatlas. Every draw comes from ``seed_sequence(seed, object, joint,
+are given UVs by xatlas (in a helper process: :mod:`artgen.unwrap`). Every draw comes from ``seed_sequence(seed, object, joint,
 index)`` and is recorded.
 """
 from __future__ import annotations
@@ -16,13 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-import xatlas
 
 from artgen.assets.articulated import ArticulatedObject, Link, MeshPart
 from artgen.assets.meshes import material_key
 from artgen.assets.textures import TextureBank, TextureEntry
 from artgen.errors import UsageError
 from artgen.seeding import seed_sequence
+from artgen.unwrap import Unwrapper
 from artgen.variant import OTHERS, STATIC, Variant
 
 
@@ -36,6 +36,7 @@ class AugmentConfig:
 
 _ATLAS_CACHE: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 _ATLAS_CACHE_SIZE = 4096
+_UNWRAP = Unwrapper()       # xatlas in a helper process (see artgen.unwrap: it can hang)
 
 
 def _atlas(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -46,8 +47,7 @@ def _atlas(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if key not in _ATLAS_CACHE:
         if len(_ATLAS_CACHE) >= _ATLAS_CACHE_SIZE:
             _ATLAS_CACHE.pop(next(iter(_ATLAS_CACHE)))
-        _ATLAS_CACHE[key] = xatlas.parametrize(mesh.vertices.astype(np.float32),
-                                               mesh.faces.astype(np.uint32))
+        _ATLAS_CACHE[key] = _UNWRAP(mesh.vertices, mesh.faces)
     return _ATLAS_CACHE[key]
 
 

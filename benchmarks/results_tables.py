@@ -184,9 +184,55 @@ def mixed_readme() -> list[str]:
                     f"{r['failures']} refused at plan time, {r['qa_failing']} failing QA"]
 
 
+def recon_meshes_table() -> list[str]:
+    r = _load("recon_meshes")
+    if r is None:
+        return _missing("recon_meshes.py")
+    return _table(["object", "joints", "faces kept", "faces", "asset", "CD", "F@0.05",
+                   "CD vis", "F vis", "App PSNR", "meshes s", "render s/view"],
+                  [[x["object"], x["joints"], f"{x['keep_faces']:g}", f"{x['faces']:,}",
+                    human_bytes(x["bytes"]), f"{x['chamfer_all']:.4f}",
+                    f"{x['fscore_all']:.3f}", f"{x['chamfer_visible']:.4f}",
+                    f"{x['fscore_visible']:.3f}", f"{x['appearance_psnr']:.2f}",
+                    f"{x['meshes_s']:.1f}", f"{x['render_s_per_view']:.3f}"]
+                   for x in r["rows"]])
+
+
+def _eval_table(name: str, command: str) -> list[str]:
+    """`artgen eval`'s summary table from its committed results.json, and the range of
+    seconds per reconstruction and the worst joint errors."""
+    from artgen.recon.evaluate import format_table
+    r = _load(name)
+    if r is None:
+        return [f"_No committed results yet: run `{command}` and copy its results.json "
+                f"to docs/results/{name}.json._"]
+    seconds = [row["seconds"]["total"] for row in r["rows"]]
+    parts = [(row["object"], p) for row in r["rows"] for p in row["parts"]]
+    name_, worst = max(parts, key=lambda x: x[1]["joint_errors"]["axis_angle"])
+    mr = max(p["joint_errors"]["motion_range"] for _, p in parts)
+    return ["```", format_table(r["table"]), "```", "",
+            f"{len(parts)} joints from `{command}`; reconstruction (joint, meshes, asset) "
+            f"took {min(seconds):.0f}-{max(seconds):.0f} s per row here (median "
+            f"{np.median(seconds):.0f} s), the metrics more. The worst axis is "
+            f"{np.degrees(worst['joint_errors']['axis_angle']):.2f} degrees off "
+            f"({name_}, {worst['joint']}); M_r is at most {mr:.3f}."]
+
+
+def eval_shared_table() -> list[str]:
+    return _eval_table("eval_shared", "artgen eval ../shared/partnet_mobility/*/ --out OUT")
+
+
+def eval_mixed_table() -> list[str]:
+    return _eval_table("eval_mixed", "artgen eval ../shared/partnet_mobility/7128 "
+                       "../shared/partnet_mobility/40147 asset_specs/objects/"
+                       "{storage_furniture,table,refrigerator,safe}.toml --out OUT")
+
+
 TABLES = {"plan": plan_table, "farm": farm_table, "infinigen": infinigen_table,
           "mixed_sources": mixed_table, "depth_pixels": depth_table,
-          "depth_timing": depth_timing_table, "census": census_table, "ray_scaling": ray_table}
+          "depth_timing": depth_timing_table, "census": census_table, "ray_scaling": ray_table,
+          "recon_meshes": recon_meshes_table, "eval_shared": eval_shared_table,
+          "eval_mixed": eval_mixed_table}
 
 
 README = ROOT / "README.md"

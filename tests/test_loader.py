@@ -122,44 +122,48 @@ def test_workers_cover_every_sample_once(fixture, request):
     assert sorted(keys) == all_keys(folder)
 
 
-def _ddp_reader(rank, folder, init, out, balances):
-    """One DDP rank: for each balance, a plain `for batch in loader` loop with an
-    all-reduce per batch, as a trainer has; a rank with fewer batches would leave the
+def _ddp_reader(rank, folders, init, out, balances):
+    """One DDP rank: for each folder and balance, a plain `for batch in loader` loop with
+    an all-reduce per batch, as a trainer has; a rank with fewer batches would leave the
     other waiting."""
     import torch.distributed as dist
     dist.init_process_group("gloo", init_method=init, rank=rank, world_size=2)
-    for balance in balances:
-        ds = LarmShards(folder, inputs=2, seed=7, epoch=1, balance=balance)
-        keys = []
-        for b in DataLoader(ds, batch_size=1, num_workers=2):
-            dist.all_reduce(torch.ones(1))
-            keys += b["key"]
-        Path(out, f"rank{rank}_{balance}.json").write_text(json.dumps(keys))
+    for name, folder in folders.items():
+        for balance in balances:
+            ds = LarmShards(folder, inputs=2, seed=7, epoch=1, balance=balance)
+            keys = []
+            for b in DataLoader(ds, batch_size=1, num_workers=2):
+                dist.all_reduce(torch.ones(1))
+                keys += b["key"]
+            Path(out, f"rank{rank}_{name}_{balance}.json").write_text(json.dumps(keys))
     dist.destroy_process_group()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fixture", ["uneven_shards", "few_shards"])
-def test_ddp_ranks_get_equal_counts_and_pad_sees_every_sample(fixture, request, tmp_path):
+def test_ddp_ranks_get_equal_counts_and_pad_sees_every_sample(uneven_shards, few_shards,
+                                                              tmp_path):
     """Two real ranks (gloo, two workers each) over shards whose counts do not split
-    evenly: the same number of batches on both, so the all-reduce loop ends; `pad`
-    covers every sample (the only repeats make up the shorter rank), `drop` repeats
-    nothing (both read in one pair of ranks, one after the other)."""
-    folder = request.getfixturevalue(fixture)
+    evenly (uneven shards; fewer shards than readers): the same number of batches on
+    both, so the all-reduce loop ends; `pad` covers every sample (the only repeats make
+    up the shorter rank), `drop` repeats nothing (all read by one pair of ranks, one
+    after the other)."""
     import torch.multiprocessing as tmp
-    tmp.spawn(_ddp_reader, args=(str(folder), f"file://{tmp_path}/init", str(tmp_path),
+    folders = {"uneven": str(uneven_shards), "few": str(few_shards)}
+    tmp.spawn(_ddp_reader, args=(folders, f"file://{tmp_path}/init", str(tmp_path),
                                  ["pad", "drop"]), nprocs=2, join=True)
-    keys = all_keys(folder)
-    for balance in ("pad", "drop"):
-        a, b = (json.loads((tmp_path / f"rank{r}_{balance}.json").read_text())
-                for r in (0, 1))
-        assert len(a) == len(b), balance
-        if balance == "pad":
-            assert set(a) | set(b) == set(keys)
-            assert len(a) + len(b) - len(keys) == len(a + b) - len(set(a) | set(b)) < len(keys)
-        else:
-            assert len(a + b) == len(set(a + b)) and set(a + b) <= set(keys)
-            assert len(a) + len(b) >= len(keys) - 2 * 4      # at most a shard per rank cut
+    for name, folder in folders.items():
+        keys = all_keys(Path(folder))
+        for balance in ("pad", "drop"):
+            a, b = (json.loads((tmp_path / f"rank{r}_{name}_{balance}.json").read_text())
+                    for r in (0, 1))
+            assert len(a) == len(b), (name, balance)
+            if balance == "pad":
+                assert set(a) | set(b) == set(keys)
+                assert len(a) + len(b) - len(keys) == len(a + b) - len(set(a) | set(b)) \
+                    < len(keys)
+            else:
+                assert len(a + b) == len(set(a + b)) and set(a + b) <= set(keys)
+                assert len(a) + len(b) >= len(keys) - 2 * 4    # at most a shard per rank cut
 
 
 def test_rank_quotas_are_equal_and_pad_or_cut_the_fewest():

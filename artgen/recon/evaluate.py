@@ -319,14 +319,15 @@ def summary(rows: list[dict]) -> dict:
 
 
 def format_table(table: dict) -> str:
-    head = ["category", "n"] + [t for _, t, _ in COLUMNS]
+    """The summary as text, without the columns no row has (the oracle has no NVS)."""
+    rows = {cat: values for cat, values in table.items() if cat != "success_rate"}
+    columns = [c for c in COLUMNS if any(c[0] in values for values in rows.values())]
+    head = ["category", "n"] + [t for _, t, _ in columns]
     lines = ["  ".join(f"{h:>9s}" for h in head)]
-    for cat, values in table.items():
-        if cat == "success_rate":
-            continue
+    for cat, values in rows.items():
         cells = [f"{cat[:9]:>9s}", f"{values['n']:>9d}"]
         cells += [f"{fmt.format(values[k]):>9s}" if k in values else f"{'-':>9s}"
-                  for k, _, fmt in COLUMNS]
+                  for k, _, fmt in columns]
         lines.append("  ".join(cells))
     rates = table.get("success_rate", {})
     lines.append("success: " + ", ".join(f"{k} {v:.0%}" for k, v in sorted(rates.items())))

@@ -34,6 +34,7 @@ class FusionConfig:
     distance: float = 1.6
     fov_deg: float = 40.0
     size: int = 256
+    keep_faces: float = 0.25        # quadric decimation to this share of the faces (1: none)
 
 
 def fusion_cameras(c: FusionConfig) -> list[Camera]:
@@ -66,12 +67,16 @@ def _integrate(volume, o: Observation, mask: np.ndarray, extrinsic: np.ndarray) 
     volume.integrate(rgbd, intrinsic, extrinsic)
 
 
-def _mesh(volume) -> trimesh.Trimesh:
-    m = volume.extract_triangle_mesh()
+def _trimesh(m) -> trimesh.Trimesh:
+    """An Open3D mesh with vertex colours as a trimesh one."""
     colours = (np.asarray(m.vertex_colors) * 255 + 0.5).astype(np.uint8)
-    mesh = trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.triangles),
+    return trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.triangles),
                            vertex_colors=np.c_[colours, np.full(len(colours), 255, np.uint8)],
                            process=False)
+
+
+def _mesh(volume) -> trimesh.Trimesh:
+    mesh = _trimesh(volume.extract_triangle_mesh())
     # drop specks: connected components with under 1% of the faces (fusion noise)
     if len(mesh.faces):
         labels = trimesh.graph.connected_component_labels(mesh.face_adjacency,
@@ -80,6 +85,20 @@ def _mesh(volume) -> trimesh.Trimesh:
         mesh.update_faces(sizes[labels] >= min(0.01 * len(mesh.faces), sizes.max()))
         mesh.remove_unreferenced_vertices()
     return mesh
+
+
+def decimate(mesh: trimesh.Trimesh, keep: float) -> trimesh.Trimesh:
+    """`mesh` with `keep` of its faces (Open3D's quadric decimation, vertex colours
+    carried): marching cubes gives a face or two per voxel of surface, flat sides
+    included, four times more than the geometry needs (docs/recon.md, Meshes)."""
+    import open3d as o3d
+    if keep >= 1 or not len(mesh.faces):
+        return mesh
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices),
+                                  o3d.utility.Vector3iVector(mesh.faces))
+    m.vertex_colors = o3d.utility.Vector3dVector(mesh.visual.vertex_colors[:, :3] / 255.0)
+    m = m.simplify_quadric_decimation(max(1, int(len(mesh.faces) * keep)))
+    return _trimesh(m)
 
 
 def fuse(source: ViewSource, joint: JointEstimate, config: FusionConfig | None = None
@@ -119,4 +138,4 @@ def fuse_parts(sources: list[tuple[ViewSource, JointEstimate]],
                 near |= cKDTree(part.vertices).query(centres)[0] < 2 * c.voxel
         body_mesh.update_faces(~near)
         body_mesh.remove_unreferenced_vertices()
-    return body_mesh, parts
+    return decimate(body_mesh, c.keep_faces), [decimate(p, c.keep_faces) for p in parts]

@@ -12,12 +12,15 @@ from artgen.recon.matching import weigh, weighted_norm
 
 
 def kabsch(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) minimising |R p + t - q|^2."""
-    cp, cq = p.mean(0), q.mean(0)
-    u, _, vt = np.linalg.svd((p - cp).T @ (q - cq))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    r = vt.T @ np.diag([1, 1, d]) @ u.T
-    return r, cq - r @ cp
+    """(R, t) minimising |R p + t - q|^2; stacked pairs (..., n, 3) give stacked fits
+    (..., 3, 3), (..., 3): RANSAC fits all its samples in one call."""
+    cp, cq = p.mean(-2), q.mean(-2)
+    u, _, vt = np.linalg.svd(np.swapaxes(p - cp[..., None, :], -1, -2) @ (q - cq[..., None, :]))
+    v, ut = np.swapaxes(vt, -1, -2), np.swapaxes(u, -1, -2)
+    flip = np.ones(v.shape[:-1])                        # diag(1, 1, det) against reflections
+    flip[..., 2] = np.sign(np.linalg.det(v @ ut))
+    r = (v * flip[..., None, :]) @ ut
+    return r, cq - (r @ cp[..., None])[..., 0]
 
 
 def _solve_constrained(a: np.ndarray, b: np.ndarray, rcond: float = 1e-2) -> np.ndarray:
@@ -56,13 +59,13 @@ def ransac_rigid(p: np.ndarray, q: np.ndarray, rng: np.random.Generator,
                  threshold: float, iterations: int = 200,
                  sqrt_w: np.ndarray | None = None) -> np.ndarray:
     """Inlier mask of the best rigid motion of 3-point samples (refit on inliers); with
-    `sqrt_w` residuals are measured with the pairs' weights."""
+    `sqrt_w` residuals are measured with the pairs' weights. The samples are fitted
+    in one stacked call."""
     best = np.zeros(len(p), bool)
     if len(p) < 3:
         return best
-    for _ in range(iterations):
-        idx = rng.choice(len(p), 3, replace=False)
-        r, t = kabsch(p[idx], q[idx])
+    idx = np.stack([rng.choice(len(p), 3, replace=False) for _ in range(iterations)])
+    for r, t in zip(*kabsch(p[idx], q[idx])):
         inl = weighted_norm(sqrt_w, p @ r.T + t - q) < threshold
         if inl.sum() > best.sum():
             best = inl
@@ -81,6 +84,12 @@ def _angles(a: np.ndarray) -> tuple[float, float]:
     return float(np.arccos(np.clip(a[2], -1, 1))), float(np.arctan2(a[1], a[0]))
 
 
+def _turn(a: np.ndarray, angle: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Each row of v (N, 3) turned by its angle (N,) about the unit axis a (Rodrigues)."""
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    return v * c + np.cross(a, v) * s + np.outer(v @ a, a) * (1 - c)
+
+
 #: Function evaluations a revolute fit may take. A hinge converges in a few dozen; a
 #: translation fitted as a rotation drifts its axis outwards for hundreds (a minute on
 #: a zoomed drawer's pairs), and is told apart by `choose_type` all the same.
@@ -91,7 +100,8 @@ def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = Non
                  ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """(axis, origin, angle per unit q, residuals) by robust least squares (soft L1
     beyond `scale`) on the (weighted) residuals, initialised from the rigid motion of
-    the pairs with the largest |dq|."""
+    the pairs with the largest |dq|. The parameters are the axis's polar angles, the
+    axis point and the angle per unit q; the Jacobian is analytic."""
     big = np.abs(dq) == np.abs(dq).max()
     r, t = rigid_fit(p[big], q[big], None if sqrt_w is None else sqrt_w[big])
     rotvec = Rotation.from_matrix(r).as_rotvec()
@@ -101,15 +111,42 @@ def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = Non
     k0 = angle / np.abs(dq[big]).mean() * np.sign(dq[big].mean())
 
     def residual(x):
-        a = _unit(x[0], x[1])
-        c = x[2:5]
-        rot = Rotation.from_rotvec((x[5] * dq)[:, None] * a).as_matrix()
-        return np.einsum("nij,nj->ni", rot, p - c) + c - q
+        return _turn(_unit(x[0], x[1]), x[5] * dq, p - x[2:5]) + x[2:5] - q
+
+    def jacobian(x):
+        """d residual / d x, (N, 3, 6): R v turns with the axis (through its two polar
+        derivatives), c enters as (I - R) and the angle per unit q as dq a x R v."""
+        theta, phi, c, k = x[0], x[1], x[2:5], x[5]
+        a, v, angle = _unit(theta, phi), p - c, k * dq
+        cos, sin = np.cos(angle)[:, None], np.sin(angle)[:, None]
+        jac = np.empty((len(p), 3, 6))
+        for col, da in enumerate((np.array([np.cos(theta) * np.cos(phi),
+                                             np.cos(theta) * np.sin(phi), -np.sin(theta)]),
+                                  np.array([-np.sin(theta) * np.sin(phi),
+                                            np.sin(theta) * np.cos(phi), 0.0]))):
+            jac[:, :, col] = (np.cross(da, v) * sin
+                              + (np.outer(v @ a, da) + np.outer(v @ da, a)) * (1 - cos))
+        rot = (cos[:, :, None] * np.eye(3) + sin[:, :, None] * _cross_matrix(a)
+               + (1 - cos)[:, :, None] * np.outer(a, a))
+        jac[:, :, 2:5] = np.eye(3) - rot
+        jac[:, :, 5] = np.cross(a, _turn(a, angle, v)) * dq[:, None]
+        return jac
 
     x = least_squares(lambda x: weigh(sqrt_w, residual(x)).ravel(),
-                      np.r_[_angles(axis0), c0, k0], loss="soft_l1", f_scale=scale,
-                      max_nfev=REVOLUTE_EVALS).x
+                      np.r_[_angles(axis0), c0, k0],
+                      jac=lambda x: _weigh_jacobian(sqrt_w, jacobian(x)),
+                      loss="soft_l1", f_scale=scale, max_nfev=REVOLUTE_EVALS).x
     return _unit(x[0], x[1]), x[2:5], x[5], residual(x)
+
+
+def _cross_matrix(a: np.ndarray) -> np.ndarray:
+    """[a]x: the matrix of v -> a x v."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def _weigh_jacobian(sqrt_w: np.ndarray | None, jac: np.ndarray) -> np.ndarray:
+    """(3N, P) rows of the weighted residuals' Jacobian from (N, 3, P) per pair."""
+    return (jac if sqrt_w is None else sqrt_w @ jac).reshape(-1, jac.shape[-1])
 
 
 def fit_prismatic(p, q, dq, sqrt_w: np.ndarray | None = None

@@ -1,0 +1,82 @@
+"""xatlas runs in a helper process (artgen.unwrap): its results are xatlas's own, and
+a helper that hangs in xatlas::Destroy (a race in xatlas's thread pool) or dies costs
+one helper, never a result or the caller."""
+import signal
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+import xatlas
+
+from artgen.errors import ArtgenError
+from artgen.unwrap import Unwrapper
+
+# A helper that answers like artgen's and then stops itself where xatlas can hang
+# (before the atlas is destroyed), as a process hung in xatlas::Destroy sits.
+STOPS_BEFORE_DESTROY = """
+import os, signal, sys
+from multiprocessing.connection import Connection
+import xatlas
+conn = Connection(int(sys.argv[1]))
+vertices, faces = conn.recv()
+atlas = xatlas.Atlas()
+atlas.add_mesh(vertices, faces)
+atlas.generate()
+conn.send(atlas[0])
+os.kill(os.getpid(), signal.SIGSTOP)
+"""
+
+
+def _in_process(mesh):
+    return xatlas.parametrize(mesh.vertices.astype(np.float32), mesh.faces.astype(np.uint32))
+
+
+def test_the_helper_gives_xatlas_results_and_is_reused():
+    unwrap = Unwrapper()
+    try:
+        pids = []
+        for mesh in (trimesh.creation.box(), trimesh.creation.icosphere(3),
+                     trimesh.creation.cylinder(0.3, 1.0, sections=40)):
+            got = unwrap(mesh.vertices, mesh.faces)
+            for ours, theirs in zip(got, _in_process(mesh)):
+                np.testing.assert_array_equal(ours, theirs)
+            pids.append(unwrap.proc.pid)
+        assert len(set(pids)) == 1 and unwrap.replaced == 0
+    finally:
+        unwrap.close()
+
+
+def test_a_helper_hung_before_destroy_is_replaced_and_its_result_kept(tmp_path):
+    script = tmp_path / "helper.py"
+    script.write_text(STOPS_BEFORE_DESTROY)
+    unwrap = Unwrapper(destroy_s=1.0, helper=[sys.executable, str(script)])
+    mesh = trimesh.creation.icosphere(2)
+    try:
+        for calls in (1, 2):
+            got = unwrap(mesh.vertices, mesh.faces)
+            for ours, theirs in zip(got, _in_process(mesh)):
+                np.testing.assert_array_equal(ours, theirs)
+            assert unwrap.replaced == calls and unwrap.proc is None
+    finally:
+        unwrap.close()
+
+
+def test_a_helper_killed_between_unwraps_is_restarted_and_a_crash_is_named():
+    unwrap = Unwrapper()
+    mesh = trimesh.creation.box()
+    try:
+        unwrap(mesh.vertices, mesh.faces)
+        first = unwrap.proc
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+        got = unwrap(mesh.vertices, mesh.faces)
+        np.testing.assert_array_equal(got[2], _in_process(mesh)[2])
+        assert unwrap.proc.pid != first.pid
+        # a helper that dies while unwrapping: a one-line error, and the next one works
+        unwrap.helper = [sys.executable, "-c", "import sys; sys.exit(3)"]
+        unwrap.close()
+        with pytest.raises(ArtgenError, match="xatlas died unwrapping a mesh of 12 faces"):
+            unwrap(mesh.vertices, mesh.faces)
+    finally:
+        unwrap.close()
