@@ -17,7 +17,8 @@ from artgen.recon.evaluate import (
 )
 from artgen.recon.joints import JointEstimate, estimate_joint
 from artgen.recon.matching import Pairs, correspondences, normals, texture
-from artgen.recon.rigid import fit_prismatic, fit_revolute, kabsch, ransac_rigid, rigid_fit
+from artgen.recon.rigid import (fit_prismatic, fit_revolute, kabsch, ransac_rigid,
+                                revolute_jacobian, revolute_residual, rigid_fit)
 from artgen.recon.metrics import (
     axis_angle_error,
     chamfer_fscore,
@@ -109,6 +110,26 @@ def test_kabsch_ransac_and_joint_fits_recover_known_motions():
     slide = p + dq[:, None] * 0.4 * np.array([1.0, 0, 0])
     a, k, _ = fit_prismatic(p, slide, dq)
     np.testing.assert_allclose(a * k, [0.4, 0, 0], atol=1e-9)
+    # stacked fits (RANSAC fits its samples in one call) are the fits one by one
+    sets = rng.choice(len(p), (5, 3), replace=False)
+    rs, ts = kabsch(p[sets], q[sets])
+    for k_, idx in enumerate(sets):
+        r1, t1 = kabsch(p[idx], q[idx])
+        np.testing.assert_allclose(rs[k_], r1, atol=1e-12)
+        np.testing.assert_allclose(ts[k_], t1, atol=1e-12)
+
+
+def test_the_revolute_fits_jacobian_is_the_residuals_derivative():
+    """The analytic Jacobian against central differences, away from any fit: a wrong
+    column would only slow or bend the fit, which no other check sees."""
+    rng = np.random.default_rng(3)
+    p, q = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    dq = rng.choice([0.25, 0.5, -0.25, 1.0], len(p))
+    for x in rng.normal(size=(4, 6)):
+        numeric = np.stack([(revolute_residual(x + e, p, q, dq)
+                             - revolute_residual(x - e, p, q, dq)) / 2e-6
+                            for e in np.eye(6) * 1e-6], -1)
+        np.testing.assert_allclose(revolute_jacobian(x, p, dq), numeric, atol=1e-6)
 
 
 def test_weighted_fits_take_only_the_normal_motion_of_untextured_points():

@@ -90,8 +90,34 @@ def _turn(a: np.ndarray, angle: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v * c + np.cross(a, v) * s + np.outer(v @ a, a) * (1 - c)
 
 
+def revolute_residual(x: np.ndarray, p, q, dq) -> np.ndarray:
+    """(N, 3) residuals R(a, k dq)(p - c) + c - q of the revolute parameters x = (polar
+    angles of the axis a, axis point c, angle per unit q k)."""
+    return _turn(_unit(x[0], x[1]), x[5] * dq, p - x[2:5]) + x[2:5] - q
+
+
+def revolute_jacobian(x: np.ndarray, p, dq) -> np.ndarray:
+    """(N, 3, 6) derivatives of :func:`revolute_residual`: R v turns with the axis
+    through its two polar derivatives, c enters as I - R, and k as dq a x R v."""
+    theta, phi, c, k = x[0], x[1], x[2:5], x[5]
+    a, v, angle = _unit(theta, phi), p - c, k * dq
+    cos, sin = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    polar = (np.array([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi),
+                       -np.sin(theta)]),
+             np.array([-np.sin(theta) * np.sin(phi), np.sin(theta) * np.cos(phi), 0.0]))
+    jac = np.empty((len(p), 3, 6))
+    for col, da in enumerate(polar):
+        jac[:, :, col] = (np.cross(da, v) * sin
+                          + (np.outer(v @ a, da) + np.outer(v @ da, a)) * (1 - cos))
+    rot = (cos[:, :, None] * np.eye(3) + sin[:, :, None] * _cross_matrix(a)
+           + (1 - cos)[:, :, None] * np.outer(a, a))
+    jac[:, :, 2:5] = np.eye(3) - rot
+    jac[:, :, 5] = np.cross(a, _turn(a, angle, v)) * dq[:, None]
+    return jac
+
+
 #: Function evaluations a revolute fit may take. A hinge converges in a few dozen; a
-#: translation fitted as a rotation drifts its axis outwards for hundreds (a minute on
+#: translation fitted as a rotation drifts its axis outwards for hundreds (seconds on
 #: a zoomed drawer's pairs), and is told apart by `choose_type` all the same.
 REVOLUTE_EVALS = 100
 
@@ -99,9 +125,8 @@ REVOLUTE_EVALS = 100
 def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """(axis, origin, angle per unit q, residuals) by robust least squares (soft L1
-    beyond `scale`) on the (weighted) residuals, initialised from the rigid motion of
-    the pairs with the largest |dq|. The parameters are the axis's polar angles, the
-    axis point and the angle per unit q; the Jacobian is analytic."""
+    beyond `scale`) on the (weighted) residuals with their analytic Jacobian,
+    initialised from the rigid motion of the pairs with the largest |dq|."""
     big = np.abs(dq) == np.abs(dq).max()
     r, t = rigid_fit(p[big], q[big], None if sqrt_w is None else sqrt_w[big])
     rotvec = Rotation.from_matrix(r).as_rotvec()
@@ -110,43 +135,19 @@ def fit_revolute(p, q, dq, scale: float = 0.005, sqrt_w: np.ndarray | None = Non
     c0 = np.linalg.lstsq(np.eye(3) - r, t, rcond=1e-6)[0]  # the axis point nearest 0
     k0 = angle / np.abs(dq[big]).mean() * np.sign(dq[big].mean())
 
-    def residual(x):
-        return _turn(_unit(x[0], x[1]), x[5] * dq, p - x[2:5]) + x[2:5] - q
+    def jacobian(x):                      # of the weighted residuals, (3N, 6)
+        jac = revolute_jacobian(x, p, dq)
+        return (jac if sqrt_w is None else sqrt_w @ jac).reshape(-1, 6)
 
-    def jacobian(x):
-        """d residual / d x, (N, 3, 6): R v turns with the axis (through its two polar
-        derivatives), c enters as (I - R) and the angle per unit q as dq a x R v."""
-        theta, phi, c, k = x[0], x[1], x[2:5], x[5]
-        a, v, angle = _unit(theta, phi), p - c, k * dq
-        cos, sin = np.cos(angle)[:, None], np.sin(angle)[:, None]
-        jac = np.empty((len(p), 3, 6))
-        for col, da in enumerate((np.array([np.cos(theta) * np.cos(phi),
-                                             np.cos(theta) * np.sin(phi), -np.sin(theta)]),
-                                  np.array([-np.sin(theta) * np.sin(phi),
-                                            np.sin(theta) * np.cos(phi), 0.0]))):
-            jac[:, :, col] = (np.cross(da, v) * sin
-                              + (np.outer(v @ a, da) + np.outer(v @ da, a)) * (1 - cos))
-        rot = (cos[:, :, None] * np.eye(3) + sin[:, :, None] * _cross_matrix(a)
-               + (1 - cos)[:, :, None] * np.outer(a, a))
-        jac[:, :, 2:5] = np.eye(3) - rot
-        jac[:, :, 5] = np.cross(a, _turn(a, angle, v)) * dq[:, None]
-        return jac
-
-    x = least_squares(lambda x: weigh(sqrt_w, residual(x)).ravel(),
-                      np.r_[_angles(axis0), c0, k0],
-                      jac=lambda x: _weigh_jacobian(sqrt_w, jacobian(x)),
-                      loss="soft_l1", f_scale=scale, max_nfev=REVOLUTE_EVALS).x
-    return _unit(x[0], x[1]), x[2:5], x[5], residual(x)
+    x = least_squares(lambda x: weigh(sqrt_w, revolute_residual(x, p, q, dq)).ravel(),
+                      np.r_[_angles(axis0), c0, k0], jac=jacobian, loss="soft_l1",
+                      f_scale=scale, max_nfev=REVOLUTE_EVALS).x
+    return _unit(x[0], x[1]), x[2:5], x[5], revolute_residual(x, p, q, dq)
 
 
 def _cross_matrix(a: np.ndarray) -> np.ndarray:
     """[a]x: the matrix of v -> a x v."""
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
-def _weigh_jacobian(sqrt_w: np.ndarray | None, jac: np.ndarray) -> np.ndarray:
-    """(3N, P) rows of the weighted residuals' Jacobian from (N, 3, P) per pair."""
-    return (jac if sqrt_w is None else sqrt_w @ jac).reshape(-1, jac.shape[-1])
 
 
 def fit_prismatic(p, q, dq, sqrt_w: np.ndarray | None = None
