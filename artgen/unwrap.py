@@ -12,6 +12,7 @@ a new one, and no result is lost. The caller never waits on xatlas's shutdown.
 """
 from __future__ import annotations
 
+import atexit
 import socket
 import subprocess
 import sys
@@ -37,6 +38,7 @@ class Unwrapper:
         self.conn: Connection | None = None
         self.replaced = 0                 # helpers killed after hanging in Destroy
         self._lock = threading.Lock()     # one request at a time on the connection
+        atexit.register(self.close)       # no helper outlives its process
 
     def _start(self) -> None:
         ours, theirs = socket.socketpair()
