@@ -68,8 +68,9 @@ class Unwrapper:
             self.conn.send((np.asarray(vertices, np.float32), np.asarray(faces, np.uint32)))
             result = self.conn.recv()
         except (EOFError, OSError) as exc:
-            code = self.proc.poll()
+            proc = self.proc
             self._kill()
+            code = proc.returncode
             raise ArtgenError(f"xatlas died unwrapping a mesh of {len(faces)} faces "
                               f"(helper exit {code})") from exc
         try:

@@ -76,7 +76,8 @@ def test_a_helper_killed_between_unwraps_is_restarted_and_a_crash_is_named():
         # a helper that dies while unwrapping: a one-line error, and the next one works
         unwrap.helper = [sys.executable, "-c", "import sys; sys.exit(3)"]
         unwrap.close()
-        with pytest.raises(ArtgenError, match="xatlas died unwrapping a mesh of 12 faces"):
+        with pytest.raises(ArtgenError,
+                           match=r"xatlas died unwrapping a mesh of 12 faces \(helper exit 3\)"):
             unwrap(mesh.vertices, mesh.faces)
     finally:
         unwrap.close()
