@@ -73,7 +73,7 @@ def test_a_helper_killed_between_unwraps_is_restarted_and_a_crash_is_named():
         got = unwrap(mesh.vertices, mesh.faces)
         np.testing.assert_array_equal(got[2], _in_process(mesh)[2])
         assert unwrap.proc.pid != first.pid
-        # a helper that dies while unwrapping: a one-line error, and the next one works
+        # a helper that dies while unwrapping: a one-line error with the mesh and exit code
         unwrap.helper = [sys.executable, "-c", "import sys; sys.exit(3)"]
         unwrap.close()
         with pytest.raises(ArtgenError,
