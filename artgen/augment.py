@@ -6,8 +6,8 @@ image or a colour change together). Scaling is applied at the URDF zero configur
 with joint lines mapped as lines (see :meth:`ArticulatedObject.transformed`), so the
 articulated motion is that of the scaled object for any axis direction, and prismatic
 travel scales with the stretch along its axis. Pieces without UVs that get a texture
-are given UVs by xatlas (in a helper process: :mod:`artgen.unwrap`). Every draw comes from ``seed_sequence(seed, object, joint,
-index)`` and is recorded.
+are given UVs by xatlas (in a helper process: :mod:`artgen.unwrap`). Every draw comes
+from ``seed_sequence(seed, object, joint, index)`` and is recorded.
 """
 from __future__ import annotations
 

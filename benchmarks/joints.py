@@ -3,9 +3,10 @@ PartNet-Mobility objects and of the built-in procedural ones, at the settings
 `artgen eval` uses (`estimate_joint` defaults: 8 cameras, 5 states, 256 px, part-aimed
 views). Prints per joint the type chosen, the axis error (degrees), the axis line's
 distance (revolute; normalized units), the range error (relative) and the seconds, then
-how many joints meet the bar tests/test_recon.py holds a few of them to (type right,
-axis within 2 degrees and signed as in the URDF, origin within 0.02, range within
-5%).
+how many joints meet the bar tests/test_recon_oracle.py holds a few of them to (type
+right, axis within 2 degrees and signed as in the URDF, origin within 0.02, range
+within 5%). A run over every object is written to docs/results/joints.json; the table
+in docs/benchmarks.md is made from it by benchmarks/results_tables.py.
 
     .venv/bin/python benchmarks/joints.py                     # about 10 minutes here
     .venv/bin/python benchmarks/joints.py --objects 7128 oven  # some objects only
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 
 from artgen.assets import builtin_specs, load
+from artgen.files import write_json
 from artgen.recon.evaluate import variants_of
 from artgen.recon.joints import estimate_joint
 from artgen.contract import OBJECT_RADIUS
@@ -26,6 +28,7 @@ from artgen.recon.sources import OracleSource
 from artgen.render.pyrender_backend import PyrenderRenderer
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "partnet_mobility"
+OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "joints.json"
 
 
 def objects(root: Path, only: list[str]) -> dict:
@@ -58,15 +61,20 @@ def main() -> None:
             rng = abs(est.range - truth.range) / truth.range
             ok = (est.type == truth.type and axis < 2 and est.axis @ truth.axis > 0
                   and origin < 0.02 and rng < 0.05)
-            rows.append((ok, est.type == truth.type, seconds))
+            rows.append({"object": name, "joint": v.joint, "type": truth.type,
+                         "chosen": est.type, "axis_deg": axis, "origin": origin,
+                         "range_error": rng, "seconds": seconds, "within_bar": bool(ok)})
             print(f"{name:18s} {v.joint:8s} {truth.type:10s} {est.type:10s} {axis:8.2f} "
                   f"{origin:7.4f} {rng:7.3f} {seconds:5.0f}{'' if ok else '  <- off'}",
                   flush=True)
     renderer.close()
     n = len(rows)
-    print(f"\n{n} joints: type right {sum(r[1] for r in rows)}/{n}, within the test bar "
-          f"{sum(r[0] for r in rows)}/{n}; {sum(r[2] for r in rows) / max(n, 1):.0f} s "
-          "per joint")
+    print(f"\n{n} joints: type right {sum(r['type'] == r['chosen'] for r in rows)}/{n}, "
+          f"within the test bar {sum(r['within_bar'] for r in rows)}/{n}; "
+          f"{sum(r['seconds'] for r in rows) / max(n, 1):.0f} s per joint")
+    if not args.objects and args.data_root == SHARED:
+        write_json(OUT, {"command": "python benchmarks/joints.py", "rows": rows})
+        print(f"wrote {OUT}")
 
 
 if __name__ == "__main__":

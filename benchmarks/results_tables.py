@@ -184,6 +184,22 @@ def mixed_readme() -> list[str]:
                     f"{r['failures']} refused at plan time, {r['qa_failing']} failing QA"]
 
 
+def joints_table() -> list[str]:
+    r = _load("joints")
+    if r is None:
+        return _missing("joints.py")
+    rows = r["rows"]
+    seconds = sorted(x["seconds"] for x in rows)
+    return _table(["object", "joint", "type", "chosen", "axis deg", "origin", "range error",
+                   "s"],
+                  [[x["object"], x["joint"], x["type"], x["chosen"], f"{x['axis_deg']:.2f}",
+                    f"{x['origin']:.4f}" if x["type"] == "revolute" else "-",
+                    f"{x['range_error']:.1%}", f"{x['seconds']:.0f}"] for x in rows]) + [
+        "", f"{len(rows)} joints: type right {sum(x['type'] == x['chosen'] for x in rows)}, "
+        f"within the test bar {sum(x['within_bar'] for x in rows)}; "
+        f"{np.median(seconds):.0f} s per joint (median; {seconds[0]:.0f}-{seconds[-1]:.0f} s)."]
+
+
 def recon_meshes_table() -> list[str]:
     r = _load("recon_meshes")
     if r is None:
@@ -231,7 +247,8 @@ def eval_mixed_table() -> list[str]:
 TABLES = {"plan": plan_table, "farm": farm_table, "infinigen": infinigen_table,
           "mixed_sources": mixed_table, "depth_pixels": depth_table,
           "depth_timing": depth_timing_table, "census": census_table, "ray_scaling": ray_table,
-          "recon_meshes": recon_meshes_table, "eval_shared": eval_shared_table,
+          "joints": joints_table, "recon_meshes": recon_meshes_table,
+          "eval_shared": eval_shared_table,
           "eval_mixed": eval_mixed_table}
 
 

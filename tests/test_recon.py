@@ -286,3 +286,24 @@ def test_the_oracle_draws_a_view_asked_for_again_once_and_returns_the_same(
     small.observe([c], [0.0])
     small.observe([a], [0.0])
     assert drawn == [3, 1]
+
+
+def test_decimation_keeps_a_quarter_of_the_faces_the_surface_and_its_colours():
+    """A dense mesh coloured by side (as marching cubes gives a box) keeps a quarter of
+    its faces, its surface and each side's colour."""
+    from artgen.recon.fusion import decimate
+    half = np.array([0.3, 0.2, 0.15])
+    mesh = trimesh.creation.box(extents=2 * half).subdivide_to_size(1 / 64)
+    colours = np.where(mesh.vertices[:, :1] > 0.29, [255, 0, 0, 255], [40, 90, 200, 255])
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=colours.astype(np.uint8))
+    small = decimate(mesh, 0.25)
+    assert abs(len(small.faces) - len(mesh.faces) // 4) <= 2
+    assert decimate(mesh, 1.0) is mesh
+    # samples of the decimated surface lie on the box (its signed distance is 0)
+    d = np.abs(trimesh.sample.sample_surface(small, 5000, seed=1)[0]) - half
+    sdf = np.linalg.norm(np.maximum(d, 0), axis=1) + np.minimum(d.max(1), 0)
+    assert np.abs(sdf).max() < 1e-3 / 256
+    red = small.vertices[:, 0] > 0.299
+    got = small.visual.vertex_colors[:, :3].astype(int)
+    assert red.any() and (got[red] == [255, 0, 0]).all(1).mean() > 0.9
+    assert (got[small.vertices[:, 0] < 0.2] == [40, 90, 200]).all()

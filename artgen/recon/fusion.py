@@ -8,7 +8,8 @@ views of an open drawer add its inside. Fusion is Open3D's ScalableTSDFVolume (R
 colour): it averages depth noise of predicted views, fills no holes it has no
 evidence for and meshes by marching cubes; Poisson reconstruction would close
 surfaces the views never saw, and those would count against Chamfer distance as
-much as holes. Meshes come out with vertex colours in the normalized object frame.
+much as holes. Meshes come out with vertex colours in the normalized object frame,
+decimated to `keep_faces` of what marching cubes gives.
 """
 from __future__ import annotations
 
