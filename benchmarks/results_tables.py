@@ -224,14 +224,14 @@ def _eval_table(name: str, command: str) -> list[str]:
                 f"to docs/results/{name}.json._"]
     seconds = [row["seconds"]["total"] for row in r["rows"]]
     parts = [(row["object"], p) for row in r["rows"] for p in row["parts"]]
-    name_, worst = max(parts, key=lambda x: x[1]["joint_errors"]["axis_angle"])
+    where, worst = max(parts, key=lambda x: x[1]["joint_errors"]["axis_angle"])
     mr = max(p["joint_errors"]["motion_range"] for _, p in parts)
     return ["```", format_table(r["table"]), "```", "",
             f"{len(parts)} joints from `{command}`; reconstruction (joint, meshes, asset) "
             f"took {min(seconds):.0f}-{max(seconds):.0f} s per row here (median "
             f"{np.median(seconds):.0f} s), the metrics more. The worst axis is "
             f"{np.degrees(worst['joint_errors']['axis_angle']):.2f} degrees off "
-            f"({name_}, {worst['joint']}); M_r is at most {mr:.3f}."]
+            f"({where}, {worst['joint']}); M_r is at most {mr:.3f}."]
 
 
 def eval_shared_table() -> list[str]:
