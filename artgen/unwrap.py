@@ -33,7 +33,9 @@ class Unwrapper:
 
     def __init__(self, destroy_s: float = DESTROY_S, helper: list[str] | None = None):
         self.destroy_s = destroy_s
-        self.helper = helper or [sys.executable, "-m", "artgen.unwrap"]
+        # -P: the helper imports the artgen this process runs, never a folder of the
+        # same name in the working directory
+        self.helper = helper or [sys.executable, "-P", "-m", "artgen.unwrap"]
         self.proc: subprocess.Popen | None = None
         self.conn: Connection | None = None
         self.replaced = 0                 # helpers killed after hanging in Destroy

@@ -81,3 +81,17 @@ def test_a_helper_killed_between_unwraps_is_restarted_and_a_crash_is_named():
             unwrap(mesh.vertices, mesh.faces)
     finally:
         unwrap.close()
+
+
+def test_the_helper_imports_this_artgen_not_a_folder_of_that_name_in_the_cwd(
+        tmp_path, monkeypatch):
+    (tmp_path / "artgen").mkdir()
+    (tmp_path / "artgen" / "__init__.py").write_text("raise SystemExit('a stranger')\n")
+    monkeypatch.chdir(tmp_path)
+    unwrap = Unwrapper()
+    mesh = trimesh.creation.box()
+    try:
+        np.testing.assert_array_equal(unwrap(mesh.vertices, mesh.faces)[2],
+                                      _in_process(mesh)[2])
+    finally:
+        unwrap.close()
