@@ -8,7 +8,7 @@ right, axis within 2 degrees and signed as in the URDF, origin within 0.02, rang
 within 5%). A run over every object is written to docs/results/joints.json; the table
 in docs/benchmarks.md is made from it by benchmarks/results_tables.py.
 
-    .venv/bin/python benchmarks/joints.py                     # about 10 minutes here
+    .venv/bin/python benchmarks/joints.py                     # about 8 minutes here
     .venv/bin/python benchmarks/joints.py --objects 7128 oven  # some objects only
 """
 from __future__ import annotations

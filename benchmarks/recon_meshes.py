@@ -36,14 +36,16 @@ METRICS = ("chamfer_all", "fscore_all", "chamfer_visible", "fscore_visible", "ch
 
 def _asset(folder: Path, renderer) -> dict:
     """Faces, bytes and seconds per rendered view of a written asset."""
-    meshes = sorted((folder / "textured_objs").glob("*.obj"))
-    faces = sum(sum(line.startswith("f ") for line in m.open()) for m in meshes)
-    source = OracleSource(reconstruction_variant(folder), renderer)
+    variant = reconstruction_variant(folder)
+    faces = sum(len(p.mesh.faces) for link in variant.object.links.values()
+                for p in link.parts)
+    source = OracleSource(variant, renderer)
     cams = random_cameras(np.random.default_rng(0), 8, 256)
     source.observe(cams[:1], [0.0])                       # upload outside the timing
     t0 = time.perf_counter()
     source.observe(cams, [0.5] * len(cams))
-    return {"faces": faces, "bytes": sum(m.stat().st_size for m in meshes),
+    return {"faces": faces,
+            "bytes": sum(m.stat().st_size for m in (folder / "textured_objs").glob("*.obj")),
             "render_s_per_view": (time.perf_counter() - t0) / len(cams)}
 
 

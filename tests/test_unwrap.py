@@ -12,21 +12,21 @@ import xatlas
 from artgen.errors import ArtgenError
 from artgen.unwrap import Unwrapper
 
-# A helper that answers like artgen's and then stops itself where xatlas can hang
-# (before the atlas is destroyed), as a process hung in xatlas::Destroy sits.
-STOPS_BEFORE_DESTROY = """
+# artgen's own helper, stopped (SIGSTOP) once an atlas is destroyed and before it says
+# it is ready: to the caller, a helper hung in xatlas::Destroy.
+STOPS_BEFORE_READY = """
 import os, signal, sys
 from multiprocessing.connection import Connection
-import xatlas
-conn = Connection(int(sys.argv[1]))
-vertices, faces = conn.recv()
-atlas = xatlas.Atlas()
-atlas.add_mesh(vertices, faces)
-atlas.generate()
-conn.send(atlas[0])
-os.kill(os.getpid(), signal.SIGSTOP)
-"""
+from artgen.unwrap import serve
 
+class StopsBeforeReady(Connection):
+    def send(self, obj):
+        if isinstance(obj, str):
+            os.kill(os.getpid(), signal.SIGSTOP)
+        super().send(obj)
+
+serve(StopsBeforeReady(int(sys.argv[1])))
+"""
 
 def _in_process(mesh):
     return xatlas.parametrize(mesh.vertices.astype(np.float32), mesh.faces.astype(np.uint32))
@@ -49,7 +49,7 @@ def test_the_helper_gives_xatlas_results_and_is_reused():
 
 def test_a_helper_hung_before_destroy_is_replaced_and_its_result_kept(tmp_path):
     script = tmp_path / "helper.py"
-    script.write_text(STOPS_BEFORE_DESTROY)
+    script.write_text(STOPS_BEFORE_READY)
     unwrap = Unwrapper(destroy_s=1.0, helper=[sys.executable, str(script)])
     mesh = trimesh.creation.icosphere(2)
     try:
