@@ -252,8 +252,38 @@ TABLES = {"plan": plan_table, "farm": farm_table, "infinigen": infinigen_table,
           "eval_mixed": eval_mixed_table}
 
 
+def larm_official_table() -> list[str]:
+    r = _load("larm_official")
+    if r is None:
+        return _missing("larm_official.py --larm-repo PATH")
+    rows = [[x["size"], f"{x['width']} x {x['layers']}, MLP {x['mlp']}", f"{x['parameters']:,}",
+             x["dtype"]] + [f"{x['outputs'][f'{w}_{k}']:.1e}" for w in ("target", "input")
+                            for k in ("rgb", "depth", "fg", "part")]
+            + [f"{max(v['diff'] for v in x['losses'].values()):.1e}",
+               f"{x['tolerance']:g}", "yes" if x["within"] else "NO"] for x in r["rows"]]
+    d = r["data"]
+    return _table(["model", "size", "parameters", "dtype", "target rgb", "depth", "fg",
+                   "part", "input rgb", "depth", "fg", "part", "loss terms", "bar",
+                   "within"], rows) + [
+        "", f"Largest absolute difference of each output (depth in scene units, masks as "
+        f"logits) and of any loss term (MSE, fg, depth, part, part box, total), LARM "
+        f"{r['larm_commit']} against artgen at {r['image_size']} px. Data: "
+        f"`data/data_mask.py` on `artgen export --format larm` gives the same masks "
+        f"(difference {max(d['part'], d['fg']):g}), depth in /5 units on the "
+        f"foreground ({d['depth_fg']:g}; background {d['depth_background'][0]:g} there, "
+        f"0 here, both masked out), c2w ({d['c2w']:.0e}), fxfycxcy ({d['fxfycxcy']:g}) "
+        f"and q ({d['q']:g}) for {len(d['views'])} views, and the same RGB on the "
+        f"foreground ({d['image_fg']:.0e}) and background ({d['image_background']:g}); "
+        f"it turns the {d['fringe_pixels']} anti-aliased fringe pixels outside the "
+        f"foreground mask ({d['fringe_pixels'] / d['pixels']:.1%} of the pixels) white "
+        f"(up to {d['image_fringe']:.2f})."]
+
+
+LARM_DOC = ROOT / "docs" / "larm.md"
+LARM_TABLES = {"larm_official": larm_official_table}
 README = ROOT / "README.md"
 README_TABLES = {"mixed_readme": mixed_readme, "farm_readme": farm_readme}
+DOCS = ((DOC, TABLES), (README, README_TABLES), (LARM_DOC, LARM_TABLES))
 
 
 def tables(which: dict | None = None) -> dict[str, str]:
@@ -265,7 +295,7 @@ def main() -> int:
     parser.add_argument("--check", action="store_true")
     args = parser.parse_args()
     failed = False
-    for doc, which in ((DOC, TABLES), (README, README_TABLES)):
+    for doc, which in DOCS:
         text, made = doc.read_text(), tables(which)
         if args.check:
             bad = stale(text, made, "results")

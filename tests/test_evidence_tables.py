@@ -73,8 +73,7 @@ def test_tables_from_results_pool_over_seeds_and_mark_what_holds(tmp_path):
 
 def test_the_benchmark_tables_are_made_from_the_committed_results():
     import results_tables
-    for doc, which in ((results_tables.DOC, results_tables.TABLES),
-                       (results_tables.README, results_tables.README_TABLES)):
+    for doc, which in results_tables.DOCS:
         made = results_tables.tables(which)
         assert results_tables.stale(doc.read_text(), made, "results") == [], \
             f"{doc.name} is stale: run benchmarks/results_tables.py"

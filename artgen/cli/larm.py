@@ -182,6 +182,22 @@ def cmd_test(args) -> int:
     return 0
 
 
+CONVERT_HELP = """Convert LARM's released checkpoint (model_198000.pth: the state dict of
+github sylviayuan-sy/LARM's model, with or without 'module.' and the xyz branch) into an
+artgen checkpoint that `larm infer`, `larm test`, `artgen eval --checkpoint` and `larm
+train --init-from` take. The file is read as data (tensors only, no pickled code); its
+SHA-256 and the tensors dropped are recorded in the new checkpoint's provenance."""
+
+
+def cmd_convert(args) -> int:
+    from artgen.larm.official import convert
+    record = convert(args.source, args.out, args.size, args.overwrite)
+    print(f"{args.out}: LARM {record['tensors']} tensors converted "
+          f"({len(record['dropped'])} of the xyz branch dropped), sha256 "
+          f"{record['sha256'][:16]}...; config: configs/larm_official.toml at {args.size} px")
+    return 0
+
+
 def cmd_calibrate(args) -> int:
     from artgen.evaluation.calibrate import fit_thresholds, format_fit, store_thresholds
     from artgen.larm.infer import Predictor
@@ -267,6 +283,16 @@ def add_parsers(sub) -> None:
     p.add_argument("--device")
     p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_test)
+
+    p = lsub.add_parser("convert", help="an artgen checkpoint from LARM's released one",
+                        description=CONVERT_HELP)
+    p.add_argument("source", help="the official .pth (e.g. weight/larm/model_198000.pth)")
+    p.add_argument("--out", required=True, help="the artgen checkpoint to write")
+    p.add_argument("--size", type=whole(8, 8192), default=512,
+                   help="image size the checkpoint's users resize to (default 512, as it "
+                   "was trained)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.set_defaults(func=cmd_convert)
 
     p = lsub.add_parser("calibrate", help="fit a checkpoint's mask thresholds on training "
                         "samples and store them in it", description=CALIBRATE_HELP)

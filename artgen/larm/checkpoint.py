@@ -11,7 +11,9 @@ file with flipped bytes is refused instead of training on garbage.
 Growing copies every tensor of the same shape, zero-extends tokenizer input columns
 that the new model has and the old one lacks (the joint state q: with zero weights the
 grown model computes exactly what the old one did), and initialises new head channels
-from the RGB head's weights (depth from R, foreground from G, part from B).
+from the RGB head's weights (depth from R, foreground from G, part from B). A model
+with ``init = "official"`` keeps its own fresh init for those columns and rows instead,
+as LARM's training code does at its stage change.
 """
 from __future__ import annotations
 
@@ -151,6 +153,7 @@ def grow(model: LARM, old: dict, path: str = "<checkpoint>") -> list[str]:
         raise DataError(f"{path}: tensors the model does not have: {unknown[:5]}")
     grown = []
     p2 = model.config.patch ** 2
+    fresh = model.config.init == "official"      # new columns and rows keep their init
     for name, target in new.items():
         if name not in old:
             raise DataError(f"{path}: no tensor {name}")
@@ -159,12 +162,14 @@ def grow(model: LARM, old: dict, path: str = "<checkpoint>") -> list[str]:
             target.copy_(src)
         elif name.endswith("tokenizer.weight") and src.shape[0] == target.shape[0] \
                 and src.shape[1] < target.shape[1]:
-            target.zero_()
+            if not fresh:
+                target.zero_()
             target[:, :src.shape[1]] = src
             grown.append(name)
         elif name == "head.weight" and src.shape == (3 * p2, target.shape[1]):
             target[:3 * p2] = src
-            target[3 * p2:] = src            # depth <- R, fg <- G, part <- B
+            if not fresh:
+                target[3 * p2:] = src        # depth <- R, fg <- G, part <- B
             grown.append(name)
         else:
             raise DataError(f"{path}: {name} has shape {tuple(src.shape)}, the model "

@@ -16,6 +16,8 @@ from artgen.tomlconfig import parse_table, read_toml
 
 ATTENTION = ("full", "shared")
 STATE_ENCODINGS = ("token", "pixel")
+INITS = ("artgen", "official")
+PART_BOX = ("balanced", "plain")
 
 
 @dataclass
@@ -26,6 +28,15 @@ class ModelConfig:
     layers: int = 12
     heads: int = 16
     mlp_ratio: float = 4.0
+    mlp_width: int = 0            # the MLP's hidden width; 0 = width * mlp_ratio
+    # epsilon of the per-head query/key RMSNorm; 0 = torch's default (the dtype's
+    # machine epsilon); LARM's released code uses 1e-5
+    qk_eps: float = 0.0
+    # how weights start: "artgen" (trunc-normal 0.02 on every linear layer; grown
+    # tokenizer columns zero and new head rows copied from RGB's) or "official" (as
+    # LARM's code: trunc-normal 0.02 on the blocks only, tokenizers and head at
+    # PyTorch's default, grown columns and rows left at that init)
+    init: str = "artgen"
     aux_heads: bool = True        # depth, foreground and part channels besides RGB
     joint_state: bool = True      # q appended to every patch token
     # "token": q once per patch vector, as LARM's released code; "pixel": q as one more
@@ -42,6 +53,11 @@ class ModelConfig:
     attention: str = "full"
     depth_range: tuple = (0.5, 3.0)   # predicted depth = lo + (hi - lo) * sigmoid(raw)
     checkpointing: bool = False   # recompute each block in backward (less memory)
+
+    @property
+    def hidden(self) -> int:
+        """The MLP's hidden width."""
+        return self.mlp_width or int(self.width * self.mlp_ratio)
 
     def record(self) -> dict:
         return dataclasses.asdict(self)
@@ -63,7 +79,8 @@ class DataConfig:
 
 @dataclass
 class LossConfig:
-    """Paper eq. 3: L = L_RGB + 2 L_D + L_MF + L_MP, L_RGB = MSE + 0.1 perceptual."""
+    """Paper eq. 3: L = L_RGB + 2 L_D + L_MF + L_MP, L_RGB = MSE + 0.1 perceptual.
+    LARM's released code: 10 MSE + 1 perceptual, plain fg BCE, plain part-box BCE."""
     mse: float = 1.0
     perceptual: float = 0.1
     depth: float = 2.0
@@ -73,6 +90,12 @@ class LossConfig:
     # the perceptual term counts from this step on (0 = from the start, as the paper);
     # on a CPU it is most of a small model's step, so short runs may add it late
     perceptual_from: int = 0
+    # fg BCE: fg and bg pixels averaged apart, then together (true), or plain over all
+    # pixels as LARM's code (false)
+    fg_balanced: bool = True
+    # the part term's box crop: "balanced" BCE, views without a part left out of the
+    # mean; or "plain" BCE as LARM's code, views without a part adding 0 to the mean
+    part_box: str = "balanced"
 
 
 @dataclass
@@ -127,6 +150,12 @@ def check_model(m: ModelConfig, path: str = "<config>", prefix: str = "model.") 
             bad(name, f"{getattr(m, name)}: must lie in [1, {top}]")
     if not (math.isfinite(m.mlp_ratio) and 0 < m.mlp_ratio <= 16):
         bad("mlp_ratio", f"{m.mlp_ratio}: must lie in (0, 16]")
+    if not 0 <= m.mlp_width <= 16 * LIMITS["width"]:
+        bad("mlp_width", f"{m.mlp_width}: must lie in [0, {16 * LIMITS['width']}]")
+    if not (math.isfinite(m.qk_eps) and 0 <= m.qk_eps <= 1):
+        bad("qk_eps", f"{m.qk_eps}: must lie in [0, 1]")
+    if m.init not in INITS:
+        bad("init", f"'{m.init}': expected one of {', '.join(INITS)}")
     if m.width % m.heads:
         bad("heads", f"width {m.width} is not divisible by {m.heads} heads")
     if m.attention not in ATTENTION:
@@ -174,7 +203,11 @@ def _check(path: str, c: TrainConfig) -> None:
         bad("optim.grad_clip", f"{o.grad_clip}: must be a finite number > 0")
     if not 0 <= o.min_lr_ratio <= 1:
         bad("optim.min_lr_ratio", "must lie in [0, 1]")
+    if c.loss.part_box not in PART_BOX:
+        bad("loss.part_box", f"'{c.loss.part_box}': expected one of {', '.join(PART_BOX)}")
     for name, value in dataclasses.asdict(c.loss).items():
+        if isinstance(value, bool):
+            continue
         if isinstance(value, float) and not (math.isfinite(value) and value >= 0):
             bad(f"loss.{name}", f"{value}: must be a finite number >= 0")
         elif isinstance(value, int) and value < 0:

@@ -10,6 +10,9 @@ tokenizer of their own. No positional embedding: the rays are the position.
 
 Transformer: pre-LayerNorm blocks, per-head RMSNorm of queries and keys, PyTorch's
 scaled_dot_product_attention (flash attention on GPU), a GELU MLP; no biases anywhere.
+The same function as LARM's released code (``model/transformer_mask.py``) when the
+config says so (``configs/larm_official.toml``); :mod:`artgen.larm.official` converts
+its checkpoints.
 
 Several targets per sample (``config.attention``):
   * ``full`` (the paper): each target is one sequence with all input tokens, attention
@@ -55,16 +58,15 @@ def unpatchify(t: torch.Tensor, views: int, c: int, h: int, w: int, p: int) -> t
 class Block(nn.Module):
     """Pre-LN transformer block with QK RMSNorm; optional prefix keys/values."""
 
-    def __init__(self, width: int, heads: int, mlp_ratio: float):
+    def __init__(self, width: int, heads: int, hidden: int, qk_eps: float | None = None):
         super().__init__()
         self.heads = heads
         self.norm1 = nn.LayerNorm(width, bias=False)
         self.qkv = nn.Linear(width, 3 * width, bias=False)
-        self.q_norm = nn.RMSNorm(width // heads)
-        self.k_norm = nn.RMSNorm(width // heads)
+        self.q_norm = nn.RMSNorm(width // heads, eps=qk_eps)
+        self.k_norm = nn.RMSNorm(width // heads, eps=qk_eps)
         self.proj = nn.Linear(width, width, bias=False)
         self.norm2 = nn.LayerNorm(width, bias=False)
-        hidden = int(width * mlp_ratio)
         self.mlp = nn.Sequential(nn.Linear(width, hidden, bias=False), nn.GELU(),
                                  nn.Linear(hidden, width, bias=False))
 
@@ -100,11 +102,12 @@ class LARM(nn.Module):
         self.input_tokenizer = nn.Linear(9 * p2 + extra, c.width, bias=False)
         self.target_tokenizer = nn.Linear(6 * p2 + extra, c.width, bias=False)
         self.token_norm = nn.LayerNorm(c.width, bias=False)
-        self.blocks = nn.ModuleList(Block(c.width, c.heads, c.mlp_ratio)
+        self.blocks = nn.ModuleList(Block(c.width, c.heads, c.hidden, c.qk_eps or None)
                                     for _ in range(c.layers))
         self.head_norm = nn.LayerNorm(c.width, bias=False)
         self.head = nn.Linear(c.width, self.channels * p2, bias=False)
-        self.apply(self._init)
+        # "official": tokenizers and head keep PyTorch's default init, as in LARM's code
+        (self.blocks if c.init == "official" else self).apply(self._init)
         if c.joint_state and c.state_encoding == "token":
             with torch.no_grad():         # q's weight column, so q * scale starts as q
                 for tokenizer in (self.input_tokenizer, self.target_tokenizer):
