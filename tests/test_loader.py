@@ -236,6 +236,47 @@ def test_epochs_shuffle_from_the_seed_and_resume_skips_what_was_consumed(many_sh
     assert sorted(resumed) == sorted(full[5:]) and not set(resumed) & set(full[:5])
 
 
+@pytest.mark.parametrize("fixture", ["uneven_shards", "few_shards"])
+def test_resume_as_the_trainer_uses_it_delivers_every_sample_once(request, fixture):
+    """DataLoader workers, batches > 1, uneven shards (4 shards of 3, 3, 3, 1: one
+    worker runs dry first), two epochs, resumed at every batch of the epoch and resumed
+    twice in one epoch: the rest of the epoch is exactly what the uninterrupted run
+    delivers, so every sample comes once per epoch."""
+    folder = request.getfixturevalue(fixture)
+    ds = LarmShards(folder, inputs=2, seed=5)
+
+    def order(epoch, workers, batch, consumed=0, stop=None):
+        ds.resume(epoch, consumed, batch)
+        keys = []
+        for b in DataLoader(ds, batch_size=batch, num_workers=workers, drop_last=True):
+            keys += b["key"]
+            if stop is not None and consumed + len(keys) >= stop:
+                break
+        return keys
+
+    for workers, batch, epoch in ((2, 2, 0), (2, 1, 1), (3, 2, 1), (2, 3, 0)):
+        full = order(epoch, workers, batch)
+        assert len(full) == len(set(full)), (workers, batch)
+        for consumed in range(batch, len(full), batch):
+            assert order(epoch, workers, batch, consumed) == full[consumed:], \
+                (workers, batch, consumed)
+        # resumed, stopped two batches later, resumed again: still the same epoch
+        first = order(epoch, workers, batch, batch, stop=3 * batch)
+        again = order(epoch, workers, batch, 3 * batch)
+        assert full[:batch] + first + again == full, (workers, batch)
+
+
+def test_a_rank_outside_the_world_is_refused(many_shards):
+    from artgen.errors import UsageError
+    for rank, world in ((3, 1), (-1, 2), (0, 0), (0, -1), (1.0, 2)):
+        with pytest.raises(UsageError, match="need a whole world_size >= 1 and 0 <= rank"):
+            LarmShards(many_shards, rank=rank, world_size=world)
+    with pytest.raises(UsageError, match="consumed -1"):
+        LarmShards(many_shards).resume(0, -1)
+    with pytest.raises(UsageError, match="epoch 9223372036854775808"):
+        LarmShards(many_shards).set_epoch(2 ** 63)
+
+
 def test_plain_webdataset_reads_the_shards(many_shards):
     import webdataset as wds
     urls = build_shards(many_shards)

@@ -12,8 +12,8 @@ decay, gradient clipping, bf16 autocast on CUDA. A run folder holds::
 
 Starting again in the same folder resumes from the latest checkpoint: the next step
 sees the same batch and computes the same loss as the uninterrupted run would (with
-``data.workers = 0``; with DataLoader workers the rest of the epoch is the same samples
-in another interleaving).
+``data.workers = 0``; with DataLoader workers the rest of the epoch is the same samples:
+none again, none left out).
 """
 from __future__ import annotations
 
@@ -198,7 +198,7 @@ class Trainer:
         """Batches forever, epoch after epoch, from the recorded data position."""
         d, o = self.config.data, self.config.optim
         while True:
-            self.dataset.resume(self.epoch, self.consumed)
+            self.dataset.resume(self.epoch, self.consumed, o.batch_size, drop_last=True)
             loader = DataLoader(self.dataset, batch_size=o.batch_size, num_workers=d.workers,
                                 drop_last=True, pin_memory=self.device.type == "cuda")
             got = False

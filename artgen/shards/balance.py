@@ -50,6 +50,31 @@ def quotas(counts: Sequence[int], workers: int, balance: str = "pad") -> list[in
     return out
 
 
+def resume_point(counts: Sequence[int], consumed: int, batch_size: int = 1,
+                 drop_last: bool = True) -> tuple[list[int], int]:
+    """(samples each DataLoader worker had delivered, the worker the next batch comes
+    from) when `consumed` samples came out of the loader. torch's DataLoader over an
+    IterableDataset takes whole batches from its workers in turn (worker 0, 1, ...,
+    again 0), skipping a worker once it has run out; each worker batches its own
+    samples (`counts`), ``drop_last`` dropping its partial last batch. A `consumed`
+    inside a batch ends in that batch, whose worker is then the next."""
+    full = [c // batch_size for c in counts]
+    sizes = [[batch_size] * n + ([c % batch_size] if not drop_last and c % batch_size
+                                 else []) for n, c in zip(full, counts)]
+    order = [(w, batches[r]) for r in range(max(map(len, sizes), default=0))
+             for w, batches in enumerate(sizes) if r < len(batches)]
+    out, left = [0] * len(counts), consumed
+    for k, (w, size) in enumerate(order):
+        if left == 0:
+            return out, w
+        take = min(size, left)
+        out[w] += take
+        left -= take
+        if take < size:
+            return out, w
+    return out, 0
+
+
 def shard_counts(urls: Sequence[str], keys: set[str] | None = None) -> list[int]:
     """The number of samples in each of local shard files (tar headers only: no
     member is read), counting only `keys` when given. A URL that is not a local file

@@ -42,7 +42,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from artgen.cameras import Camera, plucker
 from artgen.contract import META, decode, meta_problems, view_members
 from artgen.errors import DataError, UsageError
-from artgen.shards.balance import BALANCE, quotas, shard_counts
+from artgen.shards.balance import BALANCE, quotas, resume_point, shard_counts
 from artgen.shards.folder import BuildFolder
 from artgen.shards.tar import ShardError, iter_shard
 
@@ -57,13 +57,6 @@ def ddp_identity() -> tuple[int, int]:
     if dist.is_available() and dist.is_initialized():
         return dist.get_rank(), dist.get_world_size()
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
-
-
-def _reader_identity(rank: int, world: int) -> tuple[int, int]:
-    """(this reader's index, number of readers) over DDP ranks x DataLoader workers."""
-    info = get_worker_info()
-    worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
-    return rank * workers + worker, world * workers
 
 
 def choose_views(qs: Sequence[float], inputs: int, targets: int,
@@ -186,14 +179,15 @@ SHUFFLE_BUFFER = 256
 
 
 class _Shared:
-    """The epoch and the samples already consumed of it, in memory that DataLoader
-    workers share with the process that made the dataset, so `set_epoch` reaches
-    persistent workers too (a plain attribute is copied into each worker once). A
-    pickled copy for anything but starting a worker process is a plain copy."""
+    """The epoch, the samples already consumed of it and the DataLoader's batch size
+    and drop_last, in memory that DataLoader workers share with the process that made
+    the dataset, so `set_epoch` reaches persistent workers too (a plain attribute is
+    copied into each worker once). A pickled copy for anything but starting a worker
+    process is a plain copy."""
 
     def __init__(self, epoch: int = 0, skip: int = 0):
         import multiprocessing as mp
-        self.values = mp.RawArray("q", [epoch, skip])
+        self.values = mp.RawArray("q", [epoch, skip, 1, 1])
 
     def __getstate__(self):
         from multiprocessing.context import get_spawning_popen
@@ -210,12 +204,15 @@ class LarmShards(IterableDataset):
     `source` is a build folder (its `split` is read from the index) or a list of shard
     paths/URLs; `keys` keeps only those samples. `size` is (H, W) or an int; None
     keeps the stored size. Call :meth:`set_epoch` each epoch (it reaches DataLoader
-    workers, persistent ones included); ``resume(epoch, consumed)`` skips what a run
-    already consumed of that epoch (``consumed``: samples this rank's DataLoader
-    delivered; the rest of the epoch is exactly the samples not yet seen, in the
-    original order without workers and in a different interleaving with them). The DDP
-    rank is taken when the dataset is made (DataLoader workers do not see the process
-    group); pass `rank` and `world_size` to set it yourself.
+    workers, persistent ones included); ``resume(epoch, consumed, batch_size,
+    drop_last)`` skips what a run already consumed of that epoch (``consumed``: samples
+    this rank's DataLoader delivered, in batches of the DataLoader's `batch_size`): the
+    rest of the epoch is exactly the samples not yet seen, in the order the
+    uninterrupted run would have delivered them (with DataLoader workers the skip
+    follows how the DataLoader takes batches from them, so it needs each shard's sample
+    count: a build folder or local shards). The DDP rank is taken when the dataset is
+    made (DataLoader workers do not see the process group); pass `rank` and
+    `world_size` to set it yourself.
 
     Shuffling (`shuffle`, on by default; off for evaluation): the shard order per epoch,
     then a buffer of `shuffle_buffer` samples per reader across the shards it reads,
@@ -278,6 +275,10 @@ class LarmShards(IterableDataset):
         ddp = ddp_identity()
         self.rank = ddp[0] if rank is None else rank
         self.world_size = ddp[1] if world_size is None else world_size
+        if not (isinstance(self.world_size, int) and isinstance(self.rank, int)
+                and self.world_size >= 1 and 0 <= self.rank < self.world_size):
+            raise UsageError(f"rank {self.rank!r} of world_size {self.world_size!r}: need "
+                             "a whole world_size >= 1 and 0 <= rank < world_size")
 
     @property
     def epoch(self) -> int:
@@ -289,10 +290,19 @@ class LarmShards(IterableDataset):
         return int(self._shared.values[1])
 
     def set_epoch(self, epoch: int) -> None:
-        self._shared.values[0], self._shared.values[1] = epoch, 0
+        self.resume(epoch, 0)
 
-    def resume(self, epoch: int, consumed: int) -> None:
-        self._shared.values[0], self._shared.values[1] = epoch, consumed
+    def resume(self, epoch: int, consumed: int, batch_size: int = 1,
+               drop_last: bool = True) -> None:
+        """Start `epoch` after the `consumed` samples this rank's DataLoader (of
+        `batch_size` and `drop_last`) already delivered of it."""
+        for name, value, lo in (("epoch", epoch, 0), ("consumed", consumed, 0),
+                                ("batch_size", batch_size, 1)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+                    or not lo <= value < 2 ** 63:
+                raise UsageError(f"{name} {value!r}: expected a whole number in "
+                                 f"[{lo}, 2**63)")
+        self._shared.values[:] = [epoch, consumed, batch_size, int(bool(drop_last))]
 
     def _rng(self, *names) -> np.random.Generator:
         return np.random.default_rng([self.seed, self.epoch,
@@ -307,31 +317,52 @@ class LarmShards(IterableDataset):
             return urls[reader::readers], 1, 0
         return urls, readers, reader
 
-    def _quota(self, reader: int, workers: int) -> int | None:
-        """How many samples this reader delivers this epoch (None: one rank, as many
-        as it reads)."""
-        if self.world_size == 1:
-            return None
+    def _held(self, readers: int) -> list[int]:
+        """How many samples each reader reads this epoch (from the shard counts)."""
         if self.counts is None:
             self.counts = dict(zip(self.urls, shard_counts(self.urls, self.keys)))
-        readers = self.world_size * workers
         held = []
         for r in range(readers):
             urls, stride, offset = self._plan(r, readers)
             total = sum(self.counts[u] for u in urls)
             held.append(len(range(offset, total, stride)))
+        return held
+
+    def _quotas(self, workers: int) -> list[int] | None:
+        """How many samples each reader delivers this epoch (None: one rank, each
+        reader as many as it reads)."""
+        if self.world_size == 1:
+            return None
+        readers = self.world_size * workers
+        held = self._held(readers)
         ranks = [sum(held[r:r + workers]) for r in range(0, readers, workers)]
         if min(ranks) == 0 and max(ranks) > 0 and self.balance == "pad":
             raise DataError(f"{sum(ranks)} samples in {len(self.urls)} shards cannot be "
                             f"shared over {self.world_size} ranks x {workers} workers: a "
                             "rank would have none to repeat (use fewer ranks, or smaller "
                             "shards)")
-        return quotas(held, workers, self.balance)[reader]
+        return quotas(held, workers, self.balance)
+
+    def _resumed(self, worker: int, workers: int) -> tuple[int, int]:
+        """(the reader this DataLoader worker plays, the samples it skips). Resumed
+        mid-epoch, worker w plays the part of the worker the next batch would have
+        come from, plus w: the DataLoader asks worker 0 first, so the rest of the epoch
+        comes in the order of the uninterrupted run, and a later resume of the same
+        epoch counts from its start again."""
+        first = self.rank * workers
+        if self.skip == 0 or workers == 1:
+            return first + worker, self.skip
+        shares = self._quotas(workers) or self._held(self.world_size * workers)
+        batch, drop_last = int(self._shared.values[2]), bool(self._shared.values[3])
+        done, nxt = resume_point(shares[first:first + workers], self.skip, batch, drop_last)
+        plays = (nxt + worker) % workers
+        return first + plays, done[plays]
 
     def __iter__(self):
         info = get_worker_info()
         workers, worker = (info.num_workers, info.id) if info is not None else (1, 0)
-        reader, readers = _reader_identity(self.rank, self.world_size)
+        readers = self.world_size * workers
+        reader, to_skip = self._resumed(worker, workers)
         urls, stride, offset = self._plan(reader, readers)
         items = self._read(urls, stride, offset)
         if self.shuffle and self.shuffle_buffer > 1:
@@ -339,12 +370,9 @@ class LarmShards(IterableDataset):
             seed = int(np.random.SeedSequence([self.seed, self.epoch, reader, 0x5B0F])
                        .generate_state(1)[0])
             items = shuffle(self.shuffle_buffer, self.shuffle_buffer, seed=seed)(iter(items))
-        quota = self._quota(reader, workers)
-        if quota is not None:
-            items = _exactly(items, quota, lambda: self._read(urls, stride, offset))
-        # a DataLoader takes samples from its workers in turn: worker w delivered every
-        # workers-th of the consumed ones
-        to_skip = self.skip // workers + (1 if worker < self.skip % workers else 0)
+        shares = self._quotas(workers)
+        if shares is not None:
+            items = _exactly(items, shares[reader], lambda: self._read(urls, stride, offset))
         for url, key, meta, members, views in items:
             if to_skip > 0:
                 to_skip -= 1
