@@ -4,6 +4,7 @@ environment is (`make setup-infinigen`, as CI does) and skips with the reason
 elsewhere."""
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -172,3 +173,115 @@ def test_a_recipe_builds_infinigen_objects_with_labels_true_to_the_urdf(door, tm
     plan = plan_views(variant, PlanConfig(views=8, camera=CameraConfig(128, 128)), renderer)
     got = depth_disagreement(renderer.render(variant, plan), variant)
     assert got["bad_pixels"] == got["ties"] + got["cracks"] <= 1 and got["fg_only"] <= 2, got
+
+
+# -- a hostile or broken environment ---------------------------------------------------
+def fake_python(tmp_path, generator: str, probe: str = "echo 1.15.5"):
+    """An 'Infinigen Python': a shell script that answers the version probe with
+    `probe` and runs `generator` (sh) for the export script."""
+    python = tmp_path / "fakepy" / "python"
+    python.parent.mkdir(exist_ok=True)
+    python.write_text(f'#!/bin/sh\nif [ "$1" = "-c" ]; then {probe}; exit 0; fi\n{generator}\n')
+    python.chmod(0o755)
+    return python
+
+
+def _alive(pid: int) -> bool:
+    import time
+    from pathlib import Path
+    for _ in range(100):
+        stat = Path(f"/proc/{pid}/stat")
+        if not stat.exists() or stat.read_text().split(")")[-1].split()[0] == "Z":
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def test_a_venv_in_the_working_folder_is_never_run(tmp_path, monkeypatch):
+    marker = tmp_path / "ran"
+    venv = tmp_path / ".venv-infinigen" / "bin"
+    venv.mkdir(parents=True)
+    (venv / "python").write_text(f"#!/bin/sh\ntouch {marker}\necho 1.15.5\n")
+    (venv / "python").chmod(0o755)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv(infinigen.ENV_VAR, raising=False)
+    try:
+        found = infinigen.find_python()
+        assert Path(found.path).resolve() != (venv / "python").resolve()
+    except infinigen.InfinigenUnavailable as exc:
+        assert str(venv) not in str(exc)
+    assert not marker.exists(), "a .venv-infinigen in the working folder was run"
+
+
+def test_the_probe_keeps_to_its_timeout_and_says_what_it_got(tmp_path, monkeypatch):
+    import time
+    for probe, message in (("sleep 60", "did not answer in 1 s"),
+                           ("true", "printed no version")):
+        monkeypatch.setenv(infinigen.ENV_VAR, str(fake_python(tmp_path, "", probe)))
+        started = time.monotonic()
+        with pytest.raises(infinigen.InfinigenUnavailable, match=message):
+            infinigen.find_python(timeout_s=1)
+        assert time.monotonic() - started < 10
+    monkeypatch.setenv(infinigen.ENV_VAR, str(fake_python(
+        tmp_path, "", "printf '1.15.5\\377\\376\\n'")))
+    assert infinigen.find_python(1).version.startswith("1.15.5")     # no traceback
+
+
+def test_a_generator_and_everything_it_started_are_stopped(tmp_path):
+    """Past its timeout, and when it answers at once but leaves a background child
+    holding its output: the whole session goes, and nobody waits out the timeout."""
+    import time
+    pids = tmp_path / "pids"
+    for body, timeout, message in (
+            (f"sleep 300 & echo $! > {pids}\nsleep 300", 2, "ran past 2 s and was stopped"),
+            (f"(sleep 300 & echo $! > {pids}; wait) &\nexit 3", 60, "failed \\(exit 3\\)")):
+        python = fake_python(tmp_path, body)
+        started = time.monotonic()
+        with pytest.raises(infinigen.GenerationError, match=message):
+            infinigen.generate("door", 1, tmp_path / "objects",
+                               infinigen.InfinigenPython(str(python), "1.15.5"), timeout)
+        assert time.monotonic() - started < 15
+        assert not _alive(int(pids.read_text())), "a child of the generator lives on"
+
+
+@pytest.mark.parametrize("result, message", [
+    ("ARTGEN_RESULT {not json", "JSONDecodeError"),
+    ('ARTGEN_RESULT {"urdf": "x"}', "KeyError"),
+    ('ARTGEN_RESULT {"urdf": "/nonexistent/a.urdf", "metadata": "/nonexistent/m.json", '
+     '"version": "1.15.5"}', "/nonexistent")])
+def test_a_malformed_result_is_that_objects_failure(tmp_path, result, message):
+    python = fake_python(tmp_path, f"echo '{result}'")
+    made = infinigen.generate_many([("door", 0), ("lamp", 0)], tmp_path / "objects",
+                                   infinigen.InfinigenPython(str(python), "1.15.5"), 30)
+    assert [g.folder for g in made] == [None, None]
+    for g in made:
+        assert f"{g.factory} seed 0: the generator's result cannot be used" in g.error
+        assert message in g.error
+
+
+def test_an_export_with_an_undefined_entity_is_named(export, tmp_path):
+    (export / "dishwasher.urdf").write_text(EXPORT_URDF.replace('name="object"',
+                                                                'name="&nope;"'))
+    python = fake_python(tmp_path, "echo 'ARTGEN_RESULT " + json.dumps(
+        {"urdf": str(export / "dishwasher.urdf"), "metadata": str(export / "metadata.json"),
+         "version": "1.15.5"}) + "'")
+    with pytest.raises(infinigen.GenerationError, match="XMLSyntaxError"):
+        infinigen.generate("dishwasher", 0, tmp_path / "objects",
+                           infinigen.InfinigenPython(str(python), "1.15.5"), 30)
+
+
+@pytest.mark.parametrize("flag", ["nan", "inf", "0", "-5", "x"])
+def test_a_bad_timeout_or_seed_is_one_line(flag, tmp_path, capsys):
+    from artgen.cli.main import main
+    with pytest.raises(SystemExit) as stop:
+        main(["assets", "generate", "--source", "infinigen", "door", "--timeout", flag,
+              "--out", str(tmp_path)])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--timeout" in err[-1] and len(err[-1]) < 200
+    with pytest.raises(Exception, match="Infinigen takes seeds in 0..4294967295"):
+        infinigen.check_seed(2**32)
+    with pytest.raises(SpecError, match="seeds up to 4294967295"):
+        from artgen.builder import plan_build
+        plan_build(parse_recipe({"seed": 2**32, "objects": {"source": "infinigen"}},
+                                "r.toml"), tmp_path / "b")

@@ -95,3 +95,57 @@ def test_the_helper_imports_this_artgen_not_a_folder_of_that_name_in_the_cwd(
                                       _in_process(mesh)[2])
     finally:
         unwrap.close()
+
+
+def _gone(pid: int, within_s: float = 10.0) -> bool:
+    """True once `pid` is no process (nor a zombie) any more."""
+    import os
+    import time
+    end = time.monotonic() + within_s
+    while time.monotonic() < end:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().split(")")[-1].split()[0] == "Z":
+                    return True
+        except FileNotFoundError:
+            return True
+        time.sleep(0.05)
+    return not os.path.exists(f"/proc/{pid}")
+
+
+def test_a_helper_that_spins_on_a_mesh_is_stopped_and_named():
+    """xatlas spun for good on a mesh with coordinates of 1e38: the caller waits
+    `unwrap_s`, no longer, the helper is killed and the error names xatlas and the mesh."""
+    spins = [sys.executable, "-c", "import time\nwhile True: time.sleep(1)"]
+    unwrap = Unwrapper(helper=spins, unwrap_s=1.0)
+    mesh = trimesh.creation.box()
+    with pytest.raises(ArtgenError, match=r"xatlas did not unwrap a mesh of 12 faces "
+                       r"\(coordinates up to 0\.5\) in 1 s"):
+        unwrap(mesh.vertices, mesh.faces)
+    assert unwrap.proc is None
+    unwrap.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal")
+def test_a_busy_helper_dies_with_the_process_that_started_it():
+    """A helper busy in xatlas (here: spinning after artgen's own death wish) when its
+    parent is killed does not live on at 100% CPU, parented to init."""
+    import subprocess
+    parent = subprocess.Popen([sys.executable, "-c", """
+import os, sys, threading, time, trimesh
+from artgen.unwrap import Unwrapper
+spin = [sys.executable, "-c",
+        "from artgen.unwrap import die_with_parent\\ndie_with_parent()\\nwhile True: pass"]
+u = Unwrapper(helper=spin)
+m = trimesh.creation.box()
+threading.Thread(target=u, args=(m.vertices, m.faces), daemon=True).start()
+while u.proc is None:
+    time.sleep(0.01)
+time.sleep(0.5)
+print(u.proc.pid, flush=True)
+os.kill(os.getpid(), 9)
+"""], stdout=subprocess.PIPE, text=True)
+    helper = int(parent.stdout.readline())
+    parent.wait()
+    assert parent.returncode == -signal.SIGKILL
+    assert _gone(helper), "the xatlas helper outlived its parent"

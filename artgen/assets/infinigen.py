@@ -2,10 +2,12 @@
 their own environment, exported to PartNet-format folders artgen loads like any other.
 
 Infinigen 1.15 pins bpy 4.2 and numpy<2, so it cannot share artgen's environment (bpy
-4.5); `make setup-infinigen` makes one (``.venv-infinigen``), found here or through
-``ARTGEN_INFINIGEN_PYTHON``. Each object is generated once by
-``blender_scripts/infinigen_export.py`` in that Python (a subprocess with a timeout: a
-crash or a hang is that object's failure, never the build's), then converted:
+4.5); `make setup-infinigen` makes one (``.venv-infinigen`` in artgen's checkout),
+found there or through ``ARTGEN_INFINIGEN_PYTHON``, never in the working folder (a
+folder of that name there is nobody's promise). Each object is generated once by
+``blender_scripts/infinigen_export.py`` in that Python (in a session of its own with a
+timeout, stopped whole with everything it started: a crash, a hang or a malformed
+result is that object's failure, never the build's), then converted:
 
 - ``mobility.urdf`` is Infinigen's URDF with its mesh paths moved from ``assets/`` to
   ``textured_objs/`` (the meshes, MTLs and baked textures move together, so the MTLs'
@@ -28,7 +30,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -40,6 +41,7 @@ from lxml import etree
 from artgen import resources
 from artgen.assets.partnet_folder import PartNetFolder
 from artgen.errors import ArtgenError
+from artgen.processes import check_timeout, run_bounded
 
 #: Infinigen-Sim's sim-ready factories and their PartNet-Mobility category names
 FACTORIES = {"door": "Door", "toaster": "Toaster", "dishwasher": "Dishwasher",
@@ -48,6 +50,8 @@ FACTORIES = {"door": "Door", "toaster": "Toaster", "dishwasher": "Dishwasher",
              "lamp": "Lamp"}
 VERSION = "1.15.5"                    # the release `make setup-infinigen` installs
 TIMEOUT_S = 1200.0                    # seconds one object's generation may take
+PROBE_S = 300.0                       # seconds `import infinigen` may take, at most
+MAX_SEED = 2**32 - 1                  # Infinigen seeds numpy with it
 ENV_VAR = "ARTGEN_INFINIGEN_PYTHON"
 SETUP = (f"objects.source \"infinigen\" needs Infinigen-Sim {VERSION} in its own "
          f"environment: run `make setup-infinigen` in artgen's checkout, or set {ENV_VAR} "
@@ -73,22 +77,36 @@ def object_name(factory: str, seed: int) -> str:
     return f"infinigen-{factory}-{seed}"
 
 
-def find_python() -> InfinigenPython:
+def find_python(timeout_s: float = PROBE_S) -> InfinigenPython:
     """The Python of Infinigen-Sim's environment: ``$ARTGEN_INFINIGEN_PYTHON``, else
-    ``.venv-infinigen`` in the working folder or artgen's checkout."""
+    ``.venv-infinigen`` in artgen's own checkout; asked its Infinigen version within
+    `timeout_s` seconds (at most PROBE_S)."""
+    timeout_s = min(check_timeout(timeout_s), PROBE_S)
     candidates = [os.environ[ENV_VAR]] if os.environ.get(ENV_VAR) else [
-        str(base / ".venv-infinigen" / "bin" / "python")
-        for base in (Path.cwd(), resources.folder("blender_scripts").parent)]
+        str(resources.folder("blender_scripts").parent / ".venv-infinigen" / "bin" / "python")]
     for path in candidates:
         if not Path(path).is_file():
             continue
-        probe = subprocess.run([path, "-c", "import infinigen; print(infinigen.__version__)"],
-                               capture_output=True, text=True, timeout=300)
-        if probe.returncode == 0:
-            return InfinigenPython(path, probe.stdout.strip().splitlines()[-1])
-        raise InfinigenUnavailable(f"{path}: `import infinigen` fails "
-                                   f"({_last_line(probe.stderr)}); {SETUP}")
+        probe = run_bounded([path, "-c", "import infinigen; print(infinigen.__version__)"],
+                            timeout_s)
+        if probe.timed_out:
+            raise InfinigenUnavailable(f"{path}: `import infinigen` did not answer in "
+                                       f"{timeout_s:g} s (stopped); {SETUP}")
+        if probe.returncode != 0:
+            raise InfinigenUnavailable(f"{path}: `import infinigen` fails "
+                                       f"({_last_line(probe.stderr)}); {SETUP}")
+        version = _last_line(probe.stdout)
+        if version == "no output":
+            raise InfinigenUnavailable(f"{path}: `import infinigen` printed no version; "
+                                       f"{SETUP}")
+        return InfinigenPython(path, version)
     raise InfinigenUnavailable(f"{SETUP} (looked for {', '.join(candidates)})")
+
+
+def check_seed(seed: int) -> None:
+    if not 0 <= seed <= MAX_SEED:
+        raise ArtgenError(f"seed {seed}: Infinigen takes seeds in 0..{MAX_SEED} (numpy's "
+                          "range)")
 
 
 def check_factory(factory: str) -> None:
@@ -101,6 +119,8 @@ def generate(factory: str, seed: int, out_dir: str | Path, python: InfinigenPyth
              timeout_s: float = TIMEOUT_S, image_res: int = 512) -> Path:
     """The folder ``out_dir/infinigen-<factory>-<seed>/`` (generated unless complete)."""
     check_factory(factory)
+    check_seed(seed)
+    timeout_s = check_timeout(timeout_s, "the generator's timeout")
     out_dir = Path(out_dir)
     folder = PartNetFolder(out_dir / object_name(factory, seed))
     if _complete(folder, factory, seed, python.version):
@@ -109,22 +129,25 @@ def generate(factory: str, seed: int, out_dir: str | Path, python: InfinigenPyth
     with tempfile.TemporaryDirectory(prefix=f".{folder.path.name}.", dir=out_dir) as tmp:
         tmp = Path(tmp)
         script = resources.folder("blender_scripts") / "infinigen_export.py"
-        try:
-            run = subprocess.run([python.path, str(script), factory, str(seed),
-                                  str(tmp / "export"), str(image_res)],
-                                 capture_output=True, text=True, timeout=timeout_s,
-                                 cwd=tmp)
-        except subprocess.TimeoutExpired:
-            raise GenerationError(f"infinigen {factory} seed {seed}: the generator ran past "
-                                  f"{timeout_s:g} s and was stopped") from None
+        run = run_bounded([python.path, "-P", str(script), factory, str(seed),
+                           str(tmp / "export"), str(image_res)], timeout_s, cwd=tmp)
+        name = f"infinigen {factory} seed {seed}"
+        if run.timed_out:
+            raise GenerationError(f"{name}: the generator ran past {timeout_s:g} s and was "
+                                  "stopped, with everything it started")
         result = [line for line in run.stdout.splitlines() if line.startswith("ARTGEN_RESULT ")]
         if run.returncode != 0 or not result:
-            raise GenerationError(f"infinigen {factory} seed {seed}: the generator failed "
-                                  f"(exit {run.returncode}): {_last_line(run.stderr or run.stdout)}")
-        made = json.loads(result[-1].split(" ", 1)[1])
+            raise GenerationError(f"{name}: the generator failed (exit {run.returncode}): "
+                                  f"{_last_line(run.stderr or run.stdout)}")
         staged = PartNetFolder(tmp / "object")
-        convert(Path(made["urdf"]), Path(made["metadata"]), staged, factory, seed,
-                made["version"])
+        try:
+            made = json.loads(result[-1].split(" ", 1)[1])
+            convert(Path(made["urdf"]), Path(made["metadata"]), staged, factory, seed,
+                    str(made["version"]))
+        except (ValueError, KeyError, TypeError, AttributeError, OSError,
+                etree.XMLSyntaxError) as exc:
+            raise GenerationError(f"{name}: the generator's result cannot be used "
+                                  f"({type(exc).__name__}: {exc})") from None
         if folder.path.exists():             # an incomplete or older one: replaced whole
             shutil.rmtree(folder.path)
         os.replace(staged.path, folder.path)
@@ -150,7 +173,7 @@ def generate_many(wanted: list[tuple[str, int]], out_dir: str | Path,
         started = time.perf_counter()
         try:
             folder, error = generate(*item, out_dir, python, timeout_s), ""
-        except GenerationError as exc:
+        except ArtgenError as exc:
             folder, error = None, str(exc)
         return Generated(*item, folder, error, time.perf_counter() - started)
 

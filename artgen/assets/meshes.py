@@ -91,6 +91,9 @@ def has_texture(mesh: trimesh.Trimesh) -> bool:
 #: the largest mesh file read (PartNet-Mobility's are under 50 MB; a parser holds a few
 #: times the file in memory, so a 2 GB file took 4.3 GB and 49 s before this cap)
 MAX_MESH_BYTES = 512 << 20
+#: the largest vertex coordinate taken (PartNet-Mobility's are metres, under 10); past
+#: it a mesh is no object (1e38 made xatlas spin for good)
+MAX_COORDINATE = 1e6
 
 
 def check_mesh_file(path: Path, missing: str) -> None:
@@ -134,6 +137,10 @@ def load_mesh_file(path: str | Path, root: str | Path) -> LoadedMesh:
         raise AssetError(path, "mesh has no faces" + (
             f" with finite vertices ({nonfinite} faces had NaN or infinite ones)"
             if nonfinite else ""))
+    extent = max(float(np.abs(m.vertices).max()) for m in pieces)
+    if extent > MAX_COORDINATE:
+        raise AssetError(path, f"vertex coordinates up to {extent:.3g}, beyond the "
+                         f"{MAX_COORDINATE:g} any object has (a broken export?)")
     pieces, removed = remove_doubled_faces(pieces)
     missing = sorted({Path(m).name for m in resolver.missing if not m.endswith(".mtl")})
     unreadable = sorted({Path(m).name for m in resolver.unreadable})

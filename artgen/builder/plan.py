@@ -104,8 +104,12 @@ def _infinigen_objects(recipe: Recipe, out: Path
     each, generated into ``out/objects`` (each kept once made: reruns resume);
     (name, folder) of each, and the error of each that failed to generate."""
     from artgen.assets import infinigen
-    python = infinigen.find_python()          # no environment: the build cannot start
     o = recipe.objects
+    if recipe.seed + o.per_spec - 1 > infinigen.MAX_SEED:
+        raise SpecError(recipe.path, "seed", f"{recipe.seed}: Infinigen takes seeds up to "
+                        f"{infinigen.MAX_SEED}, and this recipe asks for seeds up to "
+                        f"{recipe.seed + o.per_spec - 1}")
+    python = infinigen.find_python(o.timeout_s)   # no environment: the build cannot start
     made = infinigen.generate_many(
         [(f, recipe.seed + k) for f in (o.factories or list(infinigen.FACTORIES))
          for k in range(o.per_spec)], out / "objects", python, o.timeout_s)

@@ -7,7 +7,7 @@ import os
 import time
 from pathlib import Path
 
-from artgen.cli.common import fmt, folder, print_table, setting, whole, writing
+from artgen.cli.common import fmt, folder, print_table, seconds, setting, whole, writing
 from artgen.assets.infinigen import TIMEOUT_S as INFINIGEN_TIMEOUT_S
 from artgen.builder.census import OBJECT_SECONDS
 from artgen.errors import UsageError
@@ -98,10 +98,12 @@ def _generate_infinigen(args) -> int:
     from artgen.assets import infinigen
     for name in args.specs:
         infinigen.check_factory(name)
+    for seed in (args.seed, args.seed + args.count - 1):
+        infinigen.check_seed(seed)
     made = infinigen.generate_many(
         [(f, args.seed + k) for f in (args.specs or list(infinigen.FACTORIES))
-         for k in range(args.count)], args.out, infinigen.find_python(), args.timeout,
-        args.workers)
+         for k in range(args.count)], args.out, infinigen.find_python(args.timeout),
+        args.timeout, args.workers)
     for g in made:
         print(f"failed: {g.error}" if g.error else f"{g.folder} ({g.seconds:.0f} s)")
     return 1 if any(g.error for g in made) else 0
@@ -238,7 +240,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--source", choices=["procedural", "infinigen"], default="procedural")
     p.add_argument("--workers", type=whole(1, 256), default=os.cpu_count() or 1,
                    help="--source infinigen: generators at once (default: one per core)")
-    p.add_argument("--timeout", type=float, default=INFINIGEN_TIMEOUT_S,
+    p.add_argument("--timeout", type=seconds, default=INFINIGEN_TIMEOUT_S,
                    help="--source infinigen: seconds one object may take "
                    "(default %(default)g)")
     p.add_argument("--out", type=folder, required=True, help="output folder")

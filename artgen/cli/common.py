@@ -53,6 +53,15 @@ def whole(lo: int, hi: int | None = None):
 
 
 @contextmanager
+def seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds > 0."""
+    from artgen.processes import check_timeout
+    try:
+        return check_timeout(text, "")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).strip()) from None
+
+
 def writing(folder: str | Path | None):
     """Around a command that writes into `folder`: a full disk, a quota or a read-only
     folder becomes a StorageError naming the folder (exit 3), not an errno alone."""

@@ -33,6 +33,8 @@ SOURCE_TERMS = {
     "partnet": ("other", "PartNet-Mobility (SAPIEN): non-commercial research use under "
                          "the SAPIEN terms of use"),
     "static": ("other", "the static meshes' own licences (not recorded by artgen)"),
+    "infinigen": ("bsd-3-clause", "objects made by Infinigen-Sim's generators (Infinigen "
+                                  "is BSD-3-Clause; its assets are free to use)"),
 }
 
 
