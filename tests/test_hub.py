@@ -99,6 +99,24 @@ def test_static_and_articulated_builds_concatenate_in_either_order(builds):
     six = datasets.load_dataset(str(builds["six"]), split="train")
     with pytest.raises(DataError, match="6 views against 4"):
         concatenate([a, six], ["articulated", "six"])
+    with pytest.raises(DataError, match="3 parts but 2 names"):    # the third unchecked
+        concatenate([a, a, six], ["articulated", "again"])
+
+
+def test_a_broken_row_is_a_data_error_naming_the_row_and_member(builds):
+    row = dict(datasets.load_dataset(str(builds["articulated"]), split="train")[0])
+    key = row["meta.json"]["key"]
+    broken = [({**row, "meta.json": {k: v for k, v in row["meta.json"].items()
+                                     if k != "views"}}, "lacks 'views'"),
+              ({**row, "meta.json": {k: v for k, v in row["meta.json"].items()
+                                     if k != "key"}}, "lacks 'key'"),
+              ({**row, **{k: {"bytes": b"not a png"} for k in row if k.endswith(".rgb.png")}},
+               f"row {key}: 00[0-3].rgb.png does not decode"),
+              ({**row, **{k: b"not an exr" for k in row if k.endswith(".depth.exr")}},
+               f"row {key}: 00[0-3].depth.exr does not decode")]
+    for bad, message in broken:
+        with pytest.raises(DataError, match=message):
+            larm_sample(bad, inputs=1, targets=2, seed=5, epoch=3)
 
 
 def test_another_build_in_a_folder_of_the_same_name_is_not_read_from_the_cache(

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from artgen.contract import META, decode, member
+from artgen.contract import META, decode, member, meta_problems
 from artgen.errors import DataError
 from artgen.shards.loader import choose_views, decode_sample, view_rng
 
@@ -34,10 +34,17 @@ def _array(value, kind: str) -> np.ndarray:
 def larm_sample(row: dict, inputs: int = 3, targets: int = 1,
                 size: int | tuple[int, int] | None = None, seed: int = 0, epoch: int = 0,
                 mode: str = "larm", with_plucker: bool = False) -> dict:
-    """The loader's sample of one `datasets` row (the arguments as LarmShards')."""
-    meta = row[META]
+    """The loader's sample of one `datasets` row (the arguments as LarmShards'); a row
+    whose metadata or members cannot be used is a DataError naming the row and the
+    member, as the loader names the shard, the sample and the member."""
+    name = f"row {row.get('__key__', '?')}"
+    meta = row.get(META)
     if not isinstance(meta, dict):
-        raise DataError(f"row {row.get('__key__', '?')}: {META} is not a decoded record")
+        raise DataError(f"{name}: {META} is not a decoded record")
+    problems = meta_problems(meta)
+    if problems:
+        raise DataError(f"{name}: {'; '.join(problems)}")
+    name = f"row {meta['key']}"
     views = choose_views([v["q"] for v in meta["views"]], inputs, targets,
                          view_rng(seed, epoch, meta["key"]), pretrain=mode == "pretrain")
     size = (size, size) if isinstance(size, int) else size
@@ -45,8 +52,12 @@ def larm_sample(row: dict, inputs: int = 3, targets: int = 1,
     def read(i: int, kind: str) -> np.ndarray:
         value = row.get(member(i, kind))
         if value is None:
-            raise DataError(f"row {meta['key']}: no {member(i, kind)}")
-        return _array(value, kind)
+            raise DataError(f"{name}: no {member(i, kind)}")
+        try:
+            return _array(value, kind)
+        except Exception as exc:  # noqa: BLE001 - PIL and OpenEXR raise many types
+            raise DataError(f"{name}: {member(i, kind)} does not decode "
+                            f"({type(exc).__name__}: {exc})") from None
 
     return decode_sample({}, views, size, with_plucker, meta, read)
 
@@ -68,6 +79,8 @@ def concatenate(parts: list, names: list[str] | None = None):
     columns agree (views per sample, link maps): a DataError naming what differs,
     instead of an error from inside `datasets`."""
     import datasets
+    if names is not None and len(names) != len(parts):
+        raise DataError(f"concatenate: {len(parts)} parts but {len(names)} names")
     names = names or [f"dataset {k}" for k in range(len(parts))]
     first = parts[0].features
     for name, part in zip(names[1:], parts[1:]):
