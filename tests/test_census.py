@@ -76,6 +76,26 @@ def test_a_census_resumes_and_names_what_does_not_load(census, partnet_root, tmp
     assert rows["8877"]["status"] == "loads" and rows["8877"]["plans"] == []
 
 
+def test_a_resumed_census_rechecks_changed_objects_and_forgets_removed_ones(
+        partnet_root, tmp_path):
+    recipe = parse_recipe(SMALL, "small.toml")
+    root, out = tmp_path / "root", tmp_path / "out"
+    for name in ("8877", "kept", "gone"):
+        shutil.copytree(partnet_root / "8877", root / name)
+    first = run_census(root, recipe, out, plan=False)
+    assert [r["status"] for r in first.rows] == ["loads"] * 3
+    (root / "kept" / "mobility.urdf").write_text("<robot><link name='a'></robot>")
+    shutil.rmtree(root / "gone")
+    log = out / "census.jsonl"
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    mangled = {**next(r for r in rows if r["id"] == "8877"), "faces": "many"}
+    log.write_text("".join(json.dumps(r) + "\n" for r in rows + [mangled]))
+    again = {r["id"]: r for r in run_census(root, recipe, out, plan=False).rows}
+    assert sorted(again) == ["8877", "kept"]                   # 'gone' is not counted
+    assert again["kept"]["status"] == "fatal"                  # broken since: checked again
+    assert again["8877"]["faces"] == first.rows[0]["faces"]    # the mangled row not taken
+
+
 def test_the_census_command_and_a_dry_run_use_it(partnet_root, tmp_path, capsys):
     root = tmp_path / "root"
     root.mkdir()

@@ -8,7 +8,9 @@ not, the planner's reason: the part visible in too few camera slots, no camera
 covering the object, ...); faces, texture images and size on disk. Objects are checked
 in parallel worker processes (each with one pyrender renderer for the plans), and
 every finished object is appended to ``census.jsonl`` in the output folder at once,
-so a stopped census resumes where it was (for the same recipe).
+so a stopped census resumes where it was (for the same recipe). A kept row is reused
+only for an object still under the root whose files are as they were (their names,
+sizes and modification times), and only when it holds every field a census reads.
 """
 from __future__ import annotations
 
@@ -55,6 +57,31 @@ def _disk_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
 
 
+def files_digest(folder: Path) -> str:
+    """A digest of the files of an object folder: relative names, sizes, mtimes."""
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            st = p.stat()
+            h.update(f"{p.relative_to(folder)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:16]
+
+
+#: the fields of a census row and their types (a kept row lacking one is checked again)
+ROW_FIELDS = {"id": str, "category": str, "source": str, "status": str, "error": str,
+              "repairs": list, "joints": dict, "targets": list, "plans": list,
+              "unchecked": list, "faces": int, "textures": int, "bytes": int,
+              "files": str}
+
+
+def _well_formed(row) -> bool:
+    return isinstance(row, dict) and all(isinstance(row.get(k), t)
+                                         for k, t in ROW_FIELDS.items()) \
+        and row["status"] in STATUSES and all(
+            isinstance(p, dict) and isinstance(p.get("joint"), str)
+            and isinstance(p.get("ok"), bool) for p in row["plans"])
+
+
 #: seconds of plan checks per object before its other target joints are left unchecked
 OBJECT_SECONDS = 60.0
 
@@ -68,7 +95,7 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
     row = {"id": folder.name, "category": "", "source": "", "status": "fatal", "error": "",
            "repairs": [], "joints": {t: 0 for t in JOINT_TYPES}, "targets": [],
            "plans": [], "unchecked": [], "seconds_bound": seconds, "faces": 0,
-           "textures": 0, "bytes": _disk_bytes(folder)}
+           "textures": 0, "bytes": _disk_bytes(folder), "files": files_digest(folder)}
     try:
         obj = load_entry(folder, recipe)
     except Exception as exc:                # a broken object is a row, not a stop
@@ -167,8 +194,10 @@ def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         log = out / "census.jsonl"
+        present = {f.name: f for f in folders}
         done = {r["id"]: r for r in read_jsonl(log, repair=True)
-                if r.get("tag") == tag and _reusable(r, seconds)}
+                if _well_formed(r) and r.get("tag") == tag and r["id"] in present
+                and r["files"] == files_digest(present[r["id"]]) and _reusable(r, seconds)}
     todo = [str(f) for f in folders if f.name not in done]
     bar = tqdm(total=len(folders), initial=len(folders) - len(todo), unit="object",
                desc="census", disable=not progress)
