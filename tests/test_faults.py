@@ -614,6 +614,22 @@ def test_a_folder_that_is_not_a_build_is_refused_unless_asked(tmp_path, capsys):
     assert main(["shards", "verify", str(out)]) == 0    # backup.tar is not a shard
 
 
+def test_a_rerun_keeps_a_card_the_user_edited_and_refreshes_its_own(tmp_path, caplog):
+    from artgen.shards.card import is_own_card
+    recipe, out = recipe_file(tmp_path), tmp_path / "out"
+    assert main(["build", str(recipe), "--out", str(out), "--no-progress"]) == 0
+    card = (out / "README.md").read_text()
+    assert is_own_card(card)
+    (out / "README.md").write_text("edited")                 # deleted, then rerun: written
+    (out / "README.md").unlink()
+    assert main(["build", str(recipe), "--out", str(out), "--no-progress"]) == 0
+    assert (out / "README.md").read_text() == card
+    (out / "README.md").write_text(card.replace("license:", "license: mine\n#"))
+    assert main(["build", str(recipe), "--out", str(out), "--no-progress"]) == 0
+    assert "license: mine" in (out / "README.md").read_text()
+    assert "edited since artgen wrote it" in caplog.text
+
+
 def test_corrupt_bookkeeping_is_one_line_naming_file_and_line(build, capsys):
     index = build / "index.jsonl"
     lines = index.read_text().splitlines()

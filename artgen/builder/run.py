@@ -24,7 +24,7 @@ from artgen.builder.recipe import Recipe
 from artgen.contract import SCHEMA_VERSION
 from artgen.errors import BuildError, DataError, StorageError, storage_error
 from artgen.files import append_jsonl, parse_json, read_jsonl, write_bytes, write_json
-from artgen.shards.card import CARD, card_text, fingerprint
+from artgen.shards.card import CARD, card_text, fingerprint, is_own_card
 from artgen.shards.folder import SPLITS, BuildFolder, IndexEntry, Manifest
 
 log = logging.getLogger(__name__)
@@ -243,7 +243,13 @@ class Build:
         usable = [o for o in plan.objects if not o.error]
         if not self.card:
             return
-        write_bytes(self.folder.path / CARD, card_text(
+        written = self.folder.path / CARD
+        if written.is_file() and not is_own_card(written.read_text(errors="replace")):
+            log.warning("%s was edited since artgen wrote it: left as it is (its splits "
+                        "and counts are not updated; delete it to have it written again)",
+                        written)
+            return
+        write_bytes(written, card_text(
             self.recipe.name, self.recipe.objects.source, self.recipe.plan.total_views,
             self.recipe.render.links, {s: v["samples"] for s, v in splits.items()},
             dict(Counter(o.category for o in usable)), len(usable), __version__,

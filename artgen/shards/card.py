@@ -94,4 +94,19 @@ def card_text(recipe: str, source: str, views: int, links: bool, splits: dict[st
               "Load it with `datasets.load_dataset(FOLDER)` (every split), decode a row to "
               "the training tensors with `artgen.shards.hub.larm_sample`, or stream the "
               "shards with `artgen.shards.loader.LarmShards` or `webdataset`.", ""]
-    return "\n".join(lines)
+    return seal("\n".join(lines))
+
+
+SEAL = "<!-- artgen dataset card, sha256 {} -->"
+
+
+def seal(text: str) -> str:
+    """`text` with a last line holding its own digest, so a rerun can tell the card it
+    wrote from one a user has edited since (which it then leaves alone)."""
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return f"{text}\n{SEAL.format(digest)}\n"
+
+
+def is_own_card(text: str) -> bool:
+    """Whether `text` is a card artgen wrote, unedited (see :func:`seal`)."""
+    return seal(text.rstrip("\n").rpartition("\n")[0]) == text
