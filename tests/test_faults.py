@@ -829,3 +829,13 @@ def test_a_full_disk_in_export_and_qa_names_the_folder(scene_build, small_disk, 
     code, err = error_of(capsys, ["export", str(scene_build), "--format", "lvsm", "--out",
                                   str(out)])
     assert code == 3 and f"no space left on device: {out}" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("address", ["host:xx", "host", ":80", "host:0", "host:70000"])
+def test_a_malformed_ray_address_is_one_line(address, tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["build", str(recipe_file(tmp_path)), "--out", str(tmp_path / "o"),
+              "--executor", "ray", "--ray-address", address])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert stop.value.code == 2 and f"'{address}': expected auto, HOST:PORT" in err[-1]
+    assert not (tmp_path / "o").exists()

@@ -80,7 +80,12 @@ class RayExecutor:
         import ray
         if not ray.is_initialized():
             if self.address:
-                ray.init(address=self.address, log_to_driver=False)
+                try:
+                    ray.init(address=self.address, log_to_driver=False)
+                except (ConnectionError, ValueError, RuntimeError, TimeoutError) as exc:
+                    first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                    raise BuildError(f"ray: cannot join the cluster at {self.address} "
+                                     f"({first[:300]})") from None
             else:
                 ray.init(num_cpus=max(1, self.workers), include_dashboard=False,
                          log_to_driver=False)

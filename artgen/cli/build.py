@@ -41,6 +41,17 @@ def cmd_build(args) -> int:
     return 1 if summary.qa_failing else 0
 
 
+def ray_address(text: str) -> str:
+    """An argparse type: ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT`` (port 1..65535)."""
+    if text == "auto":
+        return text
+    host, _, port = text.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"'{text}': expected auto, HOST:PORT or "
+                                         "ray://HOST:PORT with a port in 1..65535")
+    return text
+
+
 def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None = None,
             object_seconds: float | None = None) -> int:
     """Print the objects, joints, variants and a time estimate of a planned build; for
@@ -132,7 +143,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--workers", type=whole(1, 1024), default=1,
                    help="worker processes / Ray tasks (1..1024)")
     p.add_argument("--executor", default="local", choices=["local", "ray"])
-    p.add_argument("--ray-address", help="join this Ray cluster (default: start a local one)")
+    p.add_argument("--ray-address", type=ray_address, help="join this Ray cluster: auto, "
+                   "HOST:PORT or ray://HOST:PORT (default: start a local one)")
     p.add_argument("--data-root", help="PartNet-Mobility root (overrides the recipe's)")
     p.add_argument("--allow-nonempty", action="store_true",
                    help="build into a folder that already holds other files (left alone)")
