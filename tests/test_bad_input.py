@@ -1,6 +1,7 @@
 """Bad input: fatal problems name the file and element; repairs are warned."""
 import re
 import shutil
+import numpy as np
 
 import pytest
 
@@ -107,3 +108,26 @@ def test_texture_outside_object_folder_is_refused(cabinet, tmp_path):
     mtl.write_text(re.sub(r"map_Kd \S+", "map_Kd ../../elsewhere.png", mtl.read_text()))
     obj = load_object(cabinet)
     assert any("elsewhere.png" in w for w in obj.warnings)
+
+
+def test_a_tiny_object_keeps_its_faces_and_a_huge_one_is_refused(tmp_path):
+    """The doubled-face check works at the mesh's own scale (a 2 µm sphere kept whole,
+    its doubled copy dropped), and coordinates no object has (1e38: xatlas spun on
+    them) are refused naming the file."""
+    import trimesh
+
+    from artgen.assets.meshes import load_mesh_file
+    sphere = trimesh.creation.icosphere(2, radius=1e-6)
+    doubled = trimesh.Trimesh(sphere.vertices, np.vstack([sphere.faces, sphere.faces[:, ::-1]]),
+                              process=False)
+    path = tmp_path / "tiny.obj"
+    path.write_text(trimesh.exchange.obj.export_obj(doubled, include_texture=False,
+                                                    digits=15))
+    loaded = load_mesh_file(path, tmp_path)
+    assert sum(len(p.faces) for p in loaded.pieces) == len(sphere.faces) == 320
+    assert loaded.doubled_faces_removed == 320
+    huge = tmp_path / "huge.obj"
+    huge.write_text(trimesh.exchange.obj.export_obj(trimesh.creation.box([1e38] * 3),
+                                                    include_texture=False))
+    with pytest.raises(AssetError, match=r"huge.obj.*coordinates up to 5e\+37"):
+        load_mesh_file(huge, tmp_path)

@@ -839,3 +839,24 @@ def test_a_malformed_ray_address_is_one_line(address, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert stop.value.code == 2 and f"'{address}': expected auto, HOST:PORT" in err[-1]
     assert not (tmp_path / "o").exists()
+
+
+def test_careless_arguments_get_one_line_each(build, tmp_path, capsys, caplog):
+    """An empty recipe, a flag that does not apply, a bool for a count, keys that
+    match nothing (or only some)."""
+    from artgen.errors import UsageError
+    from artgen.shards.loader import LarmShards
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    code, err = error_of(capsys, ["build", str(empty), "--out", str(tmp_path / "o")])
+    assert code == 2 and "the recipe is empty" in err and not (tmp_path / "o").exists()
+    code, err = error_of(capsys, ["export", str(build), "--format", "lvsm", "--resolution",
+                                  "7", "--out", str(tmp_path / "x")])
+    assert code == 2 and "--resolution is for --format larm" in err
+    with pytest.raises(UsageError, match="shuffle_buffer True"):
+        LarmShards(build, shuffle_buffer=True)
+    with pytest.raises(DataError, match="none of the 2 keys asked for is in split 'train'"):
+        LarmShards(build, keys=["nope", "neither"])
+    key = BuildFolder(build).index("train")[0].key
+    assert len(list(LarmShards(build, keys=[key, "nope"], inputs=1, mode="pretrain"))) == 1
+    assert "1 of the 2 keys asked for are not in split 'train'" in caplog.text

@@ -164,9 +164,15 @@ def drop_nonfinite(pieces: list[trimesh.Trimesh]) -> tuple[list[trimesh.Trimesh]
     return out, dropped
 
 
-def _face_keys(mesh: trimesh.Trimesh, decimals: int = 6) -> np.ndarray:
-    """One row per face: its three vertex positions, rounded, in a canonical order."""
-    tri = np.round(mesh.vertices[mesh.faces] * 10**decimals).astype(np.int64)
+#: points per unit (over the mesh's size, when it is under 1) for the doubled-face
+#: check: 1 µm apart on a metre-sized object are one point, 10 pm on a 10 µm one
+POINTS_PER_UNIT = 10**6
+
+
+def _face_keys(mesh: trimesh.Trimesh, per_unit: float = POINTS_PER_UNIT) -> np.ndarray:
+    """One row per face: its three vertex positions times `per_unit`, rounded, in a
+    canonical order."""
+    tri = np.round(mesh.vertices[mesh.faces] * per_unit).astype(np.int64)
     flat = tri.reshape(-1, 3)
     rank = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
     position = np.empty(len(flat), dtype=np.int64)
@@ -183,7 +189,9 @@ def remove_doubled_faces(pieces: list[trimesh.Trimesh]) -> tuple[list[trimesh.Tr
     Returns the pieces (empty ones removed) and the number of faces dropped.
     """
     order = sorted(range(len(pieces)), key=lambda i: not has_texture(pieces[i]))
-    keys = [_face_keys(pieces[i]) for i in order]
+    size = max((float(np.ptp(p.vertices, axis=0).max()) for p in pieces), default=1.0)
+    per_unit = POINTS_PER_UNIT / size if 0 < size < 1 else POINTS_PER_UNIT
+    keys = [_face_keys(pieces[i], per_unit) for i in order]
     _, first = np.unique(np.concatenate(keys), axis=0, return_index=True)
     keep = np.zeros(sum(len(k) for k in keys), dtype=bool)
     keep[first] = True

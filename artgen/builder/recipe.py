@@ -18,7 +18,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 from artgen.assets.infinigen import FACTORIES
 from artgen.assets.infinigen import TIMEOUT_S as INFINIGEN_TIMEOUT_S
 from artgen.augment import AugmentConfig
-from artgen.errors import ArtgenError, SpecError
+from artgen.errors import ArtgenError, DataError, SpecError
 from artgen.variant import OTHERS
 from artgen.render.plan import CameraConfig, PlanConfig, PlanError
 from artgen.tomlconfig import parse_table, read_toml
@@ -239,6 +239,10 @@ def load_recipe(path: str | Path, data_root: str | None = None) -> Recipe:
     """Read and validate a recipe; `data_root` overrides ``objects.data_root``."""
     path = Path(path)
     table = read_toml(path, "recipe")
+    if not table:
+        raise DataError(f"{path}: the recipe is empty (every field has a default, but an "
+                        "empty file is more likely a mistake: write at least a name, or "
+                        "start from asset_specs/demo.toml)")
     recipe = parse_recipe(table, str(path))
     if data_root:
         recipe.objects.data_root = str(data_root)

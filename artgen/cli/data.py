@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from artgen.cli.common import folder, print_table, whole, writing
+from artgen.errors import UsageError
 
 
 def cmd_shards_verify(args) -> int:
@@ -54,6 +55,9 @@ def cmd_shards_stats(args) -> int:
 def cmd_export(args) -> int:
     from artgen.shards.export import export
     from artgen.shards.export import LARM_HEIGHT
+    if args.resolution is not None and args.format != "larm":
+        raise UsageError(f"--resolution is for --format larm (the LARM config's "
+                         f"resolution); {args.format} exports keep the stored size")
     resolution = LARM_HEIGHT if args.resolution is None else args.resolution
     with writing(args.out):
         result = export(args.folder, args.format, args.out, args.split, args.overwrite,

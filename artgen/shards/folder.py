@@ -15,6 +15,7 @@ The index is the single truth of what exists. Readers here never modify the fold
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 import re
 from contextlib import contextmanager
@@ -26,6 +27,8 @@ from artgen.errors import DataError, FolderBusy
 from artgen.contract import is_shard_name
 from artgen.files import open_own, parse_json, read_jsonl
 from artgen.shards.tar import iter_shard, read_tar
+
+log = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test", "heldout")
 INDEX_NAME = "index.jsonl"
@@ -243,6 +246,14 @@ class BuildFolder:
         counts = dict.fromkeys(sorted({e.shard for e in entries}), 0)
         for e in entries:
             counts[e.shard] += keys is None or e.key in keys
+        if keys is not None:
+            missing = sorted(set(keys) - {e.key for e in entries})
+            if len(missing) == len(keys):
+                raise DataError(f"{self.path}: none of the {len(keys)} keys asked for is in "
+                                f"split '{split}' (e.g. '{missing[0]}')")
+            if missing:
+                log.warning("%s: %d of the %d keys asked for are not in split '%s' (e.g. "
+                            "'%s')", self.path, len(missing), len(keys), split, missing[0])
         return counts
 
     def samples(self, split: str | None = None) -> Iterator[tuple[str, dict[str, bytes]]]:

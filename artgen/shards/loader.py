@@ -262,7 +262,8 @@ class LarmShards(IterableDataset):
             raise UsageError(f"on_error '{on_error}': expected one of {', '.join(ON_ERROR)}")
         if balance not in BALANCE:
             raise UsageError(f"balance '{balance}': expected one of {', '.join(BALANCE)}")
-        if not isinstance(shuffle_buffer, int) or shuffle_buffer < 1:
+        if isinstance(shuffle_buffer, bool) or not isinstance(shuffle_buffer, int) \
+                or shuffle_buffer < 1:
             raise UsageError(f"shuffle_buffer {shuffle_buffer!r}: expected a whole number >= 1")
         self.on_error, self.skipped = on_error, 0
         self.mode = mode
