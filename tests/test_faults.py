@@ -860,3 +860,14 @@ def test_careless_arguments_get_one_line_each(build, tmp_path, capsys, caplog):
     key = BuildFolder(build).index("train")[0].key
     assert len(list(LarmShards(build, keys=[key, "nope"], inputs=1, mode="pretrain"))) == 1
     assert "1 of the 2 keys asked for are not in split 'train'" in caplog.text
+
+
+def test_stats_of_a_half_built_folder_say_what_is_there(build, capsys):
+    from artgen.shards.stats import stats
+    whole = stats(build)
+    (build / "manifest.json").unlink()                   # as before the first shard ends
+    half = stats(build)
+    assert half["samples"] == whole["samples"] and half["bytes"] == whole["bytes"]
+    assert half["complete"] is False and whole["complete"] is True
+    assert main(["shards", "stats", str(build)]) == 0
+    assert "the build is not complete" in capsys.readouterr().out

@@ -52,7 +52,6 @@ def whole(lo: int, hi: int | None = None):
     return parse
 
 
-@contextmanager
 def seconds(text: str) -> float:
     """An argparse type: a finite number of seconds > 0."""
     from artgen.processes import check_timeout
@@ -62,6 +61,7 @@ def seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(str(exc).strip()) from None
 
 
+@contextmanager
 def writing(folder: str | Path | None):
     """Around a command that writes into `folder`: a full disk, a quota or a read-only
     folder becomes a StorageError naming the folder (exit 3), not an errno alone."""

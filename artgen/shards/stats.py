@@ -73,10 +73,11 @@ def stats(folder: str | Path, max_samples: int | None = None) -> dict:
     """What a build holds: the totals, failures by stage, and per split the figures
     of the module docstring (`q_histogram`: views per tenth of [0, 1])."""
     build = BuildFolder(folder)
-    manifest = build.manifest()
     index = build.require().index()
+    # a half-built folder (its first shards indexed, no manifest yet) has stats too
+    manifest = build.manifest() if build.manifest_path.is_file() else None
     failures = build.failures()
-    objects = {o["name"]: o for o in manifest.objects}
+    objects = {o["name"]: o for o in manifest.objects} if manifest else {}
     per_split: dict[str, _Split] = {}
     wanted: dict[str, set[str]] = {}            # shard -> the keys read from it
     taken: Counter = Counter()
@@ -91,12 +92,15 @@ def stats(folder: str | Path, max_samples: int | None = None) -> dict:
         for key, members in read_tar(build.shard_path(shard)).items():
             if key in keys:
                 per_split[split_of[key]].add_sample(json.loads(members[META]), members)
-    size = sum(s["bytes"] for s in manifest.shards.values())
+    shards = manifest.shards if manifest else {
+        name: {"bytes": build.shard_path(name).stat().st_size}
+        for name in sorted({e.shard for e in index})}
+    size = sum(s["bytes"] for s in shards.values())
     return {
         "samples": len(index), "views": sum(e.views for e in index),
-        "shards": len(manifest.shards), "bytes": size,
+        "shards": len(shards), "bytes": size,
         "bytes_per_sample": size / len(index) if index else 0,
         "splits": {k: v.record() for k, v in sorted(per_split.items())},
         "failures": dict(Counter(f["stage"] for f in failures)),
-        "complete": manifest.complete,
+        "complete": bool(manifest and manifest.complete),
     }
