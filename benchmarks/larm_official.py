@@ -5,7 +5,8 @@
         -> docs/results/larm_official.json; docs/larm.md's table: results_tables.py
 
 PATH is a checkout of github sylviayuan-sy/LARM (measured at 60dcdf0). The script
-builds a small paired artgen build (a procedural table, 32 cameras x 3 states), then:
+builds asset_specs/larm_paired.toml at a small size (a procedural table, 32 cameras x
+3 states, 64 px), then:
 
 * **model**: LARM's own ``model/larm_mask.py`` at a small size and at paper size, every
   weight random (norm gains too, so a swapped norm shows), saved as the official
@@ -47,24 +48,6 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "larm_official.json"
 SIZE, FRAMES = 64, 32
-RECIPE = f"""
-name = "official"
-[objects]
-source = "procedural"
-specs = ["table"]
-[variants]
-per_joint = 1
-[plan]
-mode = "paired"
-views = {FRAMES}
-states = [0.0, 0.5, 1.0]
-[plan.camera]
-width = {SIZE}
-height = {SIZE}
-intrinsics = "per_variant"
-[split]
-test_share = 0.0
-"""
 SIZES = {"small": dict(hidden=64, layers=2, linear=256),
          "paper": dict(hidden=768, layers=12, linear=4096)}
 TOLERANCE = {"float64": 1e-10, "float32": 1e-5}
@@ -87,9 +70,20 @@ def import_official(repo: Path):
 
 
 def make_build(tmp: Path) -> Path:
-    from artgen.builder import Build, load_recipe
-    (tmp / "official.toml").write_text(RECIPE)
-    Build(load_recipe(tmp / "official.toml"), tmp / "build").run(progress=False)
+    """asset_specs/larm_paired.toml (the LARM layout) shrunk: one procedural table,
+    3 states, 64 px, pyrender."""
+    from artgen.builder import Build
+    from artgen.builder.recipe import parse_recipe
+    from artgen.tomlconfig import read_toml
+    path = ROOT / "asset_specs" / "larm_paired.toml"
+    table = read_toml(path, "recipe")
+    table["objects"] = {"source": "procedural", "specs": ["table"]}
+    table["variants"] = {"per_joint": 1}
+    table["plan"].update(views=FRAMES, states=[0.0, 0.5, 1.0])
+    table["plan"]["camera"].update(width=SIZE, height=SIZE)
+    table["render"] = {"backend": "pyrender"}
+    table["split"] = {"test_share": 0.0}
+    Build(parse_recipe(table, str(path)), tmp / "build").run(progress=False)
     return tmp / "build"
 
 
