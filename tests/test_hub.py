@@ -146,3 +146,13 @@ def _close(a, b) -> bool:
     if isinstance(a, float) or isinstance(b, float):
         return abs(a - b) <= 1e-9 * max(1.0, abs(b))
     return a == b
+
+
+def test_the_card_of_a_build_without_samples_lets_datasets_say_it_is_empty(tmp_path):
+    from artgen.shards.card import card_text, is_own_card
+    text = card_text("r", "procedural", 4, False, {"train": 0, "test": 0}, {}, 0, "x", 3, "f")
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "README.md").write_text(text)
+    assert is_own_card(text)
+    with pytest.raises(FileNotFoundError, match="doesn't contain any data files"):
+        datasets.load_dataset(str(tmp_path / "b"), cache_dir=str(tmp_path / "cache"))

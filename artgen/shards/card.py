@@ -69,16 +69,17 @@ def card_text(recipe: str, source: str, views: int, links: bool, splits: dict[st
     if licence == "other":
         lines += [f"license_name: {source}-terms"]
     lines += [f"pretty_name: {_quoted(f'artgen build {recipe}')}",
-              "tags:", "- articulated-objects", "- novel-view-synthesis", "- webdataset",
-              "configs:", "- config_name: default",
-              f"  description: {_quoted(f'artgen samples {samples_fingerprint}')}",
-              "  data_files:"]
+              "tags:", "- articulated-objects", "- novel-view-synthesis", "- webdataset"]
+    if present:                  # no samples: no config (datasets then says it is empty)
+        lines += ["configs:", "- config_name: default",
+                  f"  description: {_quoted(f'artgen samples {samples_fingerprint}')}",
+                  "  data_files:"]
     for split in present:
         lines += [f"  - split: {split}", f"    path: {_quoted(f'{split}-*.tar')}"]
     lines += ["dataset_info:", "  features:"]
     for name, dtype in features(views, links):
         lines += [f"  - name: {_quoted(name)}", f"    dtype: {dtype}"]
-    lines += ["  splits:"]
+    lines += ["  splits:"] if present else []
     for split in present:
         lines += [f"  - name: {split}", f"    num_examples: {splits[split]}"]
     lines += ["---", "", f"# artgen build `{recipe}`", "",
