@@ -65,6 +65,14 @@ def test_load_dataset_of_the_folder_reads_every_split_whole(builds):
         "Oven"
     card = (folder / "README.md").read_text()
     assert "split: heldout" in card and "license: mit" in card
+    import yaml
+    build = BuildFolder(folder)
+    for record in yaml.safe_load(card.split("---")[1])["dataset_info"]["splits"]:
+        # datasets 5 ignores a split record without num_bytes, with a warning every load
+        assert set(record) == {"name", "num_bytes", "num_examples"}
+        assert record["num_examples"] == counts[record["name"]]
+        assert record["num_bytes"] == sum(build.shard_path(n).stat().st_size
+                                          for n in build.shards(record["name"]))
 
 
 def test_a_row_decodes_to_exactly_the_loaders_sample(builds):

@@ -254,7 +254,9 @@ class Build:
             self.recipe.render.links, {s: v["samples"] for s, v in splits.items()},
             dict(Counter(o.category for o in usable)), len(usable), __version__,
             SCHEMA_VERSION, fingerprint((k, e.sha256) for k, e in index.items()
-                                        if k not in lost)).encode())
+                                        if k not in lost),
+            {split: sum(s["bytes"] for s in shards.values() if s["split"] == split)
+             for split in SPLITS}).encode())
 
 
 def run_tasks(recipe, out, tasks, on_result, on_start, workers: int, executor: str,

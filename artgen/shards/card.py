@@ -59,10 +59,12 @@ def _quoted(text: str) -> str:
 
 def card_text(recipe: str, source: str, views: int, links: bool, splits: dict[str, int],
               categories: dict[str, int], objects: int, artgen_version: str,
-              schema_version: int, samples_fingerprint: str) -> str:
+              schema_version: int, samples_fingerprint: str,
+              split_bytes: dict[str, int] | None = None) -> str:
     """The whole README.md: `splits` maps split -> samples (splits without samples are
-    left out of the configs), `categories` category -> objects, `samples_fingerprint`
-    from `fingerprint`."""
+    left out of the configs), `split_bytes` split -> bytes of its shards (datasets 5
+    reads a split's record only with its num_bytes), `categories` category -> objects,
+    `samples_fingerprint` from `fingerprint`."""
     licence, terms = SOURCE_TERMS.get(source, ("other", f"the terms of source '{source}'"))
     present = [s for s, n in splits.items() if n]
     lines = ["---", f"license: {licence}"]
@@ -81,7 +83,8 @@ def card_text(recipe: str, source: str, views: int, links: bool, splits: dict[st
         lines += [f"  - name: {_quoted(name)}", f"    dtype: {dtype}"]
     lines += ["  splits:"] if present else []
     for split in present:
-        lines += [f"  - name: {split}", f"    num_examples: {splits[split]}"]
+        lines += [f"  - name: {split}", f"    num_bytes: {(split_bytes or {}).get(split, 0)}",
+                  f"    num_examples: {splits[split]}"]
     lines += ["---", "", f"# artgen build `{recipe}`", "",
               f"Rendered with artgen {artgen_version} (sample schema {schema_version}): "
               f"{sum(splits.values())} samples of {objects} objects, {views} views each "
