@@ -192,3 +192,27 @@ def test_a_part_too_small_for_any_view_is_refused_before_any_redraw(remote_folde
     make_plan(variant, dataclasses.replace(config, camera=dataclasses.replace(
         config.camera, min_part_pixels=0)), measure)
     assert refused == sum(measured) < 8 * 50
+
+
+def test_census_workers_are_capped_to_the_objects(partnet_root, tmp_path, monkeypatch):
+    """--workers 8 over 2 objects starts 2 worker processes (each holds a renderer)."""
+    import multiprocessing as mp
+
+    import artgen.builder.census as module
+    started = []
+    real = mp.get_context
+
+    class Counting:
+        def __init__(self, method):
+            self.ctx = real(method)
+
+        def Pool(self, processes, *args):
+            started.append(processes)
+            return self.ctx.Pool(processes, *args)
+
+    monkeypatch.setattr(module.mp, "get_context", Counting)
+    root = tmp_path / "root"
+    for name in ("a", "b"):
+        shutil.copytree(partnet_root / "8877", root / name)
+    rows = run_census(root, parse_recipe(SMALL, "small.toml"), workers=8, plan=False).rows
+    assert [r["id"] for r in rows] == ["a", "b"] and started == [2]

@@ -212,7 +212,8 @@ def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
     try:
         if workers > 1 and len(todo) > 1:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, _start_worker, (recipe, plan, seconds)) as pool:
+            with ctx.Pool(min(workers, len(todo)), _start_worker,
+                          (recipe, plan, seconds)) as pool:   # no idle renderers
                 for row in pool.imap_unordered(_work, todo):
                     keep(row)
         else:
