@@ -54,6 +54,11 @@ class UsageError(ArtgenError):
     have, options that contradict each other, a target the model cannot draw."""
 
 
+class HelperLost(ArtgenError):
+    """A helper process (xatlas's, Blender's) died or hung on a piece of work: the
+    machine's trouble, not the input's, so a rerun of the build tries that work again."""
+
+
 class BuildError(ArtgenError):
     """A build that cannot go on as asked: another recipe's folder, a folder that is not
     a build, an executor left without workers."""

@@ -25,7 +25,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
-from artgen.errors import ArtgenError
+from artgen.errors import HelperLost
 
 DESTROY_S = 10.0     # xatlas::Destroy takes milliseconds; past this the helper is hung
 UNWRAP_S = 600.0     # one mesh's unwrap (a 500k-face part takes about a minute)
@@ -77,7 +77,7 @@ class Unwrapper:
             if not self.conn.poll(self.unwrap_s):
                 self._kill()
                 extent = float(np.abs(np.asarray(vertices)).max(initial=0))
-                raise ArtgenError(f"xatlas did not unwrap a mesh of {len(faces)} faces "
+                raise HelperLost(f"xatlas did not unwrap a mesh of {len(faces)} faces "
                                   f"(coordinates up to {extent:.3g}) in {self.unwrap_s:g} s; "
                                   "its helper was stopped")
             result = self.conn.recv()
@@ -85,7 +85,7 @@ class Unwrapper:
             proc = self.proc
             self._kill()
             code = proc.returncode
-            raise ArtgenError(f"xatlas died unwrapping a mesh of {len(faces)} faces "
+            raise HelperLost(f"xatlas died unwrapping a mesh of {len(faces)} faces "
                               f"(helper exit {code})") from exc
         try:
             ready = self.conn.poll(self.destroy_s) and self.conn.recv() == READY

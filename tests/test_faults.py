@@ -321,6 +321,37 @@ def test_a_shard_that_crashes_its_worker_the_same_way_ends_as_a_recorded_failure
     assert summary.failures == len(jobs) and {f["key"] for f in failures} == {
         j.key for j in jobs}
     assert all("writing the shard" in f["error"] for f in failures)
+    # the worker was lost, not the variants: a rerun tries them again and makes them
+    assert all(f["retry"] for f in failures)
+    again = Build(recipe, out).run(progress=False)
+    assert again.failures == 0 and again.samples == summary.samples + len(jobs)
+    assert BuildFolder(out).failures() == [] and BuildFolder(out).manifest().complete
+    assert main(["shards", "verify", str(out)]) == 0
+
+
+def test_a_rerun_retries_a_lost_variant_and_keeps_its_shards_other_samples(build):
+    """One variant of a written shard failed for the machine's reasons (its record says
+    retry): the rerun renders that one alone, rewrites the shard with it, and the
+    other samples keep their bytes (their index checksums hold)."""
+    import json as _json
+    folder = BuildFolder(build)
+    entries = folder.index()
+    shard = next(e.shard for e in entries if sum(x.shard == e.shard for x in entries) > 1)
+    lost = next(e for e in entries if e.shard == shard)
+    samples = read_tar(folder.shard_path(shard))
+    write_tar(folder.shard_path(shard), [(k, m) for k, m in samples.items() if k != lost.key])
+    folder.index_path.write_text("".join(_json.dumps(e.record()) + "\n" for e in entries
+                                         if e.key != lost.key))
+    with folder.failures_path.open("a") as f:
+        f.write(_json.dumps({"key": lost.key, "object": lost.object, "joint": lost.joint,
+                             "shard": shard, "stage": "render", "error": "xatlas died",
+                             "detail": "", "traceback_tail": "", "stderr_tail": "",
+                             "retry": True}) + "\n")
+    summary = Build(load_recipe(build.parent / "r.toml"), build).run(progress=False)
+    assert summary.rendered_now == 1 and summary.failures == 0
+    assert read_tar(folder.shard_path(shard)) == samples           # bytes as before
+    assert {e.key: e.sha256 for e in folder.index()} == {e.key: e.sha256 for e in entries}
+    assert folder.failures() == [] and main(["shards", "verify", str(build)]) == 0
 
 
 def test_meshes_outside_the_object_folder_are_refused_like_textures(procedural_dir,

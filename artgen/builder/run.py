@@ -25,7 +25,7 @@ from artgen.contract import SCHEMA_VERSION
 from artgen.errors import BuildError, DataError, StorageError, storage_error
 from artgen.files import append_jsonl, parse_json, read_jsonl, write_bytes, write_json
 from artgen.shards.card import CARD, card_text, fingerprint, is_own_card
-from artgen.shards.folder import SPLITS, BuildFolder, IndexEntry, Manifest
+from artgen.shards.folder import SPLITS, BuildFolder, IndexEntry, Manifest, standing_failures
 
 log = logging.getLogger(__name__)
 
@@ -157,11 +157,17 @@ class Build:
         self.folder.index_path.touch()          # a build folder has an index, even empty
         index = {e.key: e for e in (IndexEntry.parse(r, str(self.folder.index_path))
                                     for r in read_jsonl(self.folder.index_path, repair=True))}
-        failures = {r["key"]: r for r in read_jsonl(self.folder.failures_path, repair=True)}
+        failures = standing_failures(read_jsonl(self.folder.failures_path, repair=True),
+                                     index)
+        retried = {k for k, r in failures.items() if r.get("retry")}
+        if retried:
+            log.info("%d variants failed for the machine's reasons (a helper lost, a "
+                     "worker that hung or died): trying them again", len(retried))
+        failures = {k: r for k, r in failures.items() if k not in retried}
         object_failures = [{"key": o.name, "object": o.name, "joint": "", "shard": "",
                             "stage": "load", "error": o.error.splitlines()[0],
                             "detail": o.error[-2000:], "traceback_tail": "",
-                            "stderr_tail": ""}
+                            "stderr_tail": "", "retry": False}
                            for o in plan.objects if o.error and o.name not in failures]
         append_jsonl(self.folder.failures_path, object_failures)
         failures.update({r["key"]: r for r in object_failures})
@@ -170,8 +176,13 @@ class Build:
         for shard, jobs in plan.shards.items():
             if all(j.key in done for j in jobs):
                 shutil.rmtree(self.folder.partial_dir(shard), ignore_errors=True)
-            else:
-                tasks.append((shard, jobs))
+                continue
+            tasks.append((shard, jobs))
+            for job in jobs:          # a retried shard's other failures stand: not redone
+                if job.key in failures and not self.folder.failed_path(shard, job.key).exists():
+                    self.folder.partial_dir(shard).mkdir(parents=True, exist_ok=True)
+                    write_json(self.folder.failed_path(shard, job.key), failures[job.key],
+                               indent=None)
         todo = sum(1 for _, jobs in tasks for j in jobs if j.key not in done)
         bar = tqdm(total=len(plan.jobs), initial=len(plan.jobs) - todo, unit="variant",
                    desc=f"build {self.recipe.name}", disable=not progress, smoothing=0.1)

@@ -20,7 +20,7 @@ from typing import Callable
 from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
 from artgen.contract import META
-from artgen.errors import storage_error
+from artgen.errors import HelperLost, storage_error
 from artgen.files import write_json
 from artgen.shards.folder import BuildFolder, IndexEntry
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
@@ -106,6 +106,7 @@ class ShardWorker:
         """Render what is not staged yet, then write the shard; returns the result."""
         folder = self.folder
         folder.partial_dir(shard).mkdir(parents=True, exist_ok=True)
+        stage_written(folder, shard, jobs)
         for job in jobs:
             staged = folder.staged_path(shard, job.key)
             if staged.exists() or folder.failed_path(shard, job.key).exists():
@@ -125,12 +126,16 @@ class ShardWorker:
 
 
 def record_failure(folder: BuildFolder, job: Job, stage: str, error: BaseException | str,
-                   trace: str = "", stderr: str = "") -> None:
+                   trace: str = "", stderr: str = "", retry: bool | None = None) -> None:
+    """Stage `job`'s failure record; ``retry``: the machine's trouble (a helper lost,
+    a worker that hung or died), which a rerun tries again (default: whether `error`
+    is a HelperLost)."""
     text = str(error)
     record = {"key": job.key, "object": job.object, "joint": job.joint, "shard": job.shard,
               "stage": stage, "error": text.splitlines()[0] if text else repr(error),
               "detail": text[-2000:], "traceback_tail": trace[-2000:],
-              "stderr_tail": stderr[-2000:]}
+              "stderr_tail": stderr[-2000:],
+              "retry": isinstance(error, HelperLost) if retry is None else retry}
     write_json(folder.failed_path(job.shard, job.key), record, indent=None)
 
 
@@ -157,7 +162,20 @@ def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: st
     what = "" if key is not None else " writing the shard"
     for job in lost:
         record_failure(folder, job, "render", f"{why}{what} ({attempts[counter]} attempts)",
-                       stderr=stderr)
+                       stderr=stderr, retry=True)
+
+
+def stage_written(folder: BuildFolder, shard: str, jobs: list[Job]) -> None:
+    """Stage the samples a written shard already holds (a rerun that retries one of
+    its variants renders only that one; the others keep their bytes and checksums)."""
+    path = folder.shard_path(shard)
+    if not path.is_file():
+        return
+    wanted = {j.key for j in jobs}
+    for key, members in read_tar(path).items():
+        staged = folder.staged_path(shard, key)
+        if key in wanted and not staged.exists():
+            write_tar(staged, [(key, members)])
 
 
 def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:

@@ -12,7 +12,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from artgen.contract import sample_meta
-from artgen.errors import ArtgenError
+from artgen.errors import ArtgenError, HelperLost
 from artgen.render.edges import EdgeCaster, settle_edges
 from artgen.render.plan import Plan, View
 from artgen.render.scene import LightingConfig, Scene, build_scene
@@ -21,6 +21,10 @@ from artgen.render.viewset import ViewSet, assemble
 
 class RenderError(ArtgenError):
     """A render that failed: bad settings, a backend that is missing, a crashed worker."""
+
+
+class RendererLost(RenderError, HelperLost):
+    """The renderer's worker process died or stopped answering (a rerun retries)."""
 
 
 class BackendUnavailable(RenderError):

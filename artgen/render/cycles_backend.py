@@ -29,7 +29,13 @@ import numpy as np
 
 from artgen import resources
 from artgen.colour import linear_to_srgb, srgb_to_linear
-from artgen.render.base import BackendUnavailable, Renderer, RenderError, RenderSettings
+from artgen.render.base import (
+    BackendUnavailable,
+    Renderer,
+    RendererLost,
+    RenderError,
+    RenderSettings,
+)
 from artgen.render.plan import View
 from artgen.render.scene import Scene
 
@@ -87,13 +93,13 @@ class BlenderWorker:
             self.conn.send((kind, payload))
             if not self.conn.poll(timeout):
                 self.kill()
-                raise RenderError(f"cycles: the Blender worker did not answer '{kind}' in "
+                raise RendererLost(f"cycles: the Blender worker did not answer '{kind}' in "
                                   f"{timeout:.0f}s (killed); log tail:\n{self.log_tail()}")
             status, result = self.conn.recv()
         except (EOFError, OSError, BrokenPipeError) as exc:
             code = self.proc.poll()
             self.kill()
-            raise RenderError(f"cycles: the Blender worker died during '{kind}' (exit "
+            raise RendererLost(f"cycles: the Blender worker died during '{kind}' (exit "
                               f"{code}): {exc}; log tail:\n{self.log_tail()}") from exc
         if status != "ok":
             raise RenderError(f"cycles: '{kind}' failed in Blender:\n{result}")

@@ -93,6 +93,18 @@ class Manifest:
         return asdict(self)
 
 
+def standing_failures(records: list[dict], indexed) -> dict[str, dict]:
+    """Key -> the failure that stands for it: its last record in failures.jsonl (a
+    rerun that tries a variant again appends a new one if it fails again), unless
+    the key is indexed since (the retry made it)."""
+    out: dict[str, dict] = {}
+    for r in records:
+        if r["key"] not in indexed:
+            out.pop(r["key"], None)            # the last record counts, in file order
+            out[r["key"]] = r
+    return out
+
+
 class BuildFolder:
     BUILD = "build.json"
     MANIFEST = "manifest.json"
@@ -221,7 +233,9 @@ class BuildFolder:
         return [e for e in entries if split is None or e.split == split]
 
     def failures(self) -> list[dict]:
-        return read_jsonl(self.failures_path)
+        """The failures that stand (see :func:`standing_failures`), in file order."""
+        keys = {e.key for e in self.index()} if self.index_path.is_file() else set()
+        return list(standing_failures(read_jsonl(self.failures_path), keys).values())
 
     def manifest(self) -> Manifest:
         if not self.manifest_path.is_file():
