@@ -77,11 +77,13 @@ def cmd_qa(args) -> int:
             for name, s in report["summary"].items()]
     print_table(rows, [("check", "check"), ("passed", "passed"), ("failed", "failed"),
                        ("worst", "worst value"), ("tolerance", "tolerance")])
+    from artgen.qa.report import view_command
     failing = report["failing_samples"]
     for key in failing[:10]:
         bad = [r for r in report["samples"][key] if not r["passed"]]
         print(f"FAIL {key}: " + "; ".join(f"{r['check']} {r['value']:.4g} ({r['detail']})"
                                            for r in bad))
+        print(f"  in 3D: {view_command(args.folder, key)}")
     print(f"{report['samples_checked']} samples checked, {len(failing)} failing; report in "
           f"{Path(args.folder) / 'qa' / 'report.json'}")
     return 1 if failing else 0

@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from artgen import __version__
-from artgen.cli import assets, build, data, larm, recon
+from artgen.cli import assets, build, data, larm, recon, view
 from artgen.errors import STORAGE_ERRNOS, ArtgenError
 
 
@@ -14,7 +14,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="artgen", description="Articulated-object training data for LARM.")
     parser.add_argument("--version", action="version", version=f"artgen {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for group in (assets, build, data, recon, larm):
+    for group in (assets, build, data, recon, larm, view):
         group.add_parsers(sub)
     return parser
 

@@ -10,6 +10,7 @@ links everything, failing samples first.
 from __future__ import annotations
 
 import html
+import shlex
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +90,11 @@ def plots(stats: dict, folder: Path) -> list[str]:
     return names
 
 
+def view_command(folder: str, key: str) -> str:
+    """The command that opens sample `key` of build `folder` in the 3D viewer."""
+    return f"artgen view {shlex.quote(str(folder))} {shlex.quote(key)}"
+
+
 def write_html(report: dict, plot_files: list[str], sheets: dict[str, str],
                path: Path) -> None:
     e = html.escape
@@ -104,7 +110,9 @@ def write_html(report: dict, plot_files: list[str], sheets: dict[str, str],
         status = ("<b class=bad>FAIL</b> " + "; ".join(
             f"{e(r['check'])} {r['value']:.4g} &gt; {r['tolerance']:.4g} ({e(r['detail'])})"
             for r in bad)) if bad else "<span class=ok>pass</span>"
-        parts.append(f"<h3>{e(key)}</h3><p>{status}</p><img src='{e(sheets[key])}'>")
+        look = (f"<p>In 3D (flagged points magenta, blind cameras red): "
+                f"<code>{e(view_command(report['folder'], key))}</code></p>" if bad else "")
+        parts.append(f"<h3>{e(key)}</h3><p>{status}</p>{look}<img src='{e(sheets[key])}'>")
     failures = report["stats"].get("build_failures", {})
     path.write_text(html_page("artgen QA", f"""<h1>QA of {e(report['folder'])}</h1>
 <p>{report['samples_checked']} samples checked, {len(report['failing_samples'])} failing.
