@@ -101,8 +101,14 @@ def test_flags_a_point_outside_the_sphere_and_a_camera_that_sees_nothing(paired)
 
 
 def test_the_picture_draws_the_scene(paired, tmp_path):
+    """...through the process's one GL context: a renderer of its own would tear down
+    EGL under every other pyrender user of the process (the build's renderer)."""
+    import pyrender
     from PIL import Image
+
+    from artgen.render.pyrender_backend import offscreen
     _, key, meta, members = the_sample(paired)
+    before = offscreen(pyrender, 32, 32)
     out = tmp_path / "scene.png"
     assert main(["view", str(paired), key, "--screenshot", str(out), "--q", "1"]) == 0
     image = np.asarray(Image.open(out).convert("RGB"))
@@ -110,6 +116,10 @@ def test_the_picture_draws_the_scene(paired, tmp_path):
     assert drawn.mean() > 0.01                              # not a blank page
     red = (np.abs(image.astype(int) - PART_COLOUR) < 30).all(-1)
     assert red.sum() > 50                                   # the part, in red
+    assert offscreen(pyrender, 32, 32) is before
+    probe = pyrender.Scene()                                # still a working context
+    probe.add(pyrender.PerspectiveCamera(yfov=1.0))
+    before.render(probe)
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")

@@ -64,7 +64,7 @@ def two_sided(vertices: np.ndarray, faces: np.ndarray, *attributes: np.ndarray |
 _OFFSCREEN = None
 
 
-def _offscreen(pyrender, width: int, height: int):
+def offscreen(pyrender, width: int, height: int):
     """The process's one offscreen GL context, resized on demand.
 
     One per process because pyrender's EGL teardown calls eglTerminate, which destroys
@@ -167,7 +167,7 @@ class PyrenderRenderer(Renderer):
         return prs, nodes, labels
 
     def _target(self, width: int, height: int):
-        return _offscreen(self._pr, width, height)
+        return offscreen(self._pr, width, height)
 
     def _place(self, prs, nodes, scene: Scene, camera: Camera, q: float, poses: dict):
         if q not in poses:
@@ -252,4 +252,4 @@ class PyrenderRenderer(Renderer):
         return hidden[1:]
 
     def close(self) -> None:
-        self._cached = None   # the GL context stays for the process (see _offscreen)
+        self._cached = None   # the GL context stays for the process (see offscreen)

@@ -3,21 +3,12 @@
 for machines with no browser (`artgen view ... --screenshot FILE.png`)."""
 from __future__ import annotations
 
-import os
+import numpy as np
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-
-import numpy as np  # noqa: E402
-
-from artgen.cameras import CV_TO_GL, look_at  # noqa: E402
-from artgen.view.scene import (  # noqa: E402
-    AXIS_COLOUR,
-    BLIND_COLOUR,
-    CAMERA_COLOUR,
-    EYE,
-    PATH_COLOUR,
-    SampleScene,
-)
+from artgen.cameras import CV_TO_GL, look_at
+from artgen.render.pyrender_backend import offscreen   # sets PYOPENGL_PLATFORM=egl first
+from artgen.view import scene as glyphs
+from artgen.view.scene import SampleScene
 
 
 def frustum_lines(scene: SampleScene, scale: float = 0.12) -> tuple[np.ndarray, np.ndarray]:
@@ -32,7 +23,7 @@ def frustum_lines(scene: SampleScene, scale: float = 0.12) -> tuple[np.ndarray, 
         apex = cam.c2w[:3, 3]
         segments += [(apex, p) for p in corners]
         segments += [(corners[k], corners[(k + 1) % 4]) for k in range(4)]
-        colours += [BLIND_COLOUR if c.index in blind else CAMERA_COLOUR] * 8
+        colours += [glyphs.BLIND_COLOUR if c.index in blind else glyphs.CAMERA_COLOUR] * 8
     return np.asarray(segments), np.asarray(colours, np.uint8)
 
 
@@ -46,7 +37,7 @@ def _lines(pyrender, segments: np.ndarray, colour) -> object:
 
 
 def picture(scene: SampleScene, q: float | None = None, size: tuple[int, int] = (960, 720),
-            eye=EYE, part_colour: bool = True) -> np.ndarray:
+            eye=glyphs.EYE, part_colour: bool = True) -> np.ndarray:
     """(H, W, 3) uint8: the cameras, the points of the state nearest `q` (every state
     when None) and the joint, seen from `eye`."""
     import pyrender
@@ -64,14 +55,16 @@ def picture(scene: SampleScene, q: float | None = None, size: tuple[int, int] = 
     for colour in {tuple(c) for c in colours[keep]}:
         world.add(_lines(pyrender, segments[keep & (colours == colour).all(1)], colour))
     if scene.joint is not None:
-        world.add(_lines(pyrender, scene.joint.ends(2 * scene.radius)[None], AXIS_COLOUR))
+        world.add(_lines(pyrender, scene.joint.ends(2 * scene.radius)[None],
+                         glyphs.AXIS_COLOUR))
         path = scene.joint.path
-        world.add(_lines(pyrender, np.stack([path[:-1], path[1:]], 1), PATH_COLOUR))
+        world.add(_lines(pyrender, np.stack([path[:-1], path[1:]], 1), glyphs.PATH_COLOUR))
     pose = look_at(eye, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) @ CV_TO_GL
     world.add(pyrender.PerspectiveCamera(yfov=np.radians(38.0), aspectRatio=w / h), pose=pose)
-    renderer = pyrender.OffscreenRenderer(w, h, point_size=3.0)
+    renderer = offscreen(pyrender, w, h)     # the process's one GL context (see there)
+    renderer.point_size = 3.0
     try:
         rgb, _ = renderer.render(world, flags=pyrender.RenderFlags.FLAT)
     finally:
-        renderer.delete()
+        renderer.point_size = 1.0
     return np.ascontiguousarray(rgb[..., :3])
