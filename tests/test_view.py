@@ -166,8 +166,11 @@ def test_a_bad_key_a_half_written_build_and_a_corrupt_sample_are_one_line(paired
     from artgen.view.server import Viewer
     build = tmp_path / "b"
     shutil.copytree(paired, build)
-    code = main(["view", str(build), "nope", "--port", str(free_port())])
+    port = free_port()
+    code = main(["view", str(build), "nope", "--port", str(port)])
     assert code == 2 and "no sample 'nope'" in capsys.readouterr().err
+    from artgen.view.server import port_free
+    assert port_free("127.0.0.1", port)                     # a refused key holds no port
     b = BuildFolder(build)
     shard = b.shard_path(b.index()[0].shard)
     samples = read_tar(shard)

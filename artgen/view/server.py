@@ -94,7 +94,11 @@ class Viewer:
         self.shown = Shown()
         self.scene: SampleScene | None = None
         self._lock = threading.Lock()
-        self._gui(key)
+        try:
+            self._gui(key)
+        except BaseException:
+            self.server.stop()                  # a refused folder or key holds no port
+            raise
 
     @property
     def url(self) -> str:
