@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from artgen.builder import Build, load_recipe
-from artgen.contract import member
+from artgen.contract import META, member
 from artgen.shards.loader import SHUFFLE_BUFFER
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,7 +71,7 @@ def _decode_baseline(folder: Path, samples: int) -> float:
     loaded = loaded[:samples]
     chosen = []
     for key, members in loaded:
-        qs = [v["q"] for v in json.loads(members["meta.json"])["views"]]
+        qs = [v["q"] for v in json.loads(members[META])["views"]]
         chosen.append(choose_views(qs, 3, 1, np.random.default_rng(0)))
     t0 = time.perf_counter()
     for (key, members), views in zip(loaded, chosen):
@@ -92,7 +92,7 @@ def _buffer_bytes(folder: Path) -> float:
     from artgen.shards.loader import choose_views
     sizes = []
     for key, members in BuildFolder(folder).samples("train"):
-        qs = [v["q"] for v in json.loads(members["meta.json"])["views"]]
+        qs = [v["q"] for v in json.loads(members[META])["views"]]
         views = choose_views(qs, 3, 1, np.random.default_rng(0))
         sizes.append(sum(len(members[m]) for m in view_members(views)))
     return float(np.mean(sizes))

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from evidence_tables import _head, _row, fill, stale  # noqa: E402
 
-from artgen.render.plan import human_bytes  # noqa: E402
+from artgen.host import human_bytes  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results"
 DOC = ROOT / "docs" / "benchmarks.md"

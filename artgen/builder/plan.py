@@ -231,7 +231,7 @@ def _check_size(entries: list[ObjectEntry], recipe: Recipe) -> None:
 
 def check_variant_count(n: int, recipe: Recipe) -> None:
     """A SpecError when `n` variants are more than one build plans."""
-    from artgen.render.plan import human_bytes
+    from artgen.host import human_bytes
     if n > MAX_VARIANTS:
         c, views = recipe.plan.camera, n * recipe.plan.total_views
         raise SpecError(recipe.path, "variants.per_joint", f"{n:.3g} variants ({views:.3g} "

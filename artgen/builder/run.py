@@ -25,7 +25,14 @@ from artgen.contract import SCHEMA_VERSION
 from artgen.errors import BuildError, DataError, StorageError, storage_error
 from artgen.files import append_jsonl, parse_json, read_jsonl, write_bytes, write_json
 from artgen.shards.card import CARD, card_text, fingerprint, is_own_card
-from artgen.shards.folder import SPLITS, BuildFolder, IndexEntry, Manifest, standing_failures
+from artgen.shards.folder import (
+    SPLITS,
+    BuildFolder,
+    FailureRecord,
+    IndexEntry,
+    Manifest,
+    standing_failures,
+)
 
 log = logging.getLogger(__name__)
 
@@ -164,10 +171,7 @@ class Build:
             log.info("%d variants failed for the machine's reasons (a helper lost, a "
                      "worker that hung or died): trying them again", len(retried))
         failures = {k: r for k, r in failures.items() if k not in retried}
-        object_failures = [{"key": o.name, "object": o.name, "joint": "", "shard": "",
-                            "stage": "load", "error": o.error.splitlines()[0],
-                            "detail": o.error[-2000:], "traceback_tail": "",
-                            "stderr_tail": "", "retry": False}
+        object_failures = [FailureRecord.of(o.name, o.name, "", "", "load", o.error).record()
                            for o in plan.objects if o.error and o.name not in failures]
         append_jsonl(self.folder.failures_path, object_failures)
         failures.update({r["key"]: r for r in object_failures})
@@ -246,11 +250,13 @@ class Build:
                                              if o.split == split and not o.error})}
                   for split in SPLITS}
         write_json(self.folder.manifest_path, Manifest(
-            SCHEMA_VERSION, __version__, self.recipe.name, self.recipe.seed,
-            self.recipe.plan.total_views, len(index), len(failures), len(plan.jobs),
-            missing, missing == 0, splits, dict(sorted(shards.items())),
-            [{"name": o.name, "category": o.category, "split": o.split,
-              "joints": o.joints, "error": o.error} for o in plan.objects]).record())
+            schema_version=SCHEMA_VERSION, artgen=__version__, recipe=self.recipe.name,
+            seed=self.recipe.seed, views_per_sample=self.recipe.plan.total_views,
+            samples=len(index), failures=len(failures), planned=len(plan.jobs),
+            missing=missing, complete=missing == 0, splits=splits,
+            shards=dict(sorted(shards.items())),
+            objects=[{"name": o.name, "category": o.category, "split": o.split,
+                      "joints": o.joints, "error": o.error} for o in plan.objects]).record())
         usable = [o for o in plan.objects if not o.error]
         if not self.card:
             return

@@ -22,7 +22,7 @@ from artgen.builder.recipe import Recipe
 from artgen.contract import META
 from artgen.errors import HelperLost, storage_error
 from artgen.files import write_json
-from artgen.shards.folder import BuildFolder, IndexEntry
+from artgen.shards.folder import BuildFolder, FailureRecord, IndexEntry
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
 
 
@@ -130,13 +130,9 @@ def record_failure(folder: BuildFolder, job: Job, stage: str, error: BaseExcepti
     """Stage `job`'s failure record; ``retry``: the machine's trouble (a helper lost,
     a worker that hung or died), which a rerun tries again (default: whether `error`
     is a HelperLost)."""
-    text = str(error)
-    record = {"key": job.key, "object": job.object, "joint": job.joint, "shard": job.shard,
-              "stage": stage, "error": text.splitlines()[0] if text else repr(error),
-              "detail": text[-2000:], "traceback_tail": trace[-2000:],
-              "stderr_tail": stderr[-2000:],
-              "retry": isinstance(error, HelperLost) if retry is None else retry}
-    write_json(folder.failed_path(job.shard, job.key), record, indent=None)
+    record = FailureRecord.of(job.key, job.object, job.joint, job.shard, stage, error, trace,
+                              stderr, isinstance(error, HelperLost) if retry is None else retry)
+    write_json(folder.failed_path(job.shard, job.key), record.record(), indent=None)
 
 
 def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: str | None,

@@ -8,9 +8,10 @@ from pathlib import Path
 
 from artgen import resources
 from artgen.cli.common import folder, print_table, whole
-from artgen.render.plan import human_bytes
+from artgen.host import human_bytes
 from artgen.builder.census import OBJECT_SECONDS
 from artgen.errors import UsageError
+from artgen.shards.folder import BuildFolder
 
 
 def cmd_build(args) -> int:
@@ -37,7 +38,7 @@ def cmd_build(args) -> int:
                                           allow_nonempty=args.allow_nonempty)
     print(summary.line())
     if summary.failures:
-        print(f"failures are listed in {Path(args.out) / 'failures.jsonl'}")
+        print(f"failures are listed in {BuildFolder(args.out).failures_path}")
     return 1 if summary.qa_failing else 0
 
 

@@ -11,7 +11,7 @@ from artgen.render.backends import (BACKENDS, backend_class, get_renderer, measu
                                     plan_views)
 from artgen.render.base import (BackendUnavailable, Measurer, Renderer, RenderError,
                                 RenderSettings)
-from artgen.render.plan import Plan, PlanConfig
+from artgen.render.plan import CameraConfig, Plan, PlanConfig
 from artgen.render.scene import LightingConfig, Scene, build_scene
 from artgen.render.viewset import ViewSet, read_viewset, write_viewset
 
@@ -25,7 +25,8 @@ def render(variant, plan: Plan | PlanConfig | None = None, backend: str = "pyren
         return renderer.render(variant, plan)
 
 
-__all__ = ["BACKENDS", "BackendUnavailable", "LightingConfig", "Measurer", "Renderer",
+__all__ = ["BACKENDS", "BackendUnavailable", "CameraConfig", "LightingConfig", "Measurer",
+           "Plan", "PlanConfig", "Renderer",
            "RenderError", "RenderSettings", "Scene", "ViewSet", "backend_class",
            "build_scene", "get_renderer", "measurer_for", "plan_views", "read_viewset",
            "render", "write_viewset"]

@@ -10,13 +10,14 @@ imports nothing of ``render/``: it is seeded camera geometry and the drawing loo
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
 
 from artgen.cameras import Camera, orbit_camera
+from artgen.host import human_bytes, memory_bytes
+from artgen.contract import OBJECT_RADIUS
 from artgen.errors import ArtgenError
 from artgen.seeding import seed_sequence
 
@@ -42,19 +43,6 @@ class PartHiddenError(PlanError):
 MAX_SIZE = 16384          # pixels per side: the largest image GL renderers draw
 MAX_VIEWS = 10_000        # views of one variant
 BYTES_PER_PIXEL = 20      # a renderer's arrays (rgb, depth, ids, masks) and encoded files
-
-
-def memory_bytes() -> int:
-    """This machine's physical memory."""
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
-def human_bytes(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB", "TB", "PB", "EB"):
-        if abs(n) < 1000 or unit == "EB":
-            return f"{n:.3g} {unit}"
-        n /= 1000
-    return f"{n:.3g} EB"
 
 
 @dataclass
@@ -159,7 +147,7 @@ def largest_part_pixels(config: CameraConfig, radius: float) -> float:
     """Pixels a part of `radius` covers at most in a whole-object view (a disc at the
     nearest distance and narrowest field of view of the ranges)."""
     f = 0.5 * config.height / math.tan(math.radians(config.fov_deg[0]) / 2)
-    return math.pi * (f * radius / max(config.distance[0] - 0.5, 1e-3)) ** 2
+    return math.pi * (f * radius / max(config.distance[0] - OBJECT_RADIUS, 1e-3)) ** 2
 
 
 def in_frame(camera: Camera, points: np.ndarray, near: float = 1e-3,

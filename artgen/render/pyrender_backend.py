@@ -25,6 +25,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np  # noqa: E402
 
 from artgen.cameras import CV_TO_GL, Camera  # noqa: E402
+from artgen.contract import OBJECT_RADIUS  # noqa: E402
 from artgen.render.base import BackendUnavailable, Renderer, RenderSettings  # noqa: E402
 from artgen.render.plan import View  # noqa: E402
 from artgen.render.scene import Scene, ScenePart, concatenate  # noqa: E402
@@ -62,6 +63,7 @@ def two_sided(vertices: np.ndarray, faces: np.ndarray, *attributes: np.ndarray |
 
 
 _OFFSCREEN = None
+LOOK_AT_MARGIN = 0.25       # beyond the object's sphere: where the look-at jitter can aim
 
 
 def offscreen(pyrender, width: int, height: int):
@@ -175,7 +177,8 @@ class PyrenderRenderer(Renderer):
         for node, pose in zip(nodes, poses[q]):
             prs.set_pose(node, pose)
         dist = float(np.linalg.norm(camera.c2w[:3, 3]))
-        near, far = max(1e-3, dist - 0.75), dist + 0.75  # object within radius 0.5 (+look-at jitter)
+        reach = OBJECT_RADIUS + LOOK_AT_MARGIN           # the object, and the look-at jitter
+        near, far = max(1e-3, dist - reach), dist + reach
         cam = self._pr.IntrinsicsCamera(camera.fx, camera.fy, camera.cx, camera.cy, near, far)
         for old in list(prs.camera_nodes):
             prs.remove_node(old)

@@ -21,7 +21,7 @@ import hashlib
 import json
 from collections.abc import Iterable
 
-from artgen.contract import VIEW_KINDS, member
+from artgen.contract import META, VIEW_KINDS, member
 from artgen.shards.folder import BuildFolder
 
 CARD = BuildFolder.CARD
@@ -41,7 +41,7 @@ SOURCE_TERMS = {
 def features(views: int, links: bool = False) -> list[tuple[str, str]]:
     """(column, dtype) of a build's rows, in the YAML's `dtype` names."""
     kinds = (*VIEW_KINDS, "links") if links else VIEW_KINDS
-    cols = [*KEY_COLUMNS, ("meta.json", "json")]
+    cols = [*KEY_COLUMNS, (META, "json")]
     for i in range(views):
         cols += [(member(i, k), "binary" if k == "depth" else "image") for k in kinds]
     return cols

@@ -67,6 +67,36 @@ class IndexEntry:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class FailureRecord:
+    """One line of ``failures.jsonl``: a variant (or an object) that made no sample,
+    the stage it failed at and why; ``retry``: the machine's trouble (a worker or a
+    helper lost), which a rerun tries again."""
+
+    key: str
+    object: str
+    joint: str
+    shard: str
+    stage: str            # load | augment | plan | render | encode
+    error: str            # the first line
+    detail: str = ""      # the message's last 2000 characters
+    traceback_tail: str = ""
+    stderr_tail: str = ""
+    retry: bool = False
+
+    @classmethod
+    def of(cls, key: str, object: str, joint: str, shard: str, stage: str,
+           error: BaseException | str, trace: str = "", stderr: str = "",
+           retry: bool = False) -> "FailureRecord":
+        text = str(error)
+        return cls(key, object, joint, shard, stage,
+                   text.splitlines()[0] if text else repr(error), text[-2000:],
+                   trace[-2000:], stderr[-2000:], retry)
+
+    def record(self) -> dict:
+        return asdict(self)
+
+
 @dataclass
 class Manifest:
     """``manifest.json``: what a build holds and whether it is complete."""
