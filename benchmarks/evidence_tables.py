@@ -19,7 +19,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from artgen.evaluation.seeds import over_seeds, paired_by_seed  # noqa: E402
+from artgen.scoring.seeds import over_seeds, paired_by_seed  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results" / "larm_evidence"
 DOC = ROOT / "docs" / "reproduction.md"

@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from larm_small import QUICK, ROOT, Stages, merged, toml_text  # noqa: E402
 
 sys.path.insert(0, str(ROOT))
-from artgen.evaluation.baselines import BASELINES  # noqa: E402
+from artgen.scoring.baselines import BASELINES  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 from artgen.shards.folder import BuildFolder  # noqa: E402
 

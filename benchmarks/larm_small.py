@@ -230,7 +230,7 @@ def seed_table(out: Path, name: str, seeds: list[int], variant: str,
     the standard error over seeds: the training's own randomness), from each seed's
     `name` table (test, test_real), for each group and measure; '' when a seed's table
     is missing."""
-    from artgen.evaluation.heldout import GROUPS, METRICS
+    from artgen.scoring.heldout import GROUPS, METRICS
     tables = {}
     for seed in seeds:
         path = out / f"{name}{variant}{suffix(seed, steps)}" / "heldout.json"

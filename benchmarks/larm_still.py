@@ -24,7 +24,7 @@ from scipy.ndimage import distance_transform_edt
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from artgen.evaluation.heldout import (  # noqa: E402
+from artgen.scoring.heldout import (  # noqa: E402
     REGIONS,
     STRIP_STATES,
     Paired,

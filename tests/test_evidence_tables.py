@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from artgen.evaluation.seeds import over_seeds, paired_by_seed
+from artgen.scoring.seeds import over_seeds, paired_by_seed
 from conftest import REPO
 
 sys.path.insert(0, str(REPO / "benchmarks"))

@@ -487,7 +487,7 @@ class Inflated(Oracle):
 
 
 def test_calibration_finds_the_threshold_that_separates_an_inflated_part(paired):
-    from artgen.evaluation.calibrate import GRID, fit_thresholds
+    from artgen.scoring.calibrate import GRID, fit_thresholds
     fitted = fit_thresholds(Inflated(), paired, "train", samples=1)
     assert fitted["views"] == 34 and fitted["samples"] == 1
     assert 0.72 < fitted["part"] < 0.9 and 0.1 <= fitted["fg"] < 0.97
@@ -500,8 +500,8 @@ def test_calibration_finds_the_threshold_that_separates_an_inflated_part(paired)
 
 def test_heldout_scores_every_non_input_view_in_its_group(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.evaluation.baselines import MEAN, NEAREST, SILHOUETTE, nearest_input
-    from artgen.evaluation.heldout import evaluate, sample_views
+    from artgen.scoring.baselines import MEAN, NEAREST, SILHOUETTE, nearest_input
+    from artgen.scoring.heldout import evaluate, sample_views
     result = evaluate({"oracle": Oracle()}, str(paired), "train", samples=1)
     meta = BuildFolder(paired).sample(BuildFolder(paired).index()[0].key)[0]
     qs = [v["q"] for v in meta["views"]]
@@ -536,7 +536,7 @@ def test_heldout_scores_every_non_input_view_in_its_group(paired):
 
 def test_part_psnr_sees_a_wrong_state_that_whole_image_psnr_averages_away(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.evaluation.heldout import evaluate, format_table, sample_views, scores
+    from artgen.scoring.heldout import evaluate, format_table, sample_views, scores
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
@@ -560,12 +560,12 @@ def test_part_psnr_sees_a_wrong_state_that_whole_image_psnr_averages_away(paired
 
 def test_the_counterfactual_test_tells_a_model_that_renders_q_from_one_that_ignores_it(
         paired):
-    from artgen.evaluation.counterfactual import (
+    from artgen.scoring.counterfactual import (
         Counterfactual,
         format_counterfactual,
         recovered_error,
     )
-    from artgen.evaluation.heldout import evaluate, sample_views
+    from artgen.scoring.heldout import evaluate, sample_views
     from artgen.shards.folder import BuildFolder
 
     class Frozen(Oracle):
@@ -598,8 +598,8 @@ def test_the_counterfactual_test_tells_a_model_that_renders_q_from_one_that_igno
 
 def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_object(
         paired):
-    from artgen.evaluation.baselines import BASELINES
-    from artgen.evaluation.heldout import evaluate, format_paired, paired_difference
+    from artgen.scoring.baselines import BASELINES
+    from artgen.scoring.heldout import evaluate, format_paired, paired_difference
 
     # two objects, two targets each: differences 1, 1 and 3, 3 -> 2 ± 1 (the standard
     # error of the mean of two object means 1 and 3)
@@ -631,7 +631,7 @@ def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_o
 
 def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.evaluation.heldout import StateResponse, paired_scores
+    from artgen.scoring.heldout import StateResponse, paired_scores
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
@@ -652,7 +652,7 @@ def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired
 
 
 def test_region_masks_count_foreground_at_any_state_and_colour_change_as_swept():
-    from artgen.evaluation.heldout import region_masks
+    from artgen.scoring.heldout import region_masks
     rgb = np.zeros((2, 1, 4, 3))                 # 2 states of a 1x4 image
     fg = np.zeros((2, 1, 4), bool)
     rgb[1, 0, 0] = 0.5                           # pixel 0 changes colour: swept
@@ -669,7 +669,7 @@ def test_region_masks_count_foreground_at_any_state_and_colour_change_as_swept()
 
 def test_region_psnr_puts_a_frozen_objects_error_where_the_part_sweeps(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.evaluation.heldout import RegionPSNR, format_regions, paired_scores
+    from artgen.scoring.heldout import RegionPSNR, format_regions, paired_scores
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
@@ -782,7 +782,7 @@ def test_calibrate_cli_stores_thresholds_that_the_predictor_uses(paired, tmp_pat
 
 
 def test_running_mean_of_a_log():
-    from artgen.evaluation.curves import running_mean
+    from artgen.scoring.curves import running_mean
     assert running_mean([1, 3, 5, 7], 2).tolist() == [1, 2, 4, 6]
     assert running_mean([4, 2], 1).tolist() == [4, 2]
 
@@ -848,7 +848,7 @@ def test_lpips_from_weight_files_matches_the_formula(tmp_path):
 
 
 def test_tables_name_every_source_in_full_and_keep_their_columns_aligned():
-    from artgen.evaluation.heldout import METRICS, format_response, format_table
+    from artgen.scoring.heldout import METRICS, format_response, format_table
     row = {m: 0.5 for m in METRICS}
     names = ["memorised_model", "memorised_model_3000", "nearest input"]
     table = format_table({"build": "b", "split": "test", "samples": 1, "groups": {

@@ -14,7 +14,6 @@ torch = pytest.importorskip("torch")
 import torch.nn.functional as F  # noqa: E402
 
 from artgen.cli.main import main  # noqa: E402
-from artgen.errors import DataError  # noqa: E402
 from artgen.larm import checkpoint, official  # noqa: E402
 from artgen.larm.config import ModelConfig, parse_config  # noqa: E402
 from artgen.larm.infer import Predictor, inputs_from_build  # noqa: E402

@@ -71,7 +71,7 @@ def _imported(code: str) -> set[str]:
 
 HEAVY = {"trimesh", "yourdfpy", "scipy", "pyrender", "bpy", "sapien", "open3d", "cv2"}
 UPPER = ("artgen.render", "artgen.assets", "artgen.builder", "artgen.recon",
-         "artgen.evaluation", "artgen.qa", "artgen.view", "artgen.cli")
+         "artgen.scoring", "artgen.qa", "artgen.view", "artgen.cli")
 
 
 def _modules(package: str) -> list[str]:

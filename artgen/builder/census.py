@@ -125,7 +125,7 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
 
 def _plannable(obj, joint: str, recipe: Recipe, measurer) -> dict:
     """Whether the build could plan variant 0 of `joint` (as its worker would)."""
-    from artgen.builder.reveal import draw_variant
+    from artgen.builder.draw import draw_variant
     from artgen.render.plan import PlanError
     try:
         variant, _ = draw_variant(obj, joint, 0, recipe.seed,

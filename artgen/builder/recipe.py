@@ -20,7 +20,7 @@ from artgen.assets.infinigen import TIMEOUT_S as INFINIGEN_TIMEOUT_S
 from artgen.augment import AugmentConfig
 from artgen.errors import ArtgenError, DataError, SpecError
 from artgen.variant import OTHERS
-from artgen.render.plan import CameraConfig, PlanConfig, PlanError
+from artgen.render.plan import PlanConfig, PlanError
 from artgen.tomlconfig import parse_table, read_toml
 
 SOURCES = ("procedural", "partnet", "static", "infinigen")
@@ -221,16 +221,8 @@ def _check_render(bad, render: RenderConfig) -> None:
 def parse_recipe(table: dict, path: str = "<recipe>") -> Recipe:
     """A validated recipe from a TOML-shaped table (left as it was: a table parsed
     twice gives the same recipe)."""
-    table = copy.deepcopy(table)
-    plan = table.pop("plan", {})
-    if not isinstance(plan, dict):
-        raise SpecError(path, "plan", "expected a table")
-    camera = plan.pop("camera", {})
-    recipe = parse_table(Recipe, table, path)
-    recipe.plan = parse_table(PlanConfig, plan, path, "plan.")
-    recipe.plan.camera = parse_table(CameraConfig, camera, path, "plan.camera.")
-    recipe.plan.states = tuple(recipe.plan.states)
-    recipe.path = path
+    recipe = parse_table(Recipe, copy.deepcopy(table), path)   # [plan] and [plan.camera]
+    recipe.path = path                                            # are parsed as it recurses
     _check(path, recipe)
     return recipe
 

@@ -16,7 +16,7 @@ import numpy as np
 from artgen.augment import AugmentConfig, make_variant
 from artgen.render import Measurer, plan_views
 from artgen.render.plan import PartHiddenError, Plan, PlanConfig
-from artgen.variant import STATIC, Variant
+from artgen.variant import Variant
 
 STEPS = 10            # the grid of states tried: 0.1, 0.2, ..., 1.0
 COVER = 0.9           # open the joints that hide this share of the hidden part pixels
@@ -44,20 +44,6 @@ def occluding_joints(variant: Variant, hidden: np.ndarray, names: list[str]) -> 
         chosen.append(name)
         covered += pixels[name]
     return chosen
-
-
-def draw_variant(obj, joint: str, index: int, seed: int, augment: AugmentConfig | None,
-                 bank, others: str, config: PlanConfig, measurer: Measurer
-                 ) -> tuple[Variant, Plan]:
-    """Variant `index` of `obj`'s `joint` and its plan, as a build draws it: with the
-    other joints as `others` says (rest | random | reveal, see :func:`reveal`).
-    Raises a PlanError (a PartHiddenError when the part is not seen) when no plan
-    can be drawn. The build's worker and the census
-    both call this, so the census answers what the build will do."""
-    if others == "reveal" and joint != STATIC:
-        return reveal(obj, joint, index, seed, augment, bank, config, measurer)
-    variant = make_variant(obj, joint, index, seed, augment, bank, others=others)
-    return variant, plan_views(variant, config, measurer)
 
 
 def reveal(obj, joint: str, index: int, seed: int, augment: AugmentConfig | None,

@@ -81,7 +81,7 @@ class ShardWorker:
     # -- one variant --------------------------------------------------------------------
     def render_job(self, job: Job) -> dict[str, bytes]:
         """The sample's members; raises with `.stage` set on the exception."""
-        from artgen.builder.reveal import draw_variant
+        from artgen.builder.draw import draw_variant
         stage, r = "load", self.recipe
         try:
             obj = self.obj(job.folder)

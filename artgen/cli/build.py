@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import tempfile
-from pathlib import Path
 
 from artgen import resources
 from artgen.cli.common import folder, print_table, whole

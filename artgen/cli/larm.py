@@ -133,8 +133,8 @@ def cmd_test(args) -> int:
     from PIL import Image
 
     from artgen.files import write_bytes, write_json
-    from artgen.evaluation.counterfactual import format_counterfactual
-    from artgen.evaluation.heldout import (
+    from artgen.scoring.counterfactual import format_counterfactual
+    from artgen.scoring.heldout import (
         evaluate,
         format_paired,
         format_regions,
@@ -199,7 +199,7 @@ def cmd_convert(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from artgen.evaluation.calibrate import fit_thresholds, format_fit, store_thresholds
+    from artgen.scoring.calibrate import fit_thresholds, format_fit, store_thresholds
     from artgen.larm.infer import Predictor
     fitted = fit_thresholds(Predictor(args.checkpoint, args.device), args.build,
                             args.split, args.samples, args.seed)
@@ -209,7 +209,7 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_curves(args) -> int:
-    from artgen.evaluation.curves import plot_curves
+    from artgen.scoring.curves import plot_curves
     runs: dict = {}
     for run in args.runs:
         if not (Path(run) / "metrics.jsonl").is_file():

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from artgen.errors import SpecError
+from artgen.shards.loader import SHUFFLE_BUFFER
 from artgen.tomlconfig import parse_table, read_toml
 
 ATTENTION = ("full", "shared")
@@ -73,7 +74,7 @@ class DataConfig:
     size: int = 256
     workers: int = 2              # DataLoader processes
     keys: list = field(default_factory=list)   # train on these samples only ([] = all)
-    shuffle_buffer: int = 256     # samples mixed across shards per reader (1 = shards only)
+    shuffle_buffer: int = SHUFFLE_BUFFER   # samples mixed across shards per reader (1: none)
     balance: str = "pad"          # equal samples per DDP rank: pad (repeat) | drop
 
 

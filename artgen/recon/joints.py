@@ -122,6 +122,19 @@ def agreement(a: Observation, b: Observation, points: np.ndarray, motions: np.nd
     return np.concatenate(shares)
 
 
+def consecutive_parts(rows: list[list[Observation]], rng: np.random.Generator,
+                      samples: int):
+    """(a, b, points) for each camera's consecutive states a, b whose part shows in a
+    (10 points or more): up to `samples` of a's part points, drawn from `rng` in order."""
+    for row in rows:
+        for a, b in zip(row, row[1:]):
+            points = part_points(a)
+            if len(points) < 10:
+                continue
+            yield a, b, points[rng.choice(len(points), min(samples, len(points)),
+                                          replace=False)]
+
+
 def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.ndarray,
                  k: float, rng: np.random.Generator, px_tol: float, samples: int = 1000,
                  margin: float = 0.05) -> tuple[float, dict]:
@@ -133,17 +146,12 @@ def refine_angle(rows: list[list[Observation]], axis: np.ndarray, origin: np.nda
     grid = np.linspace(-2 * np.pi, 2 * np.pi, 1441)
     ks = np.r_[k, grid]
     score = np.zeros(len(ks))
-    for row in rows:
-        for a, b in zip(row, row[1:]):
-            points = part_points(a)
-            if len(points) < 10:
-                continue
-            points = points[rng.choice(len(points), min(samples, len(points)), replace=False)]
-            motions = np.tile(np.eye(4), (len(ks), 1, 1))
-            motions[:, :3, :3] = Rotation.from_rotvec(np.outer(ks * (b.q - a.q), axis)
-                                                      ).as_matrix()
-            motions[:, :3, 3] = origin - motions[:, :3, :3] @ origin
-            score += agreement(a, b, points, motions, px_tol * _footprint(a.camera, points))
+    for a, b, points in consecutive_parts(rows, rng, samples):
+        motions = np.tile(np.eye(4), (len(ks), 1, 1))
+        motions[:, :3, :3] = Rotation.from_rotvec(np.outer(ks * (b.q - a.q), axis)
+                                                  ).as_matrix()
+        motions[:, :3, 3] = origin - motions[:, :3, :3] @ origin
+        score += agreement(a, b, points, motions, px_tol * _footprint(a.camera, points))
     best = int(np.argmax(score[1:])) + 1
     replaced = bool(score[best] > (1 + margin) * score[0])
     return (float(ks[best]) if replaced else k), {
@@ -263,14 +271,9 @@ def _score(kind: str, axis, origin, k: float, rows: list[list[Observation]],
            rng: np.random.Generator, px_tol: float, samples: int = 600) -> float:
     """Mean render-and-compare agreement of a fitted joint over consecutive states."""
     values = []
-    for row in rows:
-        for a, b in zip(row, row[1:]):
-            points = part_points(a)
-            if len(points) < 10:
-                continue
-            points = points[rng.choice(len(points), min(samples, len(points)), replace=False)]
-            m = _motion(kind, axis, origin, k, b.q - a.q)[None]
-            values.append(agreement(a, b, points, m, px_tol * _footprint(a.camera, points))[0])
+    for a, b, points in consecutive_parts(rows, rng, samples):
+        m = _motion(kind, axis, origin, k, b.q - a.q)[None]
+        values.append(agreement(a, b, points, m, px_tol * _footprint(a.camera, points))[0])
     return float(np.mean(values)) if values else 0.0
 
 

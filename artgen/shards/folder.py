@@ -147,6 +147,7 @@ class BuildFolder:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
+        self._by_key: tuple = (None, {})     # (the index file's stamp, key -> entry)
 
     def __repr__(self) -> str:
         return f"BuildFolder({str(self.path)!r})"
@@ -306,7 +307,16 @@ class BuildFolder:
             yield from read_tar(self.shard_path(shard)).items()
 
     def entry(self, key: str) -> IndexEntry:
-        entry = next((e for e in self.require().index() if e.key == key), None)
+        """The index entry of `key`; the index is read once while it is unchanged (a
+        viewer or an export asks for many keys)."""
+        stat = self.require().index_path.stat()
+        stamp = (stat.st_mtime_ns, stat.st_size, stat.st_ino)
+        if self._by_key[0] != stamp:
+            entries: dict[str, IndexEntry] = {}
+            for e in self.index():
+                entries.setdefault(e.key, e)         # the first line of a key, as before
+            self._by_key = (stamp, entries)
+        entry = self._by_key[1].get(key)
         if entry is None:
             raise DataError(f"{self.path}: no sample '{key}' (see {self.INDEX})")
         return entry

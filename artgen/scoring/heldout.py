@@ -20,8 +20,8 @@ import numpy as np
 from artgen.shards.folder import BuildFolder
 from artgen.cameras import Camera
 from artgen.errors import DataError
-from artgen.evaluation.baselines import BASELINES, Baselines
-from artgen.evaluation.counterfactual import GRID, Counterfactual
+from artgen.scoring.baselines import BASELINES, Baselines
+from artgen.scoring.counterfactual import GRID, Counterfactual
 from artgen.larm.infer import Inputs, Predictor, inputs_from_build
 from artgen.metrics import iou, psnr, psnr_from_mse, ssim
 
@@ -79,7 +79,7 @@ def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
              samples: int | None = None, seed: int = 0, grid=GRID,
              counterfactual_targets: int | None = None) -> dict:
     """Per group, the mean of every metric for each model (label -> predictor; none:
-    only the baselines) and for each of :data:`~artgen.evaluation.baselines.BASELINES`,
+    only the baselines) and for each of :data:`~artgen.scoring.baselines.BASELINES`,
     and the number of targets; under "paired", per group, each model minus every source
     after it (the models listed later, then the baselines) as :func:`paired_difference`
     per metric; under "counterfactual", the models' counterfactual state test over the

@@ -17,7 +17,7 @@ import numpy as np
 
 from artgen.shards.folder import BuildFolder
 from artgen.errors import DataError, UsageError
-from artgen.evaluation.heldout import sample_views
+from artgen.scoring.heldout import sample_views
 from artgen.larm import checkpoint
 from artgen.metrics import iou
 

@@ -1,5 +1,0 @@
-"""Evaluation of LARM checkpoints, beside `larm/` (the model) and `recon/`
-(reconstruction): the held-out table against the nearest input view, the state
-response and region PSNR (`heldout`), mask thresholds fitted on training samples
-(`calibrate`) and training curves (`curves`). Scores come from `artgen.metrics`.
-"""
