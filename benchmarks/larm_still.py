@@ -24,13 +24,8 @@ from scipy.ndimage import distance_transform_edt
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from artgen.scoring.heldout import (  # noqa: E402
-    REGIONS,
-    STRIP_STATES,
-    Paired,
-    paired_keys,
-    region_masks,
-)
+from artgen.scoring.paired import STRIP_STATES, Paired, paired_keys  # noqa: E402
+from artgen.scoring.regions import REGIONS, region_masks  # noqa: E402
 from artgen.larm.infer import Predictor  # noqa: E402
 from artgen.metrics import psnr_from_mse  # noqa: E402
 

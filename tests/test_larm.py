@@ -631,7 +631,8 @@ def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_o
 
 def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.scoring.heldout import StateResponse, paired_scores
+    from artgen.scoring.measures import paired_scores
+    from artgen.scoring.response import StateResponse
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
@@ -652,7 +653,7 @@ def test_state_response_of_the_truth_of_a_frozen_and_of_a_reversed_object(paired
 
 
 def test_region_masks_count_foreground_at_any_state_and_colour_change_as_swept():
-    from artgen.scoring.heldout import region_masks
+    from artgen.scoring.regions import region_masks
     rgb = np.zeros((2, 1, 4, 3))                 # 2 states of a 1x4 image
     fg = np.zeros((2, 1, 4), bool)
     rgb[1, 0, 0] = 0.5                           # pixel 0 changes colour: swept
@@ -669,7 +670,8 @@ def test_region_masks_count_foreground_at_any_state_and_colour_change_as_swept()
 
 def test_region_psnr_puts_a_frozen_objects_error_where_the_part_sweeps(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.scoring.heldout import RegionPSNR, format_regions, paired_scores
+    from artgen.scoring.measures import paired_scores
+    from artgen.scoring.regions import RegionPSNR, format_regions
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
@@ -848,7 +850,8 @@ def test_lpips_from_weight_files_matches_the_formula(tmp_path):
 
 
 def test_tables_name_every_source_in_full_and_keep_their_columns_aligned():
-    from artgen.scoring.heldout import METRICS, format_response, format_table
+    from artgen.scoring.heldout import METRICS, format_table
+    from artgen.scoring.response import format_response
     row = {m: 0.5 for m in METRICS}
     names = ["memorised_model", "memorised_model_3000", "nearest input"]
     table = format_table({"build": "b", "split": "test", "samples": 1, "groups": {

@@ -134,16 +134,12 @@ def cmd_test(args) -> int:
 
     from artgen.files import write_bytes, write_json
     from artgen.scoring.counterfactual import format_counterfactual
-    from artgen.scoring.heldout import (
-        evaluate,
-        format_paired,
-        format_regions,
-        format_response,
-        format_table,
-        paired_keys,
-        paired_scores,
-        strip,
-    )
+    from artgen.scoring.heldout import evaluate, format_paired, format_table
+    from artgen.scoring.measures import paired_scores
+    from artgen.scoring.paired import paired_keys
+    from artgen.scoring.regions import format_regions
+    from artgen.scoring.response import format_response
+    from artgen.scoring.strips import strip
     from artgen.larm.infer import Predictor
     models: dict = {}
     for path in args.checkpoints:
