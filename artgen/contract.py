@@ -10,6 +10,8 @@ Light on purpose: numpy, Pillow and OpenEXR only (the torch loader imports it).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from artgen.imageio import decode_exr, decode_png
@@ -187,14 +189,27 @@ def joint_record(obj, joint, parent_pose: np.ndarray | None = None) -> dict:
             "moves": obj.moved_links(joint.name) if joint.movable else []}
 
 
-def sample_meta(variant, scene, plan, renderer: dict) -> dict:
-    """meta.json of a variant rendered with `plan` (see docs/design.md, Shards)."""
+@dataclass(frozen=True)
+class Provenance:
+    """Where a build's sample comes from, as meta.json records it: the object's source
+    (`partnet-mobility:ID`, a spec, never the machine's path), the split and the recipe."""
+    source: str
+    split: str
+    recipe: str
+
+
+def sample_meta(variant, scene, plan, renderer: dict,
+                provenance: Provenance | None = None) -> dict:
+    """meta.json of a variant rendered with `plan` (see docs/design.md, Shards); a
+    build's samples also say their `provenance`."""
     obj = variant.object
     posed = obj.link_transforms(q=variant.configuration(0.0))     # the target at q=0
+    source = provenance.source if provenance else obj.source
+    built = {"split": provenance.split, "recipe": provenance.recipe} if provenance else {}
     return {
         "schema_version": SCHEMA_VERSION,
         "key": variant.key,
-        "object": {"id": obj.name, "category": obj.category, "source": obj.source},
+        "object": {"id": obj.name, "category": obj.category, "source": source},
         "seed": variant.seed,
         "variant": variant.record(),
         "kind": "static" if variant.is_static else "articulated",
@@ -210,4 +225,5 @@ def sample_meta(variant, scene, plan, renderer: dict) -> dict:
         "renderer": renderer,
         "depth": {"kind": "planar", "units": "normalized", "background": 0.0,
                   "channel": DEPTH_CHANNEL},
+        **built,
     }

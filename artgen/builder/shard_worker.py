@@ -19,7 +19,7 @@ from typing import Callable
 
 from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
-from artgen.contract import META
+from artgen.contract import META, Provenance
 from artgen.errors import HelperLost, storage_error
 from artgen.files import write_json
 from artgen.shards.folder import BuildFolder, FailureRecord, IndexEntry
@@ -90,11 +90,9 @@ class ShardWorker:
                                          r.variants.augment_config(), self.bank(),
                                          r.joints.others, r.plan, self.measurer())
             stage = "render"
-            views = self.renderer().render(variant, plan)
+            views = self.renderer().render(
+                variant, plan, provenance=Provenance(job.source, job.split, self.recipe.name))
             stage = "encode"
-            views.meta["object"]["source"] = job.source   # not the machine's path
-            views.meta["split"] = job.split
-            views.meta["recipe"] = self.recipe.name
             return views.all_members(self.recipe.render.links)
         except Exception as exc:
             exc.stage = stage

@@ -11,7 +11,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from artgen.contract import sample_meta
+from artgen.contract import Provenance, sample_meta
 from artgen.errors import ArtgenError, HelperLost
 from artgen.render.edges import EdgeCaster, settle_edges
 from artgen.render.plan import Plan, View
@@ -111,7 +111,9 @@ class Renderer:
                                                self.settings.background))
         return self._last[1]
 
-    def render(self, variant, plan: Plan, scene: Scene | None = None) -> ViewSet:
+    def render(self, variant, plan: Plan, scene: Scene | None = None,
+               provenance: Provenance | None = None) -> ViewSet:
+        """The views of `plan`; a build passes its samples' `provenance` for meta.json."""
         if not len(plan):
             raise RenderError(f"{variant.key}: the plan has no views")
         sizes = {(v.camera.width, v.camera.height) for v in plan.views}
@@ -125,7 +127,8 @@ class Renderer:
                 self._caster = EdgeCaster(scene)
             settle_edges(self._caster, [v.camera for v in plan.views],
                          [v.q for v in plan.views], depth, ids)
-        return assemble(rgb, depth, ids, sample_meta(variant, scene, plan, self.info()))
+        return assemble(rgb, depth, ids,
+                        sample_meta(variant, scene, plan, self.info(), provenance))
 
     def __enter__(self):
         return self
