@@ -164,3 +164,18 @@ def test_no_library_module_imports_the_cli():
                  if "cli" not in p.relative_to(REPO / "artgen").parts
                  and "artgen.cli" in p.read_text()]
     assert not offenders
+
+
+def test_the_contracts_file_names_are_spelled_once():
+    """A sample's meta.json is `contract.META` (an object folder's is the layout's own
+    `PartNetFolder.META`); a build folder's bookkeeping files are `BuildFolder`'s. A
+    second spelling is where a rename would miss."""
+    import re
+    owners = {"meta.json": {"artgen/contract.py", "artgen/assets/partnet_folder.py"},
+              "index.jsonl": {"artgen/shards/folder.py"},
+              "manifest.json": {"artgen/shards/folder.py"},
+              "failures.jsonl": {"artgen/shards/folder.py"}}
+    for name, allowed in owners.items():
+        spelled = {str(p.relative_to(REPO)) for p in (REPO / "artgen").rglob("*.py")
+                   if re.search(rf"[\"']{re.escape(name)}[\"']", p.read_text())}
+        assert spelled <= allowed, (name, sorted(spelled - allowed))

@@ -116,7 +116,7 @@ class Manifest:
     objects: list = field(default_factory=list)    # name, category, split, joints, error
 
     @classmethod
-    def parse(cls, record, where: str = "manifest.json") -> "Manifest":
+    def parse(cls, record, where: str = "manifest") -> "Manifest":
         return _typed(cls, record, where)
 
     def record(self) -> dict:
