@@ -53,18 +53,16 @@ def object_folders(root: str | Path) -> list[Path]:
     return [f.path for f in PartNetFolder.under(root)]
 
 
-def _disk_bytes(folder: Path) -> int:
-    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
-
-
-def files_digest(folder: Path) -> str:
-    """A digest of the files of an object folder: relative names, sizes, mtimes."""
-    h = hashlib.sha256()
+def disk_files(folder: Path) -> tuple[int, str]:
+    """(bytes on disk, a digest of relative names, sizes and mtimes) of the files of an
+    object folder, from one walk of it."""
+    h, total = hashlib.sha256(), 0
     for p in sorted(folder.rglob("*")):
         if p.is_file():
             st = p.stat()
+            total += st.st_size
             h.update(f"{p.relative_to(folder)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-    return h.hexdigest()[:16]
+    return total, h.hexdigest()[:16]
 
 
 #: the fields of a census row and their types (a kept row lacking one is checked again)
@@ -95,7 +93,8 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
     row = {"id": folder.name, "category": "", "source": "", "status": "fatal", "error": "",
            "repairs": [], "joints": {t: 0 for t in JOINT_TYPES}, "targets": [],
            "plans": [], "unchecked": [], "seconds_bound": seconds, "faces": 0,
-           "textures": 0, "bytes": _disk_bytes(folder), "files": files_digest(folder)}
+           "textures": 0}
+    row["bytes"], row["files"] = disk_files(folder)
     try:
         obj = load_entry(folder, recipe)
     except Exception as exc:                # a broken object is a row, not a stop
@@ -197,7 +196,7 @@ def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
         present = {f.name: f for f in folders}
         done = {r["id"]: r for r in read_jsonl(log, repair=True)
                 if _well_formed(r) and r.get("tag") == tag and r["id"] in present
-                and r["files"] == files_digest(present[r["id"]]) and _reusable(r, seconds)}
+                and r["files"] == disk_files(present[r["id"]])[1] and _reusable(r, seconds)}
     todo = [str(f) for f in folders if f.name not in done]
     bar = tqdm(total=len(folders), initial=len(folders) - len(todo), unit="object",
                desc="census", disable=not progress)

@@ -188,12 +188,12 @@ def to_official(model_state: dict, config: ModelConfig) -> dict:
     """The official layout (``module.decoder.*``, no xyz branch) of an artgen state dict
     of an official-shaped model: the inverse of :func:`to_artgen`."""
     back = {v: k for k, v in TOP.items()}
+    inverse = {v: k for k, v in BLOCK.items()}
     p, out = config.patch, {}
     for name, value in model_state.items():
         stem, _, leaf = name.rpartition(".")
         block = re.fullmatch(r"blocks\.(\d+)\.(.+)", stem)
         if block:
-            inverse = {v: k for k, v in BLOCK.items()}
             key = f"model.{block.group(1)}.{inverse[block.group(2)]}.{leaf}"
         else:
             key = f"{back[stem]}.{leaf}"

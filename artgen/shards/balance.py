@@ -64,7 +64,7 @@ def resume_point(counts: Sequence[int], consumed: int, batch_size: int = 1,
     order = [(w, batches[r]) for r in range(max(map(len, sizes), default=0))
              for w, batches in enumerate(sizes) if r < len(batches)]
     out, left = [0] * len(counts), consumed
-    for k, (w, size) in enumerate(order):
+    for w, size in order:
         if left == 0:
             return out, w
         take = min(size, left)

@@ -344,16 +344,18 @@ class LarmShards(IterableDataset):
                             "shards)")
         return quotas(held, workers, self.balance)
 
-    def _resumed(self, worker: int, workers: int) -> tuple[int, int]:
+    def _resumed(self, worker: int, workers: int, shares: list[int] | None
+                 ) -> tuple[int, int]:
         """(the reader this DataLoader worker plays, the samples it skips). Resumed
         mid-epoch, worker w plays the part of the worker the next batch would have
         come from, plus w: the DataLoader asks worker 0 first, so the rest of the epoch
         comes in the order of the uninterrupted run, and a later resume of the same
-        epoch counts from its start again."""
+        epoch counts from its start again. `shares`: the readers' quotas (None: one
+        rank, each reads what it holds)."""
         first = self.rank * workers
         if self.skip == 0 or workers == 1:
             return first + worker, self.skip
-        shares = self._quotas(workers) or self._held(self.world_size * workers)
+        shares = shares or self._held(self.world_size * workers)
         batch, drop_last = int(self._shared.values[2]), bool(self._shared.values[3])
         done, nxt = resume_point(shares[first:first + workers], self.skip, batch, drop_last)
         plays = (nxt + worker) % workers
@@ -363,7 +365,8 @@ class LarmShards(IterableDataset):
         info = get_worker_info()
         workers, worker = (info.num_workers, info.id) if info is not None else (1, 0)
         readers = self.world_size * workers
-        reader, to_skip = self._resumed(worker, workers)
+        shares = self._quotas(workers)
+        reader, to_skip = self._resumed(worker, workers, shares)
         urls, stride, offset = self._plan(reader, readers)
         items = self._read(urls, stride, offset)
         if self.shuffle and self.shuffle_buffer > 1:
@@ -371,7 +374,6 @@ class LarmShards(IterableDataset):
             seed = int(np.random.SeedSequence([self.seed, self.epoch, reader, 0x5B0F])
                        .generate_state(1)[0])
             items = shuffle(self.shuffle_buffer, self.shuffle_buffer, seed=seed)(iter(items))
-        shares = self._quotas(workers)
         if shares is not None:
             items = _exactly(items, shares[reader], lambda: self._read(urls, stride, offset))
         for url, key, meta, members, views in items:

@@ -49,6 +49,23 @@ def port_free(host: str, port: int) -> bool:
     return True
 
 
+def start_server(host: str, port: int):
+    """A viser server on host:port, Z up, seen from the picture's eye; a port in use is
+    one line (viser would quietly take the next one)."""
+    import viser
+    if not port_free(host, port):
+        raise UsageError(f"{host}:{port} is in use (another viewer?): pass --port")
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    server.scene.set_up_direction("+z")                  # the contract's world: Z up
+    cam = server.initial_camera
+    cam.position, cam.look_at, cam.up = EYE, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)
+    return server
+
+
+def server_url(server) -> str:
+    return f"http://{server.get_host()}:{server.get_port()}/"
+
+
 def qa_verdicts(build: Path) -> dict[str, bool]:
     """Key -> passed every QA check, from the build's qa/report.json ({} without)."""
     path = build / "qa" / "report.json"
@@ -73,7 +90,6 @@ class Shown:
     points: dict[float, int] = field(default_factory=dict)       # state -> point count
     flagged: int = 0                                             # points outside
     axis: np.ndarray | None = None                               # (2, 3)
-    path: np.ndarray | None = None
     error: str = ""
 
 
@@ -82,15 +98,8 @@ class Viewer:
 
     def __init__(self, source: str | Path, key: str | None = None, host: str = "127.0.0.1",
                  port: int = 8080, stride: int = 1, point_size: float = 0.01):
-        import viser
-        if not port_free(host, port):
-            raise UsageError(f"{host}:{port} is in use (another viewer?): pass --port")
         self.source, self.stride, self.point_size = Path(source), stride, point_size
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self.port = self.server.get_port()
-        self.server.scene.set_up_direction("+z")          # the contract's world: Z up
-        cam = self.server.initial_camera
-        cam.position, cam.look_at, cam.up = EYE, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)
+        self.server = start_server(host, port)
         self.shown = Shown()
         self.scene: SampleScene | None = None
         self._lock = threading.Lock()
@@ -102,7 +111,7 @@ class Viewer:
 
     @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.port}/"
+        return server_url(self.server)
 
     # -- the panel -------------------------------------------------------------------
     def _gui(self, key: str | None) -> None:
@@ -128,8 +137,10 @@ class Viewer:
         self.part_only = gui.add_checkbox("part points only", False)
         self.status = gui.add_markdown("")
         self.picker.on_update(lambda _: self.show(self.labels[self.picker.value]))
-        for control in (self.q, self.all_states, self.part, self.part_only):
+        for control in (self.q, self.all_states):       # which state: visibility only
             control.on_update(lambda _: self._refresh())
+        for control in (self.part, self.part_only):     # which points, which colours
+            control.on_update(lambda _: self._recolour())
         self.show(key or keys[0])
 
     # -- one sample ------------------------------------------------------------------
@@ -157,7 +168,6 @@ class Viewer:
             if scene.joint is not None:
                 j = scene.joint
                 self.shown.axis = j.ends(2 * scene.radius)
-                self.shown.path = j.path
                 self.server.scene.add_line_segments(
                     "/joint/axis", self.shown.axis[None], AXIS_COLOUR, thickness=0.006)
                 self.server.scene.add_spline_catmull_rom(
@@ -173,7 +183,7 @@ class Viewer:
             notes += scene.problems
             self.status.content = "  \n".join(notes)
             self._clouds()
-            self._refresh(locked=True)
+            self._show_state()
 
     def _clouds(self) -> None:
         scene, cloud = self.scene, self.scene.cloud
@@ -189,14 +199,20 @@ class Viewer:
                 f"/points/state_{k:02d}", cloud.xyz[at], colours[at],
                 point_size=self.point_size, point_shape="circle")
 
-    def _refresh(self, locked: bool = False) -> None:
-        """Show the views and points of the state nearest the slider (or all)."""
-        if not locked:
-            with self._lock:
-                return self._refresh(locked=True)
-        if self.scene is None:
-            return
-        self._clouds()
+    def _recolour(self) -> None:
+        """The point clouds again, after a toggle of which points or colours."""
+        with self._lock:
+            if self.scene is not None:
+                self._clouds()
+                self._show_state()
+
+    def _refresh(self) -> None:
+        """After the slider: the views and points of the state nearest it (or all)."""
+        with self._lock:
+            if self.scene is not None:
+                self._show_state()
+
+    def _show_state(self) -> None:
         state = self.scene.nearest_state(float(self.q.value))
         every = bool(self.all_states.value)
         for c in self.scene.cameras:
@@ -213,16 +229,10 @@ class ObjectViewer:
     (the moved links red), with that joint's axis; :meth:`stop` ends it."""
 
     def __init__(self, folder: str | Path, host: str = "127.0.0.1", port: int = 8080):
-        import viser
-
         from artgen.assets import load_object
-        if not port_free(host, port):
-            raise UsageError(f"{host}:{port} is in use (another viewer?): pass --port")
         self.object = load_object(folder)
         self.joints = [j.name for j in self.object.movable_joints()]
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self.port = self.server.get_port()
-        self.server.scene.set_up_direction("+z")
+        self.server = start_server(host, port)
         self.shown = Shown(self.object.name)
         gui = self.server.gui
         self.joint = gui.add_dropdown("joint", self.joints or ["(none)"])
@@ -235,7 +245,7 @@ class ObjectViewer:
 
     @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.port}/"
+        return server_url(self.server)
 
     def pose(self) -> None:
         import trimesh
