@@ -66,7 +66,7 @@ def _decode_baseline(folder: Path, samples: int) -> float:
 
     from artgen.shards.folder import BuildFolder
     from artgen.imageio import decode_exr, decode_png
-    from artgen.shards.loader import choose_views
+    from artgen.shards.decode import choose_views
     loaded = list(BuildFolder(folder).samples("train"))
     loaded = loaded[:samples]
     chosen = []
@@ -89,7 +89,7 @@ def _buffer_bytes(folder: Path) -> float:
 
     from artgen.contract import view_members
     from artgen.shards.folder import BuildFolder
-    from artgen.shards.loader import choose_views
+    from artgen.shards.decode import choose_views
     sizes = []
     for key, members in BuildFolder(folder).samples("train"):
         qs = [v["q"] for v in json.loads(members[META])["views"]]

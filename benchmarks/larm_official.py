@@ -205,7 +205,7 @@ def compare_model(official, size: str, dtype, build: Path, tmp: Path) -> dict:
 def compare_data(official, build: Path, tmp: Path) -> dict:
     """data_mask.py's item from the LARM export against artgen's decoding of its views."""
     from artgen.shards.folder import BuildFolder
-    from artgen.shards.loader import decode_sample
+    from artgen.shards.decode import decode_sample
     out = tmp / "export"
     subprocess.run([sys.executable, "-m", "artgen.cli", "export", str(build), "--format",
                     "larm", "--resolution", str(SIZE), "--out", str(out)], check=True,

@@ -90,6 +90,15 @@ def test_every_module_of_the_loader_and_larm_stays_off_geometry_and_renderers(pa
     assert not {m for m in loaded if m.startswith(UPPER)}
 
 
+def test_the_loaders_stages_apart_from_decoding_need_no_torch():
+    """Assigning, reading, shuffling and balancing are plain Python over shard names and
+    bytes (webdataset's own stages are); only decoding makes tensors."""
+    stages = ["artgen.shards.assign", "artgen.shards.read", "artgen.shards.shuffle",
+              "artgen.shards.balance"]
+    loaded = _imported("import " + ", ".join(stages))
+    assert "torch" not in loaded
+
+
 def _import_graph() -> dict[str, set[str]]:
     """artgen module -> the artgen modules it imports (at any depth of the code:
     an import inside a function closes a circle as surely as one at the top)."""

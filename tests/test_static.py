@@ -71,7 +71,7 @@ def test_a_static_mesh_renders_as_a_static_sample_and_passes_qa(tmp_path, pyrend
     from artgen.qa import check_sample
     from artgen.render import plan_views
     from artgen.render.plan import CameraConfig, PlanConfig
-    from artgen.shards.loader import choose_views, decode_sample
+    from artgen.shards.decode import choose_views, decode_sample
     from artgen.variant import STATIC
     scene = trimesh.Scene()
     scene.add_geometry(trimesh.creation.box((1.0, 0.6, 0.4)))

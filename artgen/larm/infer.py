@@ -31,7 +31,7 @@ from artgen.larm.checkpoint import load_model
 from artgen.larm.model import Views
 from artgen.pictures import depth_image, mask_image
 from artgen.shards.folder import BuildFolder
-from artgen.shards.loader import choose_views, decode_sample
+from artgen.shards.decode import choose_views, decode_sample
 
 
 @dataclass

@@ -15,9 +15,22 @@ import tarfile
 from pathlib import Path
 from typing import Sequence
 
-from artgen.errors import UsageError
+from artgen.errors import DataError, UsageError
 
 BALANCE = ("pad", "drop")
+
+
+def rank_quotas(held: Sequence[int], world: int, workers: int, balance: str = "pad",
+                shards: int = 0) -> list[int]:
+    """`quotas` of readers that hold `held` samples (``world * workers`` of them), with
+    a DataError when padding would leave a rank nothing to repeat (`shards`: how many
+    shards the samples are in, for the message)."""
+    ranks = [sum(held[r:r + workers]) for r in range(0, len(held), workers)]
+    if min(ranks) == 0 and max(ranks) > 0 and balance == "pad":
+        raise DataError(f"{sum(ranks)} samples in {shards} shards cannot be shared over "
+                        f"{world} ranks x {workers} workers: a rank would have none to "
+                        "repeat (use fewer ranks, or smaller shards)")
+    return quotas(held, workers, balance)
 
 
 def quotas(counts: Sequence[int], workers: int, balance: str = "pad") -> list[int]:
@@ -73,6 +86,27 @@ def resume_point(counts: Sequence[int], consumed: int, batch_size: int = 1,
         if take < size:
             return out, w
     return out, 0
+
+
+def exactly(items, count: int, again):
+    """The first `count` of `items`; when there are fewer, made up by `again()`, a
+    fresh reading of the same samples, from its start (nothing is held in memory for
+    it)."""
+    n = 0
+    for item in items:
+        if n == count:
+            return
+        n += 1
+        yield item
+    while n < count:
+        before = n
+        for item in again():
+            if n == count:
+                return
+            n += 1
+            yield item
+        if n == before:          # nothing readable to repeat
+            return
 
 
 def shard_counts(urls: Sequence[str], keys: set[str] | None = None) -> list[int]:

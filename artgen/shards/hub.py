@@ -16,7 +16,7 @@ import numpy as np
 
 from artgen.contract import META, decode, member, meta_problems
 from artgen.errors import DataError
-from artgen.shards.loader import choose_views, decode_sample, view_rng
+from artgen.shards.decode import choose_views, decode_sample, view_rng
 
 
 def _array(value, kind: str) -> np.ndarray:
