@@ -354,6 +354,28 @@ def test_a_rerun_retries_a_lost_variant_and_keeps_its_shards_other_samples(build
     assert folder.failures() == [] and main(["shards", "verify", str(build)]) == 0
 
 
+def test_a_staged_sample_carries_its_view_count_and_a_tar_without_one_is_not_staged(
+        build, tmp_path):
+    """Finishing a shard takes each sample's view count from beside its staged tar
+    (no meta.json parsed); a staged tar whose count is missing is rendered again."""
+    from artgen.builder.shard_worker import finish_shard
+    from artgen.builder.plan import Job
+    source = BuildFolder(build)
+    entry = source.index()[0]
+    members = read_tar(source.shard_path(entry.shard))[entry.key]
+    folder = BuildFolder(tmp_path / "b")
+    folder.partial_dir("train-000000.tar").mkdir(parents=True)
+    folder.stage("train-000000.tar", entry.key, members, 5)    # a count the meta won't give
+    assert folder.staged_views("train-000000.tar", entry.key) == 5
+    job = Job(key=entry.key, shard="train-000000.tar", split=entry.split,
+              object=entry.object, joint=entry.joint, index=entry.index, folder="",
+              source="procedural")
+    (written,) = finish_shard(folder, "train-000000.tar", [job])["index"]
+    assert written.views == 5 and written.sha256 == entry.sha256
+    folder.views_path("train-000000.tar", entry.key).unlink()
+    assert folder.staged_views("train-000000.tar", entry.key) is None
+
+
 def test_meshes_outside_the_object_folder_are_refused_like_textures(procedural_dir,
                                                                     tmp_path):
     import shutil

@@ -26,9 +26,9 @@ def seconds_per_view(recipe: Recipe, job: Job, views: int = 4) -> tuple[float, f
     try:
         worker.render_job(job)                       # warm up: load, scene, worker start
         t0 = time.perf_counter()
-        members = worker.render_job(job)
-        seconds = (time.perf_counter() - t0) / cal.plan.total_views
-        return seconds, sum(map(len, members.values())) / cal.plan.total_views
+        members, rendered = worker.render_job(job)
+        seconds = (time.perf_counter() - t0) / rendered
+        return seconds, sum(map(len, members.values())) / rendered
     finally:
         worker.close()
         shutil.rmtree(scratch, ignore_errors=True)

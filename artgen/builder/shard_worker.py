@@ -79,8 +79,9 @@ class ShardWorker:
         self._renderer = self._measurer = None
 
     # -- one variant --------------------------------------------------------------------
-    def render_job(self, job: Job) -> dict[str, bytes]:
-        """The sample's members; raises with `.stage` set on the exception."""
+    def render_job(self, job: Job) -> tuple[dict[str, bytes], int]:
+        """The sample's members and its view count; raises with `.stage` set on the
+        exception."""
         from artgen.builder.draw import draw_variant
         stage, r = "load", self.recipe
         try:
@@ -93,7 +94,7 @@ class ShardWorker:
             views = self.renderer().render(
                 variant, plan, provenance=Provenance(job.source, job.split, self.recipe.name))
             stage = "encode"
-            return views.all_members(self.recipe.render.links)
+            return views.all_members(self.recipe.render.links), len(views)
         except Exception as exc:
             exc.stage = stage
             raise
@@ -106,12 +107,12 @@ class ShardWorker:
         folder.partial_dir(shard).mkdir(parents=True, exist_ok=True)
         stage_written(folder, shard, jobs)
         for job in jobs:
-            staged = folder.staged_path(shard, job.key)
-            if staged.exists() or folder.failed_path(shard, job.key).exists():
+            if folder.staged_views(shard, job.key) is not None \
+                    or folder.failed_path(shard, job.key).exists():
                 continue
             on_start(job.key)
             try:
-                members = self.render_job(job)
+                members, views = self.render_job(job)
             except Exception as exc:
                 full = storage_error(exc, self.folder.path)
                 if full:                 # the machine's problem, not the variant's
@@ -119,7 +120,7 @@ class ShardWorker:
                 record_failure(folder, job, getattr(exc, "stage", "render"), exc,
                                traceback.format_exc())
                 continue
-            write_tar(staged, [(job.key, members)])
+            folder.stage(shard, job.key, members, views)
         return finish_shard(self.folder, shard, jobs)
 
 
@@ -144,7 +145,7 @@ def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: st
         return folder.failed_path(shard, j.key).exists()
 
     if key is None:
-        key = next((j.key for j in jobs if not folder.staged_path(shard, j.key).exists()
+        key = next((j.key for j in jobs if folder.staged_views(shard, j.key) is None
                     and not recorded(j)), None)
     counter = key if key is not None else f"shard:{shard}"
     attempts[counter] = attempts.get(counter, 0) + 1
@@ -167,9 +168,8 @@ def stage_written(folder: BuildFolder, shard: str, jobs: list[Job]) -> None:
         return
     wanted = {j.key for j in jobs}
     for key, members in read_tar(path).items():
-        staged = folder.staged_path(shard, key)
-        if key in wanted and not staged.exists():
-            write_tar(staged, [(key, members)])
+        if key in wanted and folder.staged_views(shard, key) is None:
+            folder.stage(shard, key, members, len(json.loads(members[META])["views"]))
 
 
 def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:
@@ -182,9 +182,8 @@ def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:
             continue
         members = read_tar(folder.staged_path(shard, job.key))[job.key]
         samples.append((job.key, members))
-        meta = json.loads(members[META])
         index.append(IndexEntry(job.key, shard, job.split, job.object, job.joint, job.index,
-                                len(meta["views"]), sample_sha256(members)))
+                                folder.staged_views(shard, job.key), sample_sha256(members)))
     if samples:
         write_tar(folder.shard_path(shard), samples)
     return {"shard": shard, "index": index, "failures": failures}

@@ -25,8 +25,8 @@ from typing import Iterator
 
 from artgen.errors import DataError, FolderBusy
 from artgen.contract import is_shard_name
-from artgen.files import open_own, parse_json, read_jsonl
-from artgen.shards.tar import iter_shard, read_tar
+from artgen.files import open_own, parse_json, read_jsonl, write_json
+from artgen.shards.tar import iter_shard, read_tar, write_tar
 
 log = logging.getLogger(__name__)
 
@@ -186,6 +186,25 @@ class BuildFolder:
         """Where a finished sample of an unfinished shard waits (a one-sample tar)."""
         return self.partial_dir(shard) / f"{key}.tar"
 
+    def views_path(self, shard: str, key: str) -> Path:
+        """Where a staged sample's view count waits beside its tar (the index's
+        `views`, so finishing the shard parses no meta.json)."""
+        return self.partial_dir(shard) / f"{key}.views.json"
+
+    def stage(self, shard: str, key: str, members: dict[str, bytes], views: int) -> None:
+        """Stage a finished sample of an unfinished shard: its view count, then its
+        one-sample tar (the tar, written last, is what says it is staged)."""
+        write_json(self.views_path(shard, key), {"views": views}, indent=None)
+        write_tar(self.staged_path(shard, key), [(key, members)])
+
+    def staged_views(self, shard: str, key: str) -> int | None:
+        """The view count of a staged sample, None when it is not staged (a tar whose
+        count is missing, as an older artgen staged it, is rendered again)."""
+        tar, count = self.staged_path(shard, key), self.views_path(shard, key)
+        if not (tar.is_file() and count.is_file()):
+            return None
+        return int(parse_json(count.read_bytes(), str(count))["views"])
+
     def failed_path(self, shard: str, key: str) -> Path:
         """Where a failed variant of an unfinished shard is recorded."""
         return self.partial_dir(shard) / f"{key}.failed.json"
@@ -229,7 +248,8 @@ class BuildFolder:
         return removed
 
     #: the names artgen writes atomically in a build folder (their temporaries are its own)
-    WRITTEN = re.compile(r"(build\.json|manifest\.json|README\.md|.+\.tar|.+\.failed\.json)")
+    WRITTEN = re.compile(r"(build\.json|manifest\.json|README\.md|.+\.tar"
+                         r"|.+\.(failed|views)\.json)")
 
     def is_temporary(self, name: str) -> bool:
         """Whether `name` is the temporary of a file artgen writes here
