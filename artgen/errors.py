@@ -72,6 +72,12 @@ class StorageError(ArtgenError):
     exit_code = 3
 
 
+class MemoryShort(StorageError):
+    """The machine a worker renders on cannot hold a variant's views in memory: as with
+    a full disk, the build stops before anything is allocated, records nothing as
+    failed, and a rerun on workers with more memory finishes the work."""
+
+
 #: errno values that mean "this machine cannot store it", not "this input is bad"
 STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
 _MESSAGES = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",

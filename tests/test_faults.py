@@ -455,6 +455,30 @@ def test_huge_recipes_are_refused_at_once_with_an_estimate(tmp_path, capsys):
         plan_build(recipe, tmp_path / "p")
 
 
+def test_memory_is_judged_by_the_machine_that_renders_not_the_one_that_parses(
+        tmp_path, capsys):
+    """10,000 views of 4096x4096 (about 3.4 TB a variant): a valid recipe for a farm of
+    big workers, so it parses; the dry run names this machine and says it cannot; a
+    worker here refuses before it allocates (exit 3, nothing recorded as failed)."""
+    import socket
+    path = recipe_file(tmp_path)
+    path.write_text(path.read_text().replace("views = 2", "views = 10000")
+                    .replace("width = 40\nheight = 40", "width = 4096\nheight = 4096"))
+    recipe = load_recipe(path)
+    assert recipe.plan.variant_bytes == 10_000 * 4096 * 4096 * 20
+    assert main(["build", str(path), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"this machine ({socket.gethostname()}," in out and "has not" in out
+    assert "no calibration" in out
+    started = time.monotonic()
+    code, err = error_of(capsys, ["build", str(path), "--out", str(tmp_path / "b"),
+                                  "--no-progress"])
+    assert code == 3 and "would need about 3.36 TB of memory per variant" in err, err
+    assert socket.gethostname() in err and err.count("\n") == 1
+    assert time.monotonic() - started < 60
+    assert BuildFolder(tmp_path / "b").failures() == []
+
+
 def test_a_10000_link_chain_loads_and_inspects(tmp_path, capsys):
     links = ['<link name="l0"><visual><geometry><box size="0.1 0.1 0.1"/></geometry>'
              '</visual></link>']

@@ -21,6 +21,7 @@ from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
 from artgen.contract import META, Provenance
 from artgen.errors import HelperLost, storage_error
+from artgen.host import check_memory
 from artgen.files import write_json
 from artgen.shards.folder import BuildFolder, FailureRecord, IndexEntry
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
@@ -84,6 +85,8 @@ class ShardWorker:
         exception."""
         from artgen.builder.draw import draw_variant
         stage, r = "load", self.recipe
+        check_memory(r.plan.variant_bytes, f"{r.plan.total_views} views of "
+                     f"{r.plan.camera.width}x{r.plan.camera.height}")
         try:
             obj = self.obj(job.folder)
             stage = "plan"

@@ -7,7 +7,7 @@ import tempfile
 
 from artgen import resources
 from artgen.cli.common import folder, print_table, whole
-from artgen.host import human_bytes
+from artgen.host import MEMORY_SHARE, fits_memory, human_bytes, machine
 from artgen.builder.census import OBJECT_SECONDS
 from artgen.errors import UsageError
 from artgen.shards.folder import BuildFolder
@@ -99,7 +99,14 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
           f"({per_split}), "
           f"{views} views of {recipe.plan.camera.width}x{recipe.plan.camera.height} on "
           f"{recipe.render.backend}, {shards} shards")
-    if jobs:
+    need, fits = recipe.plan.variant_bytes, fits_memory(recipe.plan.variant_bytes)
+    print(f"memory: a worker holds about {human_bytes(need)} per variant while it renders, "
+          f"so it needs {human_bytes(need / MEMORY_SHARE)} or more; this machine "
+          f"({machine()}) {'has that' if fits else 'has not'}")
+    if jobs and not fits:
+        print("no calibration: this machine cannot render the recipe; run the dry run on "
+              "a machine like the farm's workers")
+    elif jobs:
         est = estimate(recipe, jobs[0], views)
         print(f"calibration: {est.seconds_per_view:.3f} s/view and "
               f"{est.bytes_per_view / 1e3:.0f} kB/view on this machine -> about "

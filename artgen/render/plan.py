@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from artgen.cameras import Camera, orbit_camera
-from artgen.host import human_bytes, memory_bytes
+from artgen.host import human_bytes
 from artgen.contract import OBJECT_RADIUS
 from artgen.errors import ArtgenError
 from artgen.seeding import seed_sequence
@@ -190,20 +190,23 @@ class PlanConfig:
             if bad:
                 raise PlanError(f"plan.states {bad} outside [0, 1]")
         self.camera.validate()
-        c = self.camera
-        need = self.total_views * c.width * c.height * BYTES_PER_PIXEL
-        if need > memory_bytes() // 2:
-            raise PlanError(f"{self.total_views} views x {c.width}x{c.height} would need "
-                            f"about {human_bytes(need)} of memory per variant (this machine "
-                            f"has {human_bytes(memory_bytes())}); plan fewer or smaller views")
         if self.total_views > MAX_VIEWS:
-            raise PlanError(f"{self.total_views} views per variant is more than {MAX_VIEWS}; "
-                            "a variant's views are rendered and held together")
+            raise PlanError(f"{self.total_views} views per variant is more than {MAX_VIEWS} "
+                            f"(they would need about {human_bytes(self.variant_bytes)} of "
+                            "memory per variant); a variant's views are rendered and held "
+                            "together")
 
     @property
     def total_views(self) -> int:
         """Views of one variant: `views`, times the states of a paired plan."""
         return self.views * (len(self.states) if self.mode == "paired" else 1)
+
+    @property
+    def variant_bytes(self) -> int:
+        """About what one variant's views take in memory while they render (judged by
+        the worker that renders them, `artgen.host.check_memory`, not here: the machine
+        that parses a recipe is not the one that renders it)."""
+        return self.total_views * self.camera.width * self.camera.height * BYTES_PER_PIXEL
 
     def record(self) -> dict:
         return asdict(self)
