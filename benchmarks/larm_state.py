@@ -13,7 +13,8 @@ step on one core, so that 10,000 steps take 25 minutes):
             per-axis scales, textures, cameras and states). Can the model render a state
             of an object it has seen?
     curve   unseen procedural objects (asset_specs/larm_small.toml, split by object) at
-            three budgets (1k, 3k and 10k steps): do more steps buy state rendering?
+            three budgets (1k, 3k and 10k steps; the official arm at 3k only): do more
+            steps buy state rendering?
 
 Arms (every one with artgen's optimiser for the budget and no perceptual term, since no
 trained VGG can be had offline and a random one is no perceptual loss):
@@ -37,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -60,7 +60,11 @@ OFFICIAL = {"model": {"heads": 16, "mlp_width": WIDTH * 16 // 3, "qk_eps": 1e-5,
 ARMS = {"ablation": ("larm_small_nostate", {}),
         "token": ("larm_small", {}),
         "official": ("larm_small", OFFICIAL)}
-BUDGETS = {"seen": [3000], "curve": [1000, 3000, 10000]}
+#: protocol -> budget -> arms: the official arm beside the others where it is a question
+#: (seen objects; unseen at 3k), the 10k runs for the two that answer the curve's
+BUDGETS = {"seen": {3000: list(ARMS)},
+           "curve": {1000: ["ablation", "token"], 3000: list(ARMS),
+                     10000: ["ablation", "token"]}}
 CAMERA = {"width": SIZE, "height": SIZE}
 
 
@@ -137,10 +141,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "larm_state")
     parser.add_argument("--protocol", nargs="+", choices=list(BUDGETS), default=list(BUDGETS))
-    parser.add_argument("--arms", nargs="+", choices=list(ARMS), default=list(ARMS))
+    parser.add_argument("--arms", nargs="+", choices=list(ARMS), default=list(ARMS),
+                        help="only these arms (of those each budget trains)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, nargs="+",
-                        help="budgets (default: seen 3000; curve 1000 3000 10000)")
+                        help="only these budgets (seen: 3000; curve: 1000 3000 10000)")
     parser.add_argument("--per-joint", type=int, default=150,
                         help="seen: training variants of each object's joint")
     parser.add_argument("--per-spec", type=int, default=20,
@@ -192,9 +197,11 @@ def run_protocol(protocol: str, args) -> None:
         "test": {b: {g: test["groups"][g][b] for g in test["groups"]} for b in BASELINES},
         "targets": {g: test["groups"][g]["targets"] for g in test["groups"]}})
 
-    budgets = [20] if args.quick else (args.steps or BUDGETS[protocol])
+    plan = {20: list(ARMS)} if args.quick else BUDGETS[protocol]
+    budgets = [b for b in plan if args.quick or not args.steps or b in args.steps]
     seeds = args.seeds[:1] if args.quick else args.seeds
-    names = [(arm, steps, seed) for steps in budgets for seed in seeds for arm in args.arms]
+    names = [(arm, steps, seed) for steps in budgets for seed in seeds for arm in plan[steps]
+             if arm in args.arms]
     for start in range(0, len(names), args.parallel):
         wave = [n for n in names[start:start + args.parallel]
                 if not (results / f"{run_name(*n)}.json").is_file()]
@@ -262,9 +269,11 @@ def picture(stages: Stages, out: Path, results: Path, figures: Path, protocol: s
     stages.run(f"strips {best}", "larm", "test", calibrated, "--build", paired,
                "--samples", 1, "--grid", 2, "--strips", 1, "--out", folder,
                done=folder / "heldout.json")
-    strip = sorted(folder.rglob("*.png"))[0]
-    figures.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(strip, figures / f"state_{protocol}.png")
+    from PIL import Image
+    strip = Image.open(sorted(folder.rglob("*.png"))[0])
+    figures.mkdir(parents=True, exist_ok=True)     # 32 px views, drawn 3x to be seen
+    strip.resize((strip.width * 3, strip.height * 3), Image.Resampling.NEAREST).save(
+        figures / f"state_{protocol}.png")
     write_json(results / "picture.json", {"arm": best, "steps": steps, "seed": seed,
                                           "chosen_by": "val intermediate PSNR",
                                           "val_psnr": {a: val_psnr(a) for a in sorted(arms)},
