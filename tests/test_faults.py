@@ -312,8 +312,9 @@ def test_a_shard_that_crashes_its_worker_the_same_way_ends_as_a_recorded_failure
     shard, jobs = next(iter(plan.shards.items()))
     staging = BuildFolder(out).partial_dir(shard)
     staging.mkdir(parents=True)
-    for job in jobs:
+    for job in jobs:                 # staged with its view count, so it counts as staged
         (staging / f"{job.key}.tar").write_bytes(b"not a tar at all" * 64)
+        BuildFolder(out).views_path(shard, job.key).write_text('{"views": 2}')
     started = time.monotonic()
     summary = Build(recipe, out).run(progress=False)
     assert time.monotonic() - started < 120

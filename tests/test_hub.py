@@ -158,7 +158,9 @@ def _close(a, b) -> bool:
 
 def test_the_card_of_a_build_without_samples_lets_datasets_say_it_is_empty(tmp_path):
     from artgen.shards.card import card_text, is_own_card
-    text = card_text("r", "procedural", 4, False, {"train": 0, "test": 0}, {}, 0, "x", 3, "f")
+    text = card_text(recipe="r", source="procedural", views=4, links=False,
+                     splits={"train": 0, "test": 0}, categories={}, objects=0,
+                     artgen_version="x", schema_version=3, samples_fingerprint="f")
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "README.md").write_text(text)
     assert is_own_card(text)

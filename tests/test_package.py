@@ -99,6 +99,31 @@ def test_the_loaders_stages_apart_from_decoding_need_no_torch():
     assert "torch" not in loaded
 
 
+def test_the_builds_records_are_made_by_keyword():
+    """A build record of eight strings and numbers made by position is where two fields
+    swap unseen (an object for a joint, a shard for a split): the index line, the
+    failure record, the manifest, the summary and the card take keywords only."""
+    import dataclasses
+    import inspect
+
+    from artgen.builder.run import BuildSummary
+    from artgen.shards.card import card_text
+    from artgen.shards.folder import FailureRecord, IndexEntry, Manifest
+    for record in (IndexEntry, FailureRecord, Manifest, BuildSummary):
+        assert all(f.kw_only for f in dataclasses.fields(record)), record.__name__
+    for function in (card_text, FailureRecord.of):
+        kinds = {p.kind for p in inspect.signature(function).parameters.values()}
+        assert kinds == {inspect.Parameter.KEYWORD_ONLY}, function.__qualname__
+
+
+def test_only_the_host_module_reads_the_machines_size():
+    """Memory and cores are judged where the work runs (`artgen.host`, called by the
+    worker that renders), never while a recipe is parsed."""
+    offenders = [str(p.relative_to(REPO)) for p in (REPO / "artgen").rglob("*.py")
+                 if "sysconf" in p.read_text() and p.name != "host.py"]
+    assert not offenders
+
+
 def _import_graph() -> dict[str, set[str]]:
     """artgen module -> the artgen modules it imports (at any depth of the code:
     an import inside a function closes a circle as surely as one at the top)."""

@@ -37,7 +37,7 @@ from artgen.shards.folder import (
 log = logging.getLogger(__name__)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class BuildSummary:
     out: Path
     samples: int
@@ -171,7 +171,8 @@ class Build:
             log.info("%d variants failed for the machine's reasons (a helper lost, a "
                      "worker that hung or died): trying them again", len(retried))
         failures = {k: r for k, r in failures.items() if k not in retried}
-        object_failures = [FailureRecord.of(o.name, o.name, "", "", "load", o.error).record()
+        object_failures = [FailureRecord.of(key=o.name, object=o.name, joint="", shard="",
+                                            stage="load", error=o.error).record()
                            for o in plan.objects if o.error and o.name not in failures]
         append_jsonl(self.folder.failures_path, object_failures)
         failures.update({r["key"]: r for r in object_failures})
@@ -229,9 +230,10 @@ class Build:
         partial = self.folder.partial_dir()
         if partial.exists() and not any(partial.iterdir()):
             partial.rmdir()
-        return BuildSummary(self.out, len(index), len(failures), rendered, seconds,
-                            self.recipe.plan.total_views,
-                            sum(qa_failing.values()) if qa else None)
+        return BuildSummary(out=self.out, samples=len(index), failures=len(failures),
+                            rendered_now=rendered, seconds=seconds,
+                            views=self.recipe.plan.total_views,
+                            qa_failing=sum(qa_failing.values()) if qa else None)
 
     def write_manifest(self, plan: BuildPlan, index: dict, failures: dict) -> None:
         shards: dict[str, dict] = {}
@@ -267,13 +269,15 @@ class Build:
                         written)
             return
         write_bytes(written, card_text(
-            self.recipe.name, self.recipe.objects.source, self.recipe.plan.total_views,
-            self.recipe.render.links, {s: v["samples"] for s, v in splits.items()},
-            dict(Counter(o.category for o in usable)), len(usable), __version__,
-            SCHEMA_VERSION, fingerprint((k, e.sha256) for k, e in index.items()
-                                        if k not in lost),
-            {split: sum(s["bytes"] for s in shards.values() if s["split"] == split)
-             for split in SPLITS}).encode())
+            recipe=self.recipe.name, source=self.recipe.objects.source,
+            views=self.recipe.plan.total_views, links=self.recipe.render.links,
+            splits={s: v["samples"] for s, v in splits.items()},
+            categories=dict(Counter(o.category for o in usable)), objects=len(usable),
+            artgen_version=__version__, schema_version=SCHEMA_VERSION,
+            samples_fingerprint=fingerprint((k, e.sha256) for k, e in index.items()
+                                            if k not in lost),
+            split_bytes={split: sum(s["bytes"] for s in shards.values()
+                                    if s["split"] == split) for split in SPLITS}).encode())
 
 
 def run_tasks(recipe, out, tasks, on_result, on_start, workers: int, executor: str,

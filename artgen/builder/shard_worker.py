@@ -132,8 +132,10 @@ def record_failure(folder: BuildFolder, job: Job, stage: str, error: BaseExcepti
     """Stage `job`'s failure record; ``retry``: the machine's trouble (a helper lost,
     a worker that hung or died), which a rerun tries again (default: whether `error`
     is a HelperLost)."""
-    record = FailureRecord.of(job.key, job.object, job.joint, job.shard, stage, error, trace,
-                              stderr, isinstance(error, HelperLost) if retry is None else retry)
+    record = FailureRecord.of(
+        key=job.key, object=job.object, joint=job.joint, shard=job.shard, stage=stage,
+        error=error, trace=trace, stderr=stderr,
+        retry=isinstance(error, HelperLost) if retry is None else retry)
     write_json(folder.failed_path(job.shard, job.key), record.record(), indent=None)
 
 
@@ -185,8 +187,10 @@ def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:
             continue
         members = read_tar(folder.staged_path(shard, job.key))[job.key]
         samples.append((job.key, members))
-        index.append(IndexEntry(job.key, shard, job.split, job.object, job.joint, job.index,
-                                folder.staged_views(shard, job.key), sample_sha256(members)))
+        index.append(IndexEntry(key=job.key, shard=shard, split=job.split, object=job.object,
+                                joint=job.joint, index=job.index,
+                                views=folder.staged_views(shard, job.key),
+                                sha256=sample_sha256(members)))
     if samples:
         write_tar(folder.shard_path(shard), samples)
     return {"shard": shard, "index": index, "failures": failures}

@@ -57,7 +57,7 @@ def _quoted(text: str) -> str:
     return json.dumps(str(text))        # a JSON string is a valid YAML scalar
 
 
-def card_text(recipe: str, source: str, views: int, links: bool, splits: dict[str, int],
+def card_text(*, recipe: str, source: str, views: int, links: bool, splits: dict[str, int],
               categories: dict[str, int], objects: int, artgen_version: str,
               schema_version: int, samples_fingerprint: str,
               split_bytes: dict[str, int] | None = None) -> str:

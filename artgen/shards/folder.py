@@ -46,7 +46,7 @@ def _typed(cls, record, where: str):
         raise DataError(f"{where}: {exc}") from None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class IndexEntry:
     """One line of ``index.jsonl``: a finished sample and where it is stored."""
 
@@ -67,7 +67,7 @@ class IndexEntry:
         return asdict(self)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FailureRecord:
     """One line of ``failures.jsonl``: a variant (or an object) that made no sample,
     the stage it failed at and why; ``retry``: the machine's trouble (a worker or a
@@ -85,19 +85,21 @@ class FailureRecord:
     retry: bool = False
 
     @classmethod
-    def of(cls, key: str, object: str, joint: str, shard: str, stage: str,
+    def of(cls, *, key: str, object: str, joint: str, shard: str, stage: str,
            error: BaseException | str, trace: str = "", stderr: str = "",
            retry: bool = False) -> "FailureRecord":
+        """The record of `error` (its first line, its last 2000 characters) and the
+        tails of its traceback and of the worker's stderr."""
         text = str(error)
-        return cls(key, object, joint, shard, stage,
-                   text.splitlines()[0] if text else repr(error), text[-2000:],
-                   trace[-2000:], stderr[-2000:], retry)
+        return cls(key=key, object=object, joint=joint, shard=shard, stage=stage,
+                   error=text.splitlines()[0] if text else repr(error), detail=text[-2000:],
+                   traceback_tail=trace[-2000:], stderr_tail=stderr[-2000:], retry=retry)
 
     def record(self) -> dict:
         return asdict(self)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Manifest:
     """``manifest.json``: what a build holds and whether it is complete."""
 
