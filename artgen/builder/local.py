@@ -29,14 +29,14 @@ Task = tuple[str, list[Job]]
 STARTUP_S = 300.0    # extra time a fresh worker gets before its first variant starts
 
 
-def _worker_main(conn, recipe: Recipe, out: str, log: str) -> None:
+def _worker_main(conn, recipe: Recipe, out: str, log: str, url: str | None) -> None:
     fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     sys.stdout = open(1, "w", buffering=1, closefd=False)
     sys.stderr = open(2, "w", buffering=1, closefd=False)
     from artgen.builder.shard_worker import ShardWorker
-    worker = ShardWorker(recipe, out)
+    worker = ShardWorker(recipe, out, url)
     try:
         while True:
             task = conn.recv()
@@ -75,6 +75,7 @@ class LocalExecutor:
     out: Path
     workers: int = 1
     attempts: dict[str, int] = field(default_factory=dict)
+    url: str | None = None          # a build published there (workers upload shards)
 
     def _start(self, slot: _Slot) -> None:
         ctx = mp.get_context("spawn")
@@ -83,7 +84,8 @@ class LocalExecutor:
         logs.mkdir(parents=True, exist_ok=True)
         slot.log = str(logs / f"worker-{slot.number}.log")
         slot.proc = ctx.Process(target=_worker_main, daemon=True,
-                                args=(theirs, self.recipe, str(self.out), slot.log))
+                                args=(theirs, self.recipe, str(self.out), slot.log,
+                                      self.url))
         slot.proc.start()
         theirs.close()
         slot.conn, slot.task, slot.key = ours, None, None

@@ -47,6 +47,7 @@ class Job:
     split: str
     shard: str = ""
     source: str = ""                    # provenance that does not depend on paths
+    generated: bool = False             # its folder is the build's own (objects/NAME)
 
 
 @dataclass
@@ -289,8 +290,10 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
                                    "cannot make a sample key" if bad else ""))
     _check_size(entries, recipe)
     _split([e for e in entries if not e.error], recipe)
-    jobs = [Job(sample_key(e.name, joint, i), e.name, e.folder, joint, i, e.split,
-                source=origins[e.name])
+    own = (out / "objects").resolve()
+    jobs = [Job(key=sample_key(e.name, joint, i), object=e.name, folder=e.folder, joint=joint,
+                index=i, split=e.split, source=origins[e.name],
+                generated=Path(e.folder).resolve().parent == own)
             for e in entries if not e.error for joint in e.joints
             for i in range(recipe.variants.per_joint)]
     shards: dict[str, list[Job]] = {}

@@ -5,7 +5,9 @@ Without an address it starts a local Ray with `workers` CPUs; with ``--ray-addre
 staged variants and finished shards straight to the output folder, which must be on
 a filesystem every node mounts at the same path: each worker checks at start that it
 sees a file the driver wrote there, and a node that does not ends the build with an
-error naming it. The driver only collects index entries and owns the manifest. An actor whose shard runs past ``render.timeout_s`` per variant (plus a
+error naming it. A build at a URL needs no shared folder: each actor stages in a folder
+of its node's own and uploads finished shards, and checks at start that it can write
+the URL instead. The driver only collects index entries and owns the manifest. An actor whose shard runs past ``render.timeout_s`` per variant (plus a
 start-up allowance), or that dies, is killed and replaced; its shard is queued again,
 and after ``render.retries`` further attempts the variant it was on is recorded as
 failed.
@@ -31,20 +33,38 @@ READY_S = 60.0           # a replacement worker that no node takes in this time 
 
 
 class _ShardActor:
-    def __init__(self, recipe: Recipe, out: str):
+    def __init__(self, recipe: Recipe, out: str, url: str | None = None):
         from artgen.builder.shard_worker import ShardWorker
-        self.worker = ShardWorker(recipe, out)
+        if url:                       # no shared folder: this node's own working copy
+            import ray
+            from artgen.storage import cache_folder
+            out = str(cache_folder(url, "nodes", ray.get_runtime_context().get_node_id()[:16]))
+        self.worker = ShardWorker(recipe, out, url)
 
-    def ready(self, token: str) -> str | None:
+    def ready(self, token: str | None) -> str | None:
         """Answers once the actor has a node and its worker is made: None when this node
-        sees `token` (a file the driver wrote into the output folder), else the node's
-        address."""
+        sees `token` (a file the driver wrote into the output folder) or, for a build at
+        a URL, can write the URL; else the node's address and why."""
+        import ray
+        if self.worker.remote is not None:
+            try:
+                self.worker.remote.check_writable()
+                return None
+            except Exception as exc:  # noqa: BLE001 - said with the node's name
+                return f"{ray.util.get_node_ip_address()} ({exc})"
         if Path(token).is_file():
             return None
-        import ray
         return ray.util.get_node_ip_address()
 
-    def run_shard(self, shard, jobs):
+    def run_shard(self, shard, jobs, failed: dict[str, bytes] | None = None):
+        """Render a shard; `failed`: its variants' failure records the driver holds
+        (so a shard requeued on another node does not render them again)."""
+        folder = self.worker.folder
+        for key, record in (failed or {}).items():
+            path = folder.failed_path(shard, key)
+            if not path.exists():
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(record)
         started = []
         try:
             result = self.worker.run_shard(shard, jobs, started.append)
@@ -75,6 +95,7 @@ class RayExecutor:
     attempts: dict[str, int] = field(default_factory=dict)
     starting: dict = field(default_factory=dict)    # ready ref -> (replacement, asked at)
     token: Path | None = None                       # the file every node must see
+    url: str | None = None          # a build published there: no shared folder needed
 
     def _init(self):
         import ray
@@ -102,10 +123,10 @@ class RayExecutor:
             log.warning("ray: %d workers asked for, the cluster has %d CPUs: using %d",
                         self.workers, cpus, cpus)
         n = max(1, min(self.workers, len(tasks), cpus))
-        actors = [actor_cls.remote(self.recipe, str(self.out)) for _ in range(n)]
-        self.token = write_token(self.out)
+        actors = [actor_cls.remote(self.recipe, str(self.out), self.url) for _ in range(n)]
+        self.token = None if self.url else write_token(self.out)
         try:
-            self._check_seen(ray.get([a.ready.remote(str(self.token)) for a in actors],
+            self._check_seen(ray.get([a.ready.remote(self._token()) for a in actors],
                                      timeout=READY_S))
         except ray.exceptions.GetTimeoutError:
             pass                        # a slow start: the workers are taken as they come
@@ -118,7 +139,8 @@ class RayExecutor:
                 self._take_started(ray, idle, running, queue)
                 while idle and queue:
                     actor, task = idle.popleft(), queue.popleft()
-                    running[actor.run_shard.remote(*task)] = (actor, task, time.monotonic())
+                    running[actor.run_shard.remote(*task, self._failed(task[0]))] = (
+                        actor, task, time.monotonic())
                 if not running:              # waiting for a replacement to start
                     time.sleep(0.5)
                     continue
@@ -148,10 +170,21 @@ class RayExecutor:
             for actor in [*idle, *(a for a, _, _ in running.values()),
                           *(a for a, _ in self.starting.values())]:
                 ray.kill(actor)
-            self.token.unlink(missing_ok=True)
+            if self.token is not None:
+                self.token.unlink(missing_ok=True)
+
+    def _token(self) -> str | None:
+        return None if self.token is None else str(self.token)
+
+    def _failed(self, shard: str) -> dict[str, bytes]:
+        """The failure records the driver's folder holds for `shard`'s variants."""
+        return BuildFolder(self.out).failed_records(shard)
 
     def _check_seen(self, answers) -> None:
         unseen = sorted({a for a in answers if a})
+        if unseen and self.url:
+            raise BuildError(f"{self.url}: Ray node {', '.join(unseen)} cannot write it; "
+                             "every node uploads its shards there")
         if unseen:
             raise BuildError(f"{self.out}: Ray node {', '.join(unseen)} does not see the "
                              "output folder; every node writes its shards there, so it "
@@ -165,8 +198,8 @@ class RayExecutor:
         count_lost_attempt(BuildFolder(self.out), shard, jobs, None, self.attempts,
                            self.recipe.render.retries, why)
         queue.appendleft(task)
-        fresh = actor_cls.remote(self.recipe, str(self.out))
-        self.starting[fresh.ready.remote(str(self.token))] = (fresh, time.monotonic())
+        fresh = actor_cls.remote(self.recipe, str(self.out), self.url)
+        self.starting[fresh.ready.remote(self._token())] = (fresh, time.monotonic())
 
     def _take_started(self, ray, idle, running, queue) -> None:
         """Replacements that started join `idle`; one that no node takes within

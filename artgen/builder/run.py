@@ -4,7 +4,8 @@ The output folder's layout is :mod:`artgen.shards.folder`'s. A variant is done w
 key is in index.jsonl or failures.jsonl; a rerun skips done variants, reuses staged
 ones and finishes the rest. The driver alone appends to the two logs (each line
 written whole and flushed; a torn last line from a kill is cut off on the next start)
-and rewrites manifest.json atomically.
+and rewrites manifest.json atomically. A build at a URL (`artgen.storage`) works in a
+local copy of that folder and publishes to the URL (`artgen.builder.publish`).
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from tqdm import tqdm
 from artgen import __version__
 from artgen.builder.plan import BuildPlan, plan_build
 from artgen.builder.recipe import Recipe
-from artgen.contract import SCHEMA_VERSION
+from artgen.contract import SCHEMA_VERSION, is_shard_name
 from artgen.errors import BuildError, DataError, StorageError, storage_error
 from artgen.files import append_jsonl, parse_json, read_jsonl, write_bytes, write_json
 from artgen.shards.card import CARD, card_text, fingerprint, is_own_card
@@ -33,13 +34,14 @@ from artgen.shards.folder import (
     Manifest,
     standing_failures,
 )
+from artgen.storage import Remote, cache_folder, is_url, local_path
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(kw_only=True)
 class BuildSummary:
-    out: Path
+    out: str
     samples: int
     failures: int
     rendered_now: int
@@ -83,12 +85,23 @@ def recipe_changes(old: dict, new: dict, defaults: dict, where: str = "") -> lis
     return out
 
 
+#: seconds between two uploads of a URL build's index and failure log
+PUBLISH_EVERY_S = 10.0
+
+
 class Build:
+    """Builds `recipe` into `out`: a folder, or an fsspec URL (then in a local copy,
+    `self.folder`, published to `self.remote`)."""
+
     def __init__(self, recipe: Recipe, out: str | Path):
         self.recipe = recipe
-        self.folder = BuildFolder(out)
+        self.remote = Remote(str(out)) if is_url(out) else None
+        self.folder = BuildFolder(cache_folder(self.remote.url) if self.remote
+                                  else local_path(out))
         self.out = self.folder.path
+        self.where = self.remote.url if self.remote else str(self.out)
         self.card = True             # whether the dataset card is artgen's to write
+        self._published = 0.0
 
     def _claim_folder(self) -> None:
         """Stamp the folder with the recipe (or check a rerun's recipe against it), and
@@ -104,8 +117,8 @@ class Build:
             defaults = json.loads(json.dumps(Recipe().record()))
             changed = recipe_changes(old["recipe"], record["recipe"], defaults)
             if changed:
-                raise BuildError(f"{self.out} holds a build of another recipe ({changed[0]}; "
-                                 f"see {stamp}); use a new folder")
+                raise BuildError(f"{self.where} holds a build of another recipe "
+                                 f"({changed[0]}; see {stamp}); use a new folder")
             self.card = old.get("card", True)
         else:
             write_json(stamp, record)
@@ -124,8 +137,14 @@ class Build:
         from artgen.shards.tar import read_tar
         folder = self.folder.qa_dir / "shards"
         folder.mkdir(parents=True, exist_ok=True)
+        path = self.folder.shard_path(shard)
+        if self.remote:                  # the worker published it and dropped its copy
+            path = folder / f".{shard}"
+            self.remote.get(shard, path)
         results = {key: [r.record() for r in check_sample(key, members)]
-                   for key, members in read_tar(self.folder.shard_path(shard)).items()}
+                   for key, members in read_tar(path).items()}
+        if self.remote:
+            path.unlink()
         write_json(folder / f"{shard}.json", results)
         return sum(1 for rs in results.values() if not all(r["passed"] for r in rs))
 
@@ -137,30 +156,69 @@ class Build:
         a StorageError, recording nothing as failed, and a rerun finishes the work. A
         non-empty folder that holds no build is refused unless `allow_nonempty` (its
         files are then left as they are)."""
-        if self.out.exists() and not self.out.is_dir():
-            raise BuildError(f"{self.out} exists and is not a folder")
-        if self.out.is_dir() and not allow_nonempty:
-            foreign = self.folder.foreign_entries()
-            if foreign:
-                shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-                raise BuildError(f"{self.out} is not empty and holds no artgen build "
-                                 f"({shown}): choose a new folder, or pass --allow-nonempty "
-                                 "to build beside those files")
+        args = (workers, executor, ray_address, progress, qa, allow_nonempty)
         try:
-            self.out.mkdir(parents=True, exist_ok=True)
-            with self.folder.lock():
-                self.folder.clean_temporaries()
-                self._claim_folder()
-                return self._run(workers, executor, ray_address, progress, qa)
+            return self._run_at_url(*args) if self.remote else self._run_in_folder(*args)
         except OSError as exc:
             full = storage_error(exc, self.out)
             if full is None:
                 raise
             raise full from exc
 
+    def _run_in_folder(self, workers: int, executor: str, ray_address: str | None,
+                       progress: bool, qa: bool, allow_nonempty: bool) -> BuildSummary:
+        if self.out.exists() and not self.out.is_dir():
+            raise BuildError(f"{self.out} exists and is not a folder")
+        if self.out.is_dir() and not allow_nonempty:
+            self._refuse_foreign(self.folder.foreign_entries())
+        self.out.mkdir(parents=True, exist_ok=True)
+        with self.folder.lock():
+            self.folder.clean_temporaries()
+            self._claim_folder()
+            return self._run(workers, executor, ray_address, progress, qa)
+
+    def _refuse_foreign(self, foreign: list[str]) -> None:
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise BuildError(f"{self.where} is not empty and holds no artgen build "
+                             f"({shown}): choose a new folder, or pass --allow-nonempty "
+                             "to build beside those files")
+
+    def _run_at_url(self, workers: int, executor: str, ray_address: str | None,
+                    progress: bool, qa: bool, allow_nonempty: bool) -> BuildSummary:
+        """The build at a URL: the storage checked before anything renders, the URL
+        leased, its bookkeeping pulled into the local copy, the run, what it made
+        published."""
+        from artgen.builder.publish import leased, publish, pull
+        remote = self.remote
+        remote.check_writable()
+        there = remote.sizes()
+        if BuildFolder.BUILD not in there and not allow_nonempty:
+            self._refuse_foreign(self.folder.foreign_names(there))
+        self.out.mkdir(parents=True, exist_ok=True)
+        with self.folder.lock(), leased(remote):
+            pull(remote, self.folder)
+            self.folder.clean_temporaries()
+            self._claim_folder()
+            publish(remote, self.folder, [BuildFolder.BUILD])
+            return self._run(workers, executor, ray_address, progress, qa)
+
+    def _publish(self, names=None, now: bool = True) -> None:
+        """A URL build's bookkeeping to its URL (`now`: else only once every
+        PUBLISH_EVERY_S)."""
+        if self.remote is None or (not now and time.monotonic() - self._published
+                                   < PUBLISH_EVERY_S):
+            return
+        from artgen.builder.publish import BOOKKEEPING, publish
+        publish(self.remote, self.folder, names or BOOKKEEPING)
+        self._published = time.monotonic()
+
     def _run(self, workers: int, executor: str, ray_address: str | None, progress: bool,
              qa: bool) -> BuildSummary:
         plan = self.plan()
+        if self.remote:
+            from artgen.builder.publish import publish_objects
+            publish_objects(self.remote, self.folder)
         self.folder.index_path.touch()          # a build folder has an index, even empty
         index = {e.key: e for e in (IndexEntry.parse(r, str(self.folder.index_path))
                                     for r in read_jsonl(self.folder.index_path, repair=True))}
@@ -212,14 +270,16 @@ class Build:
             bar.update(len(new_fail) + len(new_index))
             bar.set_postfix(failed=len(failures), qa_failing=sum(qa_failing.values()),
                             refresh=False)
+            self._publish([BuildFolder.INDEX, BuildFolder.FAILURES], now=False)
 
         try:
             if tasks:
                 run_tasks(self.recipe, self.out, tasks, on_result, on_start, workers,
-                          executor, ray_address)
+                          executor, ray_address, self.remote.url if self.remote else None)
         except (StorageError, OSError):
             try:                         # say what exists, if the disk still takes it
                 self.write_manifest(plan, index, failures)
+                self._publish()
             except OSError:
                 pass
             raise
@@ -227,13 +287,21 @@ class Build:
             bar.close()
         seconds = time.perf_counter() - started
         self.write_manifest(plan, index, failures)
+        self._publish()
         partial = self.folder.partial_dir()
         if partial.exists() and not any(partial.iterdir()):
             partial.rmdir()
-        return BuildSummary(out=self.out, samples=len(index), failures=len(failures),
+        return BuildSummary(out=self.where, samples=len(index), failures=len(failures),
                             rendered_now=rendered, seconds=seconds,
                             views=self.recipe.plan.total_views,
                             qa_failing=sum(qa_failing.values()) if qa else None)
+
+    def shard_sizes(self) -> dict[str, int]:
+        """Shard name -> bytes of the shards written (at the URL: one listing)."""
+        if self.remote:
+            return {n: b for n, b in self.remote.sizes().items() if is_shard_name(n)}
+        return {p.name: p.stat().st_size for p in self.out.iterdir()
+                if is_shard_name(p.name) and p.is_file()}
 
     def write_manifest(self, plan: BuildPlan, index: dict, failures: dict) -> None:
         shards: dict[str, dict] = {}
@@ -241,10 +309,10 @@ class Build:
             s = shards.setdefault(e.shard, {"split": e.split, "samples": 0})
             s["samples"] += 1
         lost = set()                     # indexed, but their shard is gone
+        sizes = self.shard_sizes()
         for name, s in shards.items():
-            path = self.folder.shard_path(name)
-            s["bytes"] = path.stat().st_size if path.is_file() else 0
-            if not path.is_file():
+            s["bytes"] = sizes.get(name, 0)
+            if name not in sizes:
                 lost |= {k for k, e in index.items() if e.shard == name}
         missing = len({j.key for j in plan.jobs} - (set(index) - lost) - set(failures))
         splits = {split: {"samples": sum(1 for e in index.values() if e.split == split),
@@ -281,12 +349,14 @@ class Build:
 
 
 def run_tasks(recipe, out, tasks, on_result, on_start, workers: int, executor: str,
-              ray_address: str | None) -> None:
+              ray_address: str | None, url: str | None = None) -> None:
+    """Render `tasks` with the executor; `url`: the build is published there."""
     if executor == "local":
         from artgen.builder.local import LocalExecutor
-        LocalExecutor(recipe, out, workers).run(tasks, on_result, on_start)
+        LocalExecutor(recipe, out, workers, url=url).run(tasks, on_result, on_start)
     elif executor == "ray":
         from artgen.builder.ray_executor import RayExecutor
-        RayExecutor(recipe, out, workers, ray_address).run(tasks, on_result, on_start)
+        RayExecutor(recipe, out, workers, ray_address, url=url).run(tasks, on_result,
+                                                                     on_start)
     else:
         raise BuildError(f"unknown executor '{executor}' (choose local or ray)")

@@ -31,9 +31,11 @@ class ShardWorker:
     """Renders shards of one recipe; reuses objects, texture bank, renderer and the
     renderer that measures plans (the same one when the backend measures)."""
 
-    def __init__(self, recipe: Recipe, out: str | Path):
+    def __init__(self, recipe: Recipe, out: str | Path, url: str | None = None):
+        from artgen.storage import Remote
         self.recipe = recipe
         self.folder = BuildFolder(out)
+        self.remote = Remote(url) if url else None     # the build is published there
         self._objects: dict[str, object] = {}
         self._renderer = None
         self._measurer = None
@@ -48,6 +50,14 @@ class ShardWorker:
                 self._objects.pop(next(iter(self._objects)))
             self._objects[folder] = load_entry(folder, self.recipe)
         return self._objects[folder]
+
+    def object_folder(self, job: Job) -> str:
+        """Where `job`'s object is read: a generated object of a URL build from this
+        worker's copy (fetched from the URL when the copy lacks it)."""
+        if self.remote is None or not job.generated:
+            return job.folder
+        from artgen.builder.publish import fetch_object
+        return str(fetch_object(self.remote, self.folder, Path(job.folder).name))
 
     def bank(self):
         if not self._bank_ready:
@@ -88,7 +98,7 @@ class ShardWorker:
         check_memory(r.plan.variant_bytes, f"{r.plan.total_views} views of "
                      f"{r.plan.camera.width}x{r.plan.camera.height}")
         try:
-            obj = self.obj(job.folder)
+            obj = self.obj(self.object_folder(job))
             stage = "plan"
             variant, plan = draw_variant(obj, job.joint, job.index, r.seed,
                                          r.variants.augment_config(), self.bank(),
@@ -108,6 +118,8 @@ class ShardWorker:
         """Render what is not staged yet, then write the shard; returns the result."""
         folder = self.folder
         folder.partial_dir(shard).mkdir(parents=True, exist_ok=True)
+        if self.remote is not None:      # a written shard that a retry rewrites
+            self.remote.get(shard, folder.shard_path(shard))
         stage_written(folder, shard, jobs)
         for job in jobs:
             if folder.staged_views(shard, job.key) is not None \
@@ -124,7 +136,11 @@ class ShardWorker:
                                traceback.format_exc())
                 continue
             folder.stage(shard, job.key, members, views)
-        return finish_shard(self.folder, shard, jobs)
+        result = finish_shard(self.folder, shard, jobs)
+        if self.remote is not None and folder.shard_path(shard).is_file():
+            from artgen.builder.publish import publish_shard
+            publish_shard(self.remote, folder, shard)
+        return result
 
 
 def record_failure(folder: BuildFolder, job: Job, stage: str, error: BaseException | str,

@@ -6,7 +6,7 @@ import dataclasses
 import tempfile
 
 from artgen import resources
-from artgen.cli.common import folder, print_table, whole
+from artgen.cli.common import folder, folder_or_url, print_table, whole
 from artgen.host import MEMORY_SHARE, fits_memory, human_bytes, machine
 from artgen.builder.census import OBJECT_SECONDS
 from artgen.errors import UsageError
@@ -37,7 +37,7 @@ def cmd_build(args) -> int:
                                           allow_nonempty=args.allow_nonempty)
     print(summary.line())
     if summary.failures:
-        print(f"failures are listed in {BuildFolder(args.out).failures_path}")
+        print(f"failures are listed in {summary.out.rstrip('/')}/{BuildFolder.FAILURES}")
     return 1 if summary.qa_failing else 0
 
 
@@ -146,7 +146,9 @@ def cmd_demo(args) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("build", help="build a dataset (shards, manifest) from a recipe")
     p.add_argument("recipe", help="a recipe .toml (see asset_specs/demo.toml)")
-    p.add_argument("--out", type=folder, help="output folder; a rerun resumes it")
+    p.add_argument("--out", type=folder_or_url, help="output folder or storage URL "
+                   "(s3://bucket/path, gs://, az://; see docs/building.md); a rerun "
+                   "resumes it")
     p.add_argument("--workers", type=whole(1, 1024), default=1,
                    help="worker processes / Ray tasks (1..1024)")
     p.add_argument("--executor", default="local", choices=["local", "ray"])

@@ -144,6 +144,7 @@ class BuildFolder:
     CARD = "README.md"            # the dataset card (artgen.shards.card)
     FAILURES = "failures.jsonl"
     PARTIAL = ".partial"
+    FAILED = ".failed.json"       # a failed variant's record, beside the staged ones
     LOGS = ".logs"
     LOCK = ".lock"
 
@@ -209,7 +210,16 @@ class BuildFolder:
 
     def failed_path(self, shard: str, key: str) -> Path:
         """Where a failed variant of an unfinished shard is recorded."""
-        return self.partial_dir(shard) / f"{key}.failed.json"
+        return self.partial_dir(shard) / f"{key}{self.FAILED}"
+
+    def failed_records(self, shard: str) -> dict[str, bytes]:
+        """Key -> the failure record (its bytes) of each recorded variant of an
+        unfinished shard."""
+        partial = self.partial_dir(shard)
+        if not partial.is_dir():
+            return {}
+        return {p.name.removesuffix(self.FAILED): p.read_bytes()
+                for p in sorted(partial.glob(f"*{self.FAILED}"))}
 
     def logs_dir(self) -> Path:
         return self.path / self.LOGS
@@ -264,11 +274,14 @@ class BuildFolder:
         build yet): a build refuses such a folder unless asked to share it."""
         if self.build_path.exists():
             return []
+        return self.foreign_names(p.name for p in self.path.iterdir())
+
+    def foreign_names(self, names) -> list[str]:
+        """Of a folder's (or a URL's) entry `names`, those no artgen build writes."""
         own = {self.BUILD, self.MANIFEST, self.INDEX, self.FAILURES, self.PARTIAL, self.LOGS,
                self.LOCK, "objects", "qa"}          # a README.md there is a user's
-        return sorted(p.name for p in self.path.iterdir()
-                      if p.name not in own and not is_shard_name(p.name)
-                      and not self.is_temporary(p.name))
+        return sorted(n for n in names if n not in own and not is_shard_name(n)
+                      and not self.is_temporary(n))
 
     # -- reading ----------------------------------------------------------------------
     def is_build(self) -> bool:

@@ -1,0 +1,218 @@
+"""Builds on object storage: a real S3 API (moto in server mode on 127.0.0.1, started
+and stopped here) through s3fs, as a farm with no shared folder uses it. The same
+promises as a local folder: shards whole or not at all, resume, one build at a time,
+the machine's problems in one line and exit 3, nothing half-written a rerun trusts;
+then trainers and QA reading the build by URL."""
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("s3fs")
+pytest.importorskip("moto")
+
+from artgen.builder import Build, load_recipe  # noqa: E402
+from artgen.cli.main import main  # noqa: E402
+from artgen.shards.folder import BuildFolder  # noqa: E402
+
+RECIPE = """
+name = "storage"
+seed = 3
+[objects]
+source = "procedural"
+specs = ["table", "storage_furniture"]
+[variants]
+per_joint = 2
+[plan]
+views = 4
+endpoint_share = 0.25
+[plan.camera]
+width = 32
+height = 32
+[split]
+test_share = 0.3
+[shards]
+samples_per_shard = 3
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def s3(tmp_path_factory):
+    """An S3 endpoint on 127.0.0.1 for this module; its environment for the clients."""
+    port = _free_port()
+    server = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1",
+                               "-p", str(port)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    env = {"AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}", "AWS_ACCESS_KEY_ID": "test",
+           "AWS_SECRET_ACCESS_KEY": "test", "AWS_DEFAULT_REGION": "us-east-1",
+           "AWS_EC2_METADATA_DISABLED": "true",
+           "ARTGEN_CACHE": str(tmp_path_factory.mktemp("cache"))}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        import s3fs
+        fs = s3fs.S3FileSystem(skip_instance_cache=True)
+        fs.mkdir("bkt")
+        yield fs
+    finally:
+        server.terminate()
+        server.wait(10)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@pytest.fixture(scope="module")
+def recipe_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("recipe") / "r.toml"
+    path.write_text(RECIPE)
+    return path
+
+
+@pytest.fixture(scope="module")
+def local(recipe_path, tmp_path_factory):
+    """The same recipe built into a local folder: what the URL build must equal."""
+    out = tmp_path_factory.mktemp("local") / "b"
+    Build(load_recipe(recipe_path), out).run(workers=2, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def built(s3, recipe_path, local):
+    url = "s3://bkt/builds/demo"
+    summary = Build(load_recipe(recipe_path), url).run(workers=2, progress=False)
+    assert summary.out == url and summary.failures == 0
+    return url
+
+
+def checksums(index_lines) -> dict[str, str]:
+    return {e["key"]: e["sha256"] for e in map(json.loads, index_lines)}
+
+
+def test_a_build_at_an_s3_url_is_the_local_build_published_there(s3, built, local,
+                                                                 tmp_path, monkeypatch):
+    names = {p.rsplit("/", 1)[-1] for p in s3.ls(built)}
+    shards = sorted(n for n in names if n.endswith(".tar"))
+    assert {"build.json", "manifest.json", "index.jsonl", "README.md",
+            "objects"} <= names and ".lock" not in names
+    assert shards == sorted(p.name for p in local.glob("*.tar"))
+    there = s3.cat_file(f"{built}/index.jsonl").decode().splitlines()
+    assert checksums(there) == checksums((local / "index.jsonl").read_text().splitlines())
+    for shard in shards:                     # the same bytes, shard for shard
+        assert s3.cat_file(f"{built}/{shard}") == (local / shard).read_bytes()
+    manifest = json.loads(s3.cat_file(f"{built}/manifest.json"))
+    assert manifest["complete"] and manifest["shards"][shards[0]]["bytes"] == \
+        (local / shards[0]).stat().st_size
+    monkeypatch.chdir(tmp_path)            # the URL is never taken as a relative path
+    assert not (tmp_path / "s3:").exists()
+
+
+def test_a_rerun_renders_only_what_the_url_lacks_and_never_a_second_copy(s3, built,
+                                                                        recipe_path):
+    index = s3.cat_file(f"{built}/index.jsonl").decode().splitlines()
+    shards = sorted({json.loads(x)["shard"] for x in index})
+
+    def without(shard):
+        kept = [x for x in index if json.loads(x)["shard"] != shard]
+        s3.pipe_file(f"{built}/index.jsonl", "".join(x + "\n" for x in kept).encode())
+        return len(index) - len(kept)
+    # a worker uploaded a shard, then the driver died before indexing it: the rerun
+    # takes the shard's samples back (nothing rendered) and replaces it by the same bytes
+    before = s3.cat_file(f"{built}/{shards[0]}")
+    without(shards[0])
+    again = Build(load_recipe(recipe_path), built).run(workers=1, progress=False)
+    assert again.rendered_now == 0 and again.samples == len(index)
+    assert s3.cat_file(f"{built}/{shards[0]}") == before
+    # a shard lost with its index lines: only its samples are rendered again
+    s3.rm_file(f"{built}/{shards[1]}")
+    lost = without(shards[1])
+    again = Build(load_recipe(recipe_path), built).run(workers=1, progress=False)
+    assert again.rendered_now == lost and again.failures == 0
+    assert checksums(s3.cat_file(f"{built}/index.jsonl").decode().splitlines()) == \
+        checksums(index)
+    assert sorted(p.rsplit("/", 1)[-1] for p in s3.ls(built) if p.endswith(".tar")) == shards
+
+
+def test_one_build_at_a_time_holds_a_url_and_a_crashed_builds_lease_is_taken_over(
+        s3, built, recipe_path, capsys):
+    lease = {"owner": "x", "host": "farm-7", "pid": 4242, "renewed": time.time()}
+    s3.pipe_file(f"{built}/.lock", json.dumps(lease).encode())
+    code = main(["build", str(recipe_path), "--out", built, "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 3 and f"{built} is being built by process 4242 on farm-7" in err
+    assert err.count("\n") == 1
+    lease["renewed"] = time.time() - 3600            # it stopped renewing an hour ago
+    s3.pipe_file(f"{built}/.lock", json.dumps(lease).encode())
+    assert main(["build", str(recipe_path), "--out", built, "--no-progress"]) == 0
+    assert not s3.exists(f"{built}/.lock")
+
+
+@pytest.mark.parametrize("url, says", [
+    ("s3://no-such-bucket/x", "s3://no-such-bucket/x: no such bucket or folder"),
+    ("nosuchproto://bkt/x", "nosuchproto://bkt/x: not a storage URL fsspec opens"),
+])
+def test_a_url_that_cannot_take_a_build_is_one_line_and_exit_3(s3, recipe_path, capsys,
+                                                               url, says):
+    code = main(["build", str(recipe_path), "--out", url, "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 3 and says in err and err.count("\n") == 1, err
+    assert not s3.exists("no-such-bucket")
+
+
+def test_missing_credentials_are_one_line_naming_the_url(s3, recipe_path, tmp_path):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY")}
+    env.update(AWS_SHARED_CREDENTIALS_FILE=str(tmp_path / "none"),
+               AWS_CONFIG_FILE=str(tmp_path / "none"))
+    out = subprocess.run([sys.executable, "-m", "artgen.cli", "build", str(recipe_path),
+                          "--out", "s3://bkt/nocreds", "--no-progress"], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 3, out.stderr[-2000:]
+    assert out.stderr.strip() == ("artgen: error: s3://bkt/nocreds: no credentials for it "
+                                  "(give them as the cloud SDK reads them: environment, "
+                                  "profile or instance role)")
+    assert not s3.exists("bkt/nocreds")
+
+
+def test_a_store_that_refuses_writes_stops_before_anything_renders(recipe_path, capsys):
+    """An fsspec filesystem whose writes are refused (as a bucket policy refuses them)."""
+    from fsspec import register_implementation
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    class Refusing(MemoryFileSystem):
+        protocol = "refusing"
+        store, pseudo_dirs = {}, [""]
+
+        def _open(self, path, mode="rb", **kw):
+            if "r" not in mode:
+                raise PermissionError(13, "Access Denied", path)
+            return super()._open(path, mode, **kw)
+
+        def pipe_file(self, path, value, **kw):
+            raise PermissionError(13, "Access Denied", path)
+    register_implementation("refusing", Refusing, clobber=True)
+    code = main(["build", str(recipe_path), "--out", "refusing://bkt/x", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 3 and "refusing://bkt/x: refuses writes (permission denied)" in err, err
+    assert Refusing.store == {}
