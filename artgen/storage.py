@@ -15,6 +15,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import os
+import re
 import uuid
 from pathlib import Path
 from urllib.parse import urlparse
@@ -27,10 +28,10 @@ _RAISE = object()           # `Remote._call` without a value for a missing objec
 
 
 def is_url(target: str | Path) -> bool:
-    """Whether `target` names object storage (a URL with a scheme other than file)."""
-    text = str(target)
-    scheme = urlparse(text).scheme
-    return "://" in text and len(scheme) > 1 and scheme != "file"
+    """Whether `target` names object storage: it starts with a scheme other than file
+    and ``://`` (``pipe:curl http://...`` is a command, not a URL)."""
+    m = re.match(r"([A-Za-z][A-Za-z0-9+.-]+)://", str(target))
+    return bool(m) and m.group(1).lower() != "file"
 
 
 def local_path(target: str | Path) -> Path:
@@ -177,10 +178,10 @@ def register_gopen() -> None:
     (s3, gcs, az, memory, ...), through its dispatch table: shards at such URLs then
     stream as any webdataset URL does."""
     import fsspec
-    from webdataset import gopen
+    from webdataset.gopen import gopen_schemes
 
     def fsspec_open(url, mode="rb", bufsize=8192, **kw):
         return fsspec.open(url, mode).open()
     for scheme in fsspec.available_protocols():
-        if scheme not in ("file", "local") and scheme not in gopen.gopen_schemes:
-            gopen.gopen_schemes[scheme] = fsspec_open
+        if scheme not in ("file", "local") and scheme not in gopen_schemes:
+            gopen_schemes[scheme] = fsspec_open

@@ -17,7 +17,6 @@ pytest.importorskip("moto")
 
 from artgen.builder import Build, load_recipe  # noqa: E402
 from artgen.cli.main import main  # noqa: E402
-from artgen.shards.folder import BuildFolder  # noqa: E402
 
 RECIPE = """
 name = "storage"
@@ -216,3 +215,59 @@ def test_a_store_that_refuses_writes_stops_before_anything_renders(recipe_path, 
     err = capsys.readouterr().err
     assert code == 3 and "refusing://bkt/x: refuses writes (permission denied)" in err, err
     assert Refusing.store == {}
+
+
+# -- reading a build by URL ---------------------------------------------------------------
+def test_a_trainer_reads_the_build_by_url_as_it_reads_the_folder(s3, built, local):
+    import torch
+
+    from artgen.shards.loader import LarmShards
+    by_url = list(LarmShards(built, inputs=1, targets=1, seed=4))
+    by_folder = list(LarmShards(local, inputs=1, targets=1, seed=4))
+    assert [s["key"] for s in by_url] == [s["key"] for s in by_folder]
+    for a, b in zip(by_url, by_folder):
+        assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["depth"], b["depth"])
+    # two DDP ranks: equal counts from the index (no pass over the shards first)
+    ranks = [LarmShards(built, inputs=1, targets=1, rank=r, world_size=2) for r in (0, 1)]
+    assert all(isinstance(r.counts, dict) and r.counts for r in ranks)
+    keys = [[s["key"] for s in r] for r in ranks]
+    assert len(keys[0]) == len(keys[1]) and set(keys[0]) | set(keys[1]) == \
+        {s["key"] for s in by_folder}
+    test = list(LarmShards(built, split="test", inputs=1, targets=1, shuffle=False))
+    assert test and all(s["key"] in {x["key"] for x in
+                                     LarmShards(local, split="test", inputs=1, targets=1)}
+                        for s in test)
+
+
+def test_verify_stats_qa_and_export_take_the_url(s3, built, local, tmp_path, capsys):
+    from artgen.shards.verify import verify
+    assert main(["shards", "verify", built]) == 0
+    assert f"MB read from {built}): ok" in capsys.readouterr().out
+    shards = sum(p.stat().st_size for p in local.glob("*.tar"))
+    bookkeeping = sum((local / n).stat().st_size for n in ("index.jsonl", "manifest.json",
+                                                          "build.json"))
+    assert shards < verify(built).bytes_read <= shards + bookkeeping + 10_000
+    assert main(["shards", "stats", built, "--json"]) == 0
+    remote = json.loads(capsys.readouterr().out)
+    assert main(["shards", "stats", str(local), "--json"]) == 0
+    assert remote == json.loads(capsys.readouterr().out)
+    assert main(["qa", built, "--no-progress"]) == 0
+    assert "0 failing" in capsys.readouterr().out
+    # export reads every sample's metadata at the URL: the same verdict as on the folder
+    # (this mixed-plan build is no LARM layout), naming the URL
+    larm = ["--format", "larm", "--resolution", "32"]
+    assert main(["export", built, *larm, "--out", str(tmp_path / "x")]) == 2
+    by_url = capsys.readouterr().err
+    assert main(["export", str(local), *larm, "--out", str(tmp_path / "y")]) == 2
+    assert by_url.replace(built, "BUILD") == capsys.readouterr().err.replace(str(local), "BUILD")
+    assert f"export of {built} refused: 1 problem" in by_url
+    # a sample corrupted at the URL is found by verify, which read it
+    shard = sorted(p for p in s3.ls(built) if p.endswith(".tar"))[0]
+    good = s3.cat_file(shard)
+    middle = len(good) // 2
+    s3.pipe_file(shard, good[:middle] + bytes([good[middle] ^ 0xFF]) + good[middle + 1:])
+    try:
+        assert main(["shards", "verify", built]) == 1
+        assert shard.rsplit("/", 1)[-1] in capsys.readouterr().out
+    finally:
+        s3.pipe_file(shard, good)

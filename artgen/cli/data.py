@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from artgen.cli.common import folder, print_table, whole, writing
 from artgen.errors import UsageError
@@ -14,7 +13,9 @@ def cmd_shards_verify(args) -> int:
     report = verify(args.folder)
     for line in report.problems:
         print(line)
-    print(f"{report.shards} shards, {report.samples} samples checked: "
+    read = f" ({report.bytes_read / 1e6:.1f} MB read from {args.folder})" \
+        if report.bytes_read else ""
+    print(f"{report.shards} shards, {report.samples} samples checked{read}: "
           + ("ok" if report.ok else f"{len(report.problems)} problems"))
     return 0 if report.ok else 1
 
@@ -70,7 +71,9 @@ def cmd_export(args) -> int:
 def cmd_qa(args) -> int:
     """Check renders against labels and metadata; exit 1 when a check fails."""
     from artgen.qa.run import run_qa
-    with writing(Path(args.folder) / "qa"):
+    from artgen.shards.folder import open_build
+    qa_dir = open_build(args.folder).qa_dir       # a URL build's: in its local copy
+    with writing(qa_dir):
         report = run_qa(args.folder, args.sample, args.seed, progress=not args.no_progress)
     rows = [{"check": name, "passed": s["passed"], "failed": s["failed"],
              "worst": f"{s['worst']:.4g}", "tolerance": f"{s['tolerance']:.4g}"}
@@ -85,7 +88,7 @@ def cmd_qa(args) -> int:
                                            for r in bad))
         print(f"  in 3D: {view_command(args.folder, key)}")
     print(f"{report['samples_checked']} samples checked, {len(failing)} failing; report in "
-          f"{Path(args.folder) / 'qa' / 'report.json'}")
+          f"{qa_dir / 'report.json'}")
     return 1 if failing else 0
 
 
@@ -94,18 +97,18 @@ def add_parsers(sub) -> None:
     ssub = shards.add_subparsers(dest="shards_command", metavar="ACTION", required=True)
     p = ssub.add_parser("verify", help="check every shard against the index (exit 1 on "
                         "problems)")
-    p.add_argument("folder")
+    p.add_argument("folder", help="a build folder or its storage URL")
     p.set_defaults(func=cmd_shards_verify)
     p = ssub.add_parser("stats", help="per split: samples, objects, categories, joint "
                         "types, q histogram, RGB mean/std, depth range; failures")
-    p.add_argument("folder")
+    p.add_argument("folder", help="a build folder or its storage URL")
     p.add_argument("--samples", type=whole(1), metavar="N", help="decode at most N samples per "
                    "split for the image figures (>= 1; default: every sample)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_shards_stats)
 
     p = sub.add_parser("qa", help="check that renders, labels and metadata agree")
-    p.add_argument("folder", help="a build folder")
+    p.add_argument("folder", help="a build folder or its storage URL")
     p.add_argument("--sample", type=whole(1), metavar="N",
                    help="check a seeded subset of N samples (1 or more)")
     p.add_argument("--seed", type=whole(0, 2**63 - 1), default=0)
@@ -113,7 +116,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_qa)
 
     p = sub.add_parser("export", help="write a build in the layout other code reads")
-    p.add_argument("folder", help="a build folder")
+    p.add_argument("folder", help="a build folder or its storage URL")
     p.add_argument("--format", required=True, choices=["larm", "lvsm"])
     p.add_argument("--out", type=folder, required=True)
     p.add_argument("--split", help="only this split (default: all)")

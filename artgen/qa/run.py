@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from artgen.shards.folder import BuildFolder
+from artgen.shards.folder import open_build
 from artgen.files import write_json
 from artgen.qa.checks import CHECKS, decode
-from artgen.shards.tar import read_tar
 
 
 def _sample_stats(stats: dict, sample) -> None:
@@ -34,7 +33,7 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
     from tqdm import tqdm
 
     from artgen.qa.report import plots, sample_sheet, write_html
-    build = BuildFolder(folder).require()
+    build = open_build(folder).require()
     folder = build.path
     entries = build.index()
     if sample is not None and sample < len(entries):
@@ -52,7 +51,7 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
     bar = tqdm(total=len(entries), unit="sample", desc="qa", disable=not progress)
     for shard, keys in sorted(by_shard.items()):
         try:
-            samples = read_tar(build.shard_path(shard))
+            samples = build.read_shard(shard)
         except Exception as exc:                     # the whole shard is unreadable
             for key in keys:
                 per_sample[key] = [{"check": "members", "value": 1, "tolerance": 0,
@@ -87,7 +86,7 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
     failing = sorted(k for k, rs in per_sample.items() if not all(r["passed"] for r in rs))
     build_failures = Counter(f["stage"] for f in build.failures())
     q_bins = np.histogram(stats["q"], bins=10, range=(0, 1))[0].tolist() if stats["q"] else []
-    report = {"folder": str(folder), "samples_checked": len(per_sample),
+    report = {"folder": build.where, "samples_checked": len(per_sample),
               "failing_samples": failing, "summary": summary,
               "stats": {"views_per_q_bin": q_bins,
                         "categories": dict(stats["categories"]),

@@ -44,8 +44,8 @@ from artgen.contract import (META, OBJECT_RADIUS, decode, member, meta_problems,
 from artgen.errors import ArtgenError, DataError
 from artgen.files import write_bytes
 from artgen.imageio import encode_exr, encode_png
-from artgen.shards.folder import BuildFolder
-from artgen.shards.tar import iter_shard, read_tar, sample_sha256
+from artgen.shards.folder import open_build
+from artgen.shards.tar import iter_shard, sample_sha256
 
 FORMATS = ("larm", "lvsm")
 LARM_FRAMES, LARM_HEIGHT, LARM_MAX_DEPTH, LARM_BACKGROUND = 32, 512, 5.0, 1e10
@@ -156,7 +156,7 @@ def _units(fmt: str, key: str, meta: dict, resolution: int
     return units, _lvsm_problems(states)
 
 
-def _refusal(fmt: str, folder: Path, problems: dict[Problem, list[str]]) -> ExportError:
+def _refusal(fmt: str, folder: str, problems: dict[Problem, list[str]]) -> ExportError:
     """One error naming every distinct problem once, with how many samples have it,
     one of them, and its fix."""
     lines = [f"{fmt} export of {folder} refused: {len(problems)} problem"
@@ -233,7 +233,7 @@ def export(folder: str | Path, fmt: str, out: str | Path, split: str | None = No
         raise ExportError(f"unknown export format '{fmt}' (choose {', '.join(FORMATS)})")
     if not isinstance(resolution, int) or not 1 <= resolution <= MAX_RESOLUTION:
         raise ExportError(f"resolution {resolution!r}: expected whole pixels in 1..{MAX_RESOLUTION}")
-    build, out = BuildFolder(folder).require(), Path(out)
+    build, out = open_build(folder).require(), Path(out)
     _check_out(out, fmt, overwrite)
     entries = {e.key: e for e in build.index(split)}
     shards = build.shards(split)
@@ -259,11 +259,11 @@ def export(folder: str | Path, fmt: str, out: str | Path, split: str | None = No
                              f"{entries[k].shard}", "artgen shards verify, then rebuild"),
                             []).append(k)
     if problems:
-        raise _refusal(fmt, build.path, problems)
+        raise _refusal(fmt, build.where, problems)
     out.mkdir(parents=True, exist_ok=True)       # 2) write, checking every sample's bytes
     written = []
     for shard in shards:
-        for key, members in read_tar(build.shard_path(shard)).items():
+        for key, members in build.read_shard(shard).items():
             if key not in plan:
                 continue
             if sample_sha256(members) != entries[key].sha256:

@@ -25,7 +25,7 @@ from typing import Iterator
 
 from artgen.errors import DataError, FolderBusy
 from artgen.contract import is_shard_name
-from artgen.files import open_own, parse_json, read_jsonl, write_json
+from artgen.files import open_own, parse_json, read_jsonl, write_bytes, write_json
 from artgen.shards.tar import iter_shard, read_tar, write_tar
 
 log = logging.getLogger(__name__)
@@ -147,6 +147,7 @@ class BuildFolder:
     FAILED = ".failed.json"       # a failed variant's record, beside the staged ones
     LOGS = ".logs"
     LOCK = ".lock"
+    bytes_read = 0                # downloaded to read it (a build at a URL counts them)
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -154,6 +155,11 @@ class BuildFolder:
 
     def __repr__(self) -> str:
         return f"BuildFolder({str(self.path)!r})"
+
+    @property
+    def where(self) -> str:
+        """The build as messages name it."""
+        return str(self.path)
 
     # -- files ------------------------------------------------------------------------
     @property
@@ -290,7 +296,7 @@ class BuildFolder:
     def require(self) -> "BuildFolder":
         """This folder, or a DataError when it holds no build."""
         if not self.is_build():
-            raise DataError(f"{self.path}: no {self.INDEX} (not a build folder?)")
+            raise DataError(f"{self.where}: no {self.INDEX} (not a build folder?)")
         return self
 
     def index(self, split: str | None = None) -> list[IndexEntry]:
@@ -305,7 +311,7 @@ class BuildFolder:
 
     def manifest(self) -> Manifest:
         if not self.manifest_path.is_file():
-            raise DataError(f"{self.path}: no {self.MANIFEST} (not a build folder?)")
+            raise DataError(f"{self.where}: no {self.MANIFEST} (not a build folder?)")
         return Manifest.parse(parse_json(self.manifest_path.read_bytes(),
                                          str(self.manifest_path)), str(self.manifest_path))
 
@@ -321,7 +327,7 @@ class BuildFolder:
         no samples."""
         entries = self.require().index(split)
         if not entries:
-            raise DataError(f"{self.path}: no samples"
+            raise DataError(f"{self.where}: no samples"
                             + (f" in split '{split}'" if split else ""))
         counts = dict.fromkeys(sorted({e.shard for e in entries}), 0)
         for e in entries:
@@ -329,17 +335,26 @@ class BuildFolder:
         if keys is not None:
             missing = sorted(set(keys) - {e.key for e in entries})
             if len(missing) == len(keys):
-                raise DataError(f"{self.path}: none of the {len(keys)} keys asked for is in "
+                raise DataError(f"{self.where}: none of the {len(keys)} keys asked for is in "
                                 f"split '{split}' (e.g. '{missing[0]}')")
             if missing:
                 log.warning("%s: %d of the %d keys asked for are not in split '%s' (e.g. "
-                            "'%s')", self.path, len(missing), len(keys), split, missing[0])
+                            "'%s')", self.where, len(missing), len(keys), split, missing[0])
         return counts
 
     def samples(self, split: str | None = None) -> Iterator[tuple[str, dict[str, bytes]]]:
         """(key, members) of every sample of the shards of `split` (or all), in order."""
         for shard in self.shards(split):
-            yield from read_tar(self.shard_path(shard)).items()
+            yield from self.read_shard(shard).items()
+
+    def read_shard(self, name: str) -> dict[str, dict[str, bytes]]:
+        """Every sample of shard `name` (`artgen.shards.tar.read_tar`)."""
+        return read_tar(self.shard_path(name))
+
+    def shard_files(self) -> dict[str, int]:
+        """Name -> bytes of the shard files the build holds (indexed or not)."""
+        return {p.name: p.stat().st_size for p in self.path.glob("*.tar")
+                if is_shard_name(p.name) and p.is_file()}
 
     def entry(self, key: str) -> IndexEntry:
         """The index entry of `key`; the index is read once while it is unchanged (a
@@ -353,7 +368,7 @@ class BuildFolder:
             self._by_key = (stamp, entries)
         entry = self._by_key[1].get(key)
         if entry is None:
-            raise DataError(f"{self.path}: no sample '{key}' (see {self.INDEX})")
+            raise DataError(f"{self.where}: no sample '{key}' (see {self.INDEX})")
         return entry
 
     def sample(self, key: str) -> tuple[dict, dict[str, bytes]]:
@@ -362,3 +377,61 @@ class BuildFolder:
         for _, meta, members in iter_shard(str(shard), lambda k, m: k == key):
             return meta, members
         raise DataError(f"{shard}: sample '{key}' is missing")
+
+
+class RemoteBuild(BuildFolder):
+    """A build at a storage URL, read as a build folder: its bookkeeping (manifest,
+    index, failures, card) downloaded once into a local copy, its shards streamed from
+    the URL (`shard_path` is the shard's URL); `bytes_read` counts what was fetched."""
+
+    def __init__(self, url: str):
+        from artgen.storage import Remote, cache_folder
+        self.remote = Remote(url)
+        super().__init__(cache_folder(self.remote.url, "read"))
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.bytes_read = 0
+        for name in (self.BUILD, self.INDEX, self.FAILURES, self.MANIFEST):
+            data = self.remote.read_bytes(name)
+            if data is None:
+                (self.path / name).unlink(missing_ok=True)
+            else:                       # whole: DDP ranks of one machine share the copy
+                write_bytes(self.path / name, data)
+                self.bytes_read += len(data)
+
+    def __repr__(self) -> str:
+        return f"RemoteBuild({self.remote.url!r})"
+
+    @property
+    def where(self) -> str:
+        return self.remote.url
+
+    def shard_path(self, name: str) -> str:                   # type: ignore[override]
+        return self.remote.uri(name)
+
+    def read_shard(self, name: str) -> dict[str, dict[str, bytes]]:
+        """Every sample of shard `name`, streamed from the URL (a missing shard is a
+        FileNotFoundError, as a local one is)."""
+        with self.remote.fs.open(self.remote.path(name), "rb") as stream:
+            samples = read_tar(self.shard_path(name), stream)
+            self.bytes_read += stream.tell()
+        return samples
+
+    def shard_files(self) -> dict[str, int]:
+        return {n: b for n, b in self.remote.sizes().items() if is_shard_name(n)}
+
+
+def open_build(source: str | Path) -> BuildFolder:
+    """The build at `source`: a local folder, or a storage URL (`RemoteBuild`)."""
+    from artgen.storage import is_url, local_path
+    return RemoteBuild(str(source)) if is_url(source) else BuildFolder(local_path(source))
+
+
+def names_a_build(source) -> bool:
+    """Whether `source` names a build (a folder, or a storage URL that is not a
+    shard's) rather than shards."""
+    from artgen.storage import is_url, local_path
+    if not isinstance(source, (str, Path)):
+        return False
+    if is_url(source):
+        return not is_shard_name(str(source).rstrip("/").rsplit("/", 1)[-1])
+    return local_path(source).is_dir()

@@ -43,7 +43,7 @@ from artgen.errors import DataError, UsageError
 from artgen.shards.assign import Assignment, assign, check_rank, ddp_identity, worker_part
 from artgen.shards.balance import BALANCE, exactly, rank_quotas, shard_counts
 from artgen.shards.decode import decode_sample, views_for
-from artgen.shards.folder import BuildFolder
+from artgen.shards.folder import BuildFolder, names_a_build, open_build
 from artgen.shards.read import read_items
 from artgen.shards.shuffle import buffer_seed, shard_order, shuffled
 
@@ -57,7 +57,7 @@ _warned: set[str] = set()
 def _warn_if_incomplete(build: BuildFolder) -> None:
     """Say once per folder that a build is unfinished (its samples are read as they
     are; `artgen shards verify` says what is missing)."""
-    where = str(build.path.resolve())
+    where = build.where
     if where in _warned:
         return
     try:
@@ -69,7 +69,7 @@ def _warn_if_incomplete(build: BuildFolder) -> None:
     if why:
         _warned.add(where)
         log.warning("%s: reading an incomplete build (%s); run the build again to finish "
-                    "it", build.path, why)
+                    "it", build.where, why)
 
 
 #: samples (their chosen views, still encoded) the shuffle buffer holds per reader
@@ -99,8 +99,9 @@ class _Shared:
 class LarmShards(IterableDataset):
     """LARM samples streamed from shards (see the module docstring).
 
-    `source` is a build folder (its `split` is read from the index) or a list of shard
-    paths/URLs; `keys` keeps only those samples. `size` is (H, W) or an int; None
+    `source` is a build folder or a build's storage URL (``s3://bucket/build``: its
+    `split` is read from the index, the shards streamed from the URL) or a list of
+    shard paths/URLs; `keys` keeps only those samples. `size` is (H, W) or an int; None
     keeps the stored size. Call :meth:`set_epoch` each epoch (it reaches DataLoader
     workers, persistent ones included); ``resume(epoch, consumed, batch_size,
     drop_last)`` skips what a run already consumed of that epoch (``consumed``: samples
@@ -143,8 +144,8 @@ class LarmShards(IterableDataset):
                  balance: str = "pad"):
         self.keys = set(keys) if keys else None
         self.counts: dict[str, int] | None = None     # samples per shard, when known
-        if isinstance(source, (str, Path)) and Path(source).is_dir():
-            build = BuildFolder(source)
+        if names_a_build(source):
+            build = open_build(source)
             self.counts = {str(build.shard_path(name)): n
                            for name, n in build.shard_counts(split, self.keys).items()}
             self.urls = list(self.counts)

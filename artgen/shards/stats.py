@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from artgen.contract import META, decode
-from artgen.shards.folder import BuildFolder
-from artgen.shards.tar import read_tar
+from artgen.shards.folder import open_build
 
 Q_BINS = 10                 # joint-state histogram bins over [0, 1]
 
@@ -72,7 +71,7 @@ class _Split:
 def stats(folder: str | Path, max_samples: int | None = None) -> dict:
     """What a build holds: the totals, failures by stage, and per split the figures
     of the module docstring (`q_histogram`: views per tenth of [0, 1])."""
-    build = BuildFolder(folder)
+    build = open_build(folder)
     index = build.require().index()
     # a half-built folder (its first shards indexed, no manifest yet) has stats too
     manifest = build.manifest() if build.manifest_path.is_file() else None
@@ -89,12 +88,12 @@ def stats(folder: str | Path, max_samples: int | None = None) -> dict:
             wanted.setdefault(e.shard, set()).add(e.key)
     split_of = {e.key: e.split for e in index}
     for shard, keys in sorted(wanted.items()):
-        for key, members in read_tar(build.shard_path(shard)).items():
+        for key, members in build.read_shard(shard).items():
             if key in keys:
                 per_split[split_of[key]].add_sample(json.loads(members[META]), members)
+    files = {} if manifest else build.shard_files()
     shards = manifest.shards if manifest else {
-        name: {"bytes": build.shard_path(name).stat().st_size}
-        for name in sorted({e.shard for e in index})}
+        name: {"bytes": files.get(name, 0)} for name in sorted({e.shard for e in index})}
     size = sum(s["bytes"] for s in shards.values())
     return {
         "samples": len(index), "views": sum(e.views for e in index),

@@ -49,14 +49,17 @@ def _member_order(name: str) -> tuple:
     return (name != META, name)
 
 
-def read_tar(path: str | Path) -> dict[str, dict[str, bytes]]:
-    """Samples of a tar, in file order: ``{key: {name: bytes}}``.
+def read_tar(path: str | Path, stream=None) -> dict[str, dict[str, bytes]]:
+    """Samples of a tar, in file order: ``{key: {name: bytes}}``; read from `stream`
+    (a binary file object, read once from start to end) when given, `path` naming it.
 
     Raises tarfile.ReadError (or EOFError) on a truncated or corrupt file, and a
     ShardError for a sample stored twice (a dict would silently keep one copy)."""
     out: dict[str, dict[str, bytes]] = {}
     last = None
-    with tarfile.open(path, mode="r") as tar:
+    opened = tarfile.open(path, mode="r") if stream is None else \
+        tarfile.open(fileobj=stream, mode="r|")
+    with opened as tar:
         for info in tar:
             if not info.isfile():
                 continue
@@ -179,6 +182,10 @@ def iter_shard(url: str, want: Want = lambda key, meta: True, on_bad=_raise
     webdataset (any URL it understands); artgen's USTAR shards are parsed directly,
     other tars go through webdataset's reader (reading every member)."""
     from webdataset import gopen, tariterators
+
+    from artgen.storage import is_url, register_gopen
+    if is_url(url):
+        register_gopen()
     started = False
     try:
         with gopen(url, bufsize=1 << 18) as stream:

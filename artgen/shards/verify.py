@@ -6,12 +6,11 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from artgen.contract import (META, SUPPORTED_VERSIONS, VIEW_KINDS, is_shard_name, member,
-                             meta_problems)
+from artgen.contract import META, SUPPORTED_VERSIONS, VIEW_KINDS, member, meta_problems
 from artgen.errors import DataError
 from artgen.files import parse_json
-from artgen.shards.folder import BuildFolder, IndexEntry
-from artgen.shards.tar import ShardError, read_tar, sample_sha256
+from artgen.shards.folder import IndexEntry, open_build
+from artgen.shards.tar import ShardError, sample_sha256
 
 
 @dataclass
@@ -19,6 +18,7 @@ class Report:
     shards: int = 0
     samples: int = 0
     problems: list[str] = field(default_factory=list)
+    bytes_read: int = 0            # from a build at a URL: what was downloaded
 
     @property
     def ok(self) -> bool:
@@ -28,11 +28,12 @@ class Report:
 def verify(folder: str | Path) -> Report:
     """Every shard readable, every indexed sample present once with its checksum, all
     its members and the current schema; nothing in the shards that the index lacks; a
-    manifest that says the build is complete."""
-    build = BuildFolder(folder)
+    manifest that says the build is complete. `folder` may be a storage URL: every
+    shard is then streamed from it (`bytes_read`)."""
+    build = open_build(folder)
     report = Report()
     if not build.is_build():
-        report.problems.append(f"{build.path}: no {build.INDEX} (not a build folder?)")
+        report.problems.append(f"{build.where}: no {build.INDEX} (not a build folder?)")
         return report
     index = build.index()
     by_shard: dict[str, list[IndexEntry]] = {}
@@ -41,17 +42,17 @@ def verify(folder: str | Path) -> Report:
     keys = Counter(e.key for e in index)
     report.problems += [f"index.jsonl: key {k} listed {n} times" for k, n in keys.items()
                         if n > 1]
-    on_disk = sorted(p.name for p in build.path.glob("*.tar") if is_shard_name(p.name))
-    report.problems += [f"{name}: a shard the index does not list" for name in on_disk
+    on_disk = build.shard_files()
+    report.problems += [f"{name}: a shard the index does not list" for name in sorted(on_disk)
                         if name not in by_shard]
     for shard, entries in sorted(by_shard.items()):
         report.shards += 1
         path = build.shard_path(shard)
-        if not path.exists():
+        if shard not in on_disk:
             report.problems.append(f"{shard}: listed in the index but missing")
             continue
         try:
-            samples = read_tar(path)
+            samples = build.read_shard(shard)
         except ShardError as exc:
             report.problems.append(str(exc).replace(f"{path}: ", f"{shard}: "))
             continue
@@ -78,6 +79,7 @@ def verify(folder: str | Path) -> Report:
                 f"{build.MANIFEST}: the build is not complete: {len(index)} samples "
                 f"indexed, {manifest.planned} planned ({manifest.failures} failed, "
                 f"{manifest.missing} neither built nor recorded as failed): run it again")
+    report.bytes_read = build.bytes_read
     return report
 
 
