@@ -271,3 +271,22 @@ def test_verify_stats_qa_and_export_take_the_url(s3, built, local, tmp_path, cap
         assert shard.rsplit("/", 1)[-1] in capsys.readouterr().out
     finally:
         s3.pipe_file(shard, good)
+
+
+def test_datasets_reads_the_url_build_through_its_data_files(s3, built, local):
+    import datasets
+    import torch
+
+    from artgen.shards.hub import larm_sample, load_arguments
+    from artgen.shards.loader import LarmShards
+    arguments = load_arguments(built)
+    files = arguments["data_files"]
+    assert set(files) == {"train", "test"} and all(u.startswith(built) for u in files["train"])
+    rows = datasets.load_dataset("webdataset", **arguments)
+    local_rows = datasets.load_dataset(str(local))
+    assert {s: len(rows[s]) for s in rows} == {s: len(local_rows[s]) for s in local_rows}
+    ours = {s["key"]: s for s in LarmShards(local, inputs=1, targets=1, shuffle=False)}
+    assert len(rows["train"]) == len(ours)
+    for row in rows["train"]:
+        theirs = larm_sample(row, inputs=1, targets=1)
+        assert torch.equal(theirs["rgb"], ours[theirs["key"]]["rgb"])

@@ -1,7 +1,9 @@
 """Hugging Face `datasets` rows of a build, as the loader's tensors.
 
 ``datasets.load_dataset(build_folder)`` reads every split through the build's card
-(`artgen.shards.card`); a row holds ``meta.json`` (a dict), each view's RGB and masks
+(`artgen.shards.card`); a build at a storage URL, which `datasets` cannot take as a
+folder, by webdataset's builder with the card's files and features
+(``load_dataset("webdataset", **load_arguments(url))``); a row holds ``meta.json`` (a dict), each view's RGB and masks
 (PIL images) and its depth (EXR bytes). :func:`larm_sample` turns a row into exactly
 what :class:`~artgen.shards.loader.LarmShards` yields for that sample in that epoch
 (the same views chosen from the same seed, the same pixels, depth as float32, masks as
@@ -12,11 +14,34 @@ only when their rows have the same columns, and says which differ when not.
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from artgen.contract import META, decode, member, meta_problems
 from artgen.errors import DataError
 from artgen.shards.decode import choose_views, decode_sample, view_rng
+
+
+def load_arguments(source) -> dict:
+    """`datasets.load_dataset("webdataset", **load_arguments(source))` for the build at
+    `source` (a folder or a storage URL): ``data_files``, every split's shard URLs from
+    the index (heldout included), and ``features``, those its card declares."""
+    from datasets import Features, Image, Value
+    from datasets.features import Json
+
+    from artgen.shards.card import features
+    from artgen.shards.folder import open_build
+    build = open_build(source).require()
+    manifest = build.manifest()
+    files = {split: [str(build.shard_path(s)) for s in build.shards(split)]
+             for split in dict.fromkeys(e.split for e in build.index())}
+    recipe = json.loads(build.build_path.read_bytes())["recipe"]     # what the card says
+    links = recipe["render"]["links"]
+    kinds = {"json": Json(), "image": Image(), "binary": Value("binary"),
+             "string": Value("string")}
+    return {"data_files": files, "features": Features(
+        {n: kinds[d] for n, d in features(manifest.views_per_sample, links)})}
 
 
 def _array(value, kind: str) -> np.ndarray:
