@@ -131,6 +131,7 @@ class Remote:
         if data is None:
             return False
         from artgen.files import write_bytes
+        local.parent.mkdir(parents=True, exist_ok=True)
         write_bytes(local, data)
         return True
 

@@ -290,3 +290,44 @@ def test_datasets_reads_the_url_build_through_its_data_files(s3, built, local):
     for row in rows["train"]:
         theirs = larm_sample(row, inputs=1, targets=1)
         assert torch.equal(theirs["rgb"], ours[theirs["key"]]["rgb"])
+
+
+@pytest.mark.slow
+def test_a_ray_cluster_with_no_shared_folder_builds_to_the_url_and_survives_a_lost_node(
+        s3, recipe_path, local, monkeypatch):
+    """Two one-CPU nodes (`ray.cluster_utils.Cluster`) that share nothing but the URL:
+    each stages in its own folder and fetches the generated objects from the URL; one
+    node removed once the first shard lands; every sample made, the same bytes as the
+    local build."""
+    ray = pytest.importorskip("ray")
+    import threading
+
+    from ray.cluster_utils import Cluster
+
+    from artgen.builder import ray_executor
+    from artgen.shards.verify import verify
+    from artgen.storage import cache_folder
+    monkeypatch.setattr(ray_executor, "READY_S", 5.0)
+    url = "s3://bkt/builds/ray"
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    try:
+        nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]
+        cluster.wait_for_nodes()
+        ray.init(address=cluster.address, log_to_driver=False)
+
+        def lose_a_node():
+            while not any(p.endswith(".tar") for p in s3.find(url)):
+                time.sleep(0.1)
+            cluster.remove_node(nodes[1])
+        threading.Thread(target=lose_a_node, daemon=True).start()
+        summary = Build(load_recipe(recipe_path), url).run(workers=2, executor="ray",
+                                                            progress=False)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert summary.samples == 6 and summary.failures == 0 and verify(url).ok
+    assert checksums(s3.cat_file(f"{url}/index.jsonl").decode().splitlines()) == \
+        checksums((local / "index.jsonl").read_text().splitlines())
+    staged = [p for p in cache_folder(url, "nodes").iterdir() if p.is_dir()]
+    assert staged and all((p / "objects").is_dir() and not list(p.glob("*.tar"))
+                          for p in staged)           # fetched objects, shards uploaded

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import socket
 import threading
 import time
@@ -115,11 +116,18 @@ def publish_objects(remote: Remote, folder: BuildFolder) -> int:
 
 def fetch_object(remote: Remote, folder: BuildFolder, name: str) -> Path:
     """The object folder `name` in this worker's working copy, downloaded from the URL
-    when the copy lacks it."""
+    when the copy lacks it (into a temporary folder renamed when whole, so a worker
+    lost mid-download leaves nothing a later one takes for the object)."""
     local = folder.objects_dir / name
     if not local.is_dir():
+        partial = folder.objects_dir / f".{name}.tmp-{os.getpid()}"
+        shutil.rmtree(partial, ignore_errors=True)
         for rel in sorted(remote.tree_sizes(f"objects/{name}")):
-            remote.get(f"objects/{name}/{rel}", local / rel)
+            remote.get(f"objects/{name}/{rel}", partial / rel)
+        try:
+            partial.rename(local)
+        except OSError:              # another worker of this node fetched it first
+            shutil.rmtree(partial, ignore_errors=True)
     return local
 
 
