@@ -108,6 +108,32 @@ def ray_table() -> list[str]:
                    for x in r["rows"]])
 
 
+def object_storage_table() -> list[str]:
+    r = _load("object_storage")
+    if r is None:
+        return _missing("object_storage.py")
+    lost, t, up = r["with_a_node_lost"], r["throughput"], r["upload"]
+    rows = [["3 nodes to the URL, one removed after "
+             f"{r['node_removed_after_s']} s", lost["samples"], lost["failures"],
+             lost["seconds"], lost["views_per_s"], "-"],
+            ["rerun of it", r["rerun"]["samples"], r["rerun"]["failures"],
+             r["rerun"]["seconds"], "-", "-"]]
+    for where in ("folder", "url"):
+        runs = t["runs"][where]
+        rows.append([f"2 nodes to a {'local folder' if where == 'folder' else 'URL'} "
+                     f"({len(runs)} runs, median)", runs[0]["samples"], runs[0]["failures"],
+                     " / ".join(str(x["seconds"]) for x in runs), t["views_per_s"][where],
+                     "1.0" if where == "folder" else f"{t['url_over_folder']:.2f}"])
+    return _table(["build of asset_specs/demo.toml", "samples", "failed", "wall s",
+                   "views/s", "views/s against the folder"], rows) + [
+        "", f"Verify by URL: {r['verify']['samples']} samples, "
+        f"{r['verify']['bytes_read'] / 1e6:.1f} MB read, "
+        f"{'ok' if r['verify']['ok'] else 'problems'}; two DDP ranks by URL: "
+        f"{' and '.join(map(str, r['ddp_ranks']['samples']))} samples. One shard's upload "
+        f"({up['shard_bytes'] / 1e6:.1f} MB): {up['upload_s']} s against "
+        f"{up['render_s']} s to render its views on one worker ({up['share']:.2%})."]
+
+
 def infinigen_table() -> list[str]:
     r = _load("infinigen")
     if r is None:
@@ -247,6 +273,7 @@ def eval_mixed_table() -> list[str]:
 TABLES = {"plan": plan_table, "farm": farm_table, "infinigen": infinigen_table,
           "mixed_sources": mixed_table, "depth_pixels": depth_table,
           "depth_timing": depth_timing_table, "census": census_table, "ray_scaling": ray_table,
+          "object_storage": object_storage_table,
           "joints": joints_table, "recon_meshes": recon_meshes_table,
           "eval_shared": eval_shared_table,
           "eval_mixed": eval_mixed_table}
