@@ -157,25 +157,28 @@ def stale(text: str, made: dict[str, str], kind: str = "evidence") -> list[str]:
     return [name for name, m in found.items() if m is None or m.group(1) != made[name]]
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def cli(description: str, make, results: Path, doc: Path, kind: str, script: str) -> int:
+    """Rewrite (or with --check, check) the `kind` tables of `doc` that `make(results)`
+    makes; a script's main."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--check", action="store_true")
-    parser.add_argument("--results", type=Path, default=RESULTS)
-    parser.add_argument("--doc", type=Path, default=DOC)
+    parser.add_argument("--results", type=Path, default=results)
+    parser.add_argument("--doc", type=Path, default=doc)
     args = parser.parse_args()
-    made, text = tables(args.results), args.doc.read_text()
+    made, text = make(args.results), args.doc.read_text()
     if args.check:
-        bad = stale(text, made)
+        bad = stale(text, made, kind)
         if bad:
             print(f"{args.doc}: tables not made from {args.results}: {', '.join(bad)} "
-                  f"(run benchmarks/evidence_tables.py)")
+                  f"(run benchmarks/{script})")
             return 1
         print(f"{args.doc}: {len(made)} tables agree with {args.results}")
         return 0
-    args.doc.write_text(fill(text, made))
+    args.doc.write_text(fill(text, made, kind))
     print(f"{args.doc}: {len(made)} tables written")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli(__doc__.splitlines()[0], tables, RESULTS, DOC, "evidence",
+                 "evidence_tables.py"))
