@@ -59,11 +59,32 @@ def index_of(out):
     ({"plan": {"camera": {"widht": 64}}}, "plan.camera.widht"),
     ({"split": {"test_share": 1.5}}, "split.test_share"),
     ({"split": {"test_share": 0.5, "val_share": 0.6}}, "split.val_share"),
+    ({"joints": {"max_per_object": -1}}, "joints.max_per_object"),
 ])
 def test_bad_recipes_name_the_field(table, field):
     with pytest.raises(SpecError) as err:
         parse_recipe(table, "r.toml")
     assert err.value.field == field and "r.toml" in str(err.value)
+
+
+def test_a_cap_on_target_joints_per_object_keeps_the_same_ones_every_run(tmp_path):
+    """joints.max_per_object: an object with more target joints keeps that many, drawn
+    from the seed (the same every plan, another draw for another seed)."""
+    from artgen.builder.plan import plan_build
+    every = plan_build(tiny(tmp_path, specs=("storage_furniture",)), tmp_path / "a")
+    (obj,) = every.objects
+    assert len(obj.joints) >= 2
+    capped = [plan_build(tiny(tmp_path, specs=("storage_furniture",),
+                              extra="[joints]\nmax_per_object = 1\n"), tmp_path / d)
+              for d in ("b", "c")]
+    kept = [c.objects[0].joints for c in capped]
+    assert kept[0] == kept[1] and len(kept[0]) == 1 and set(kept[0]) < set(obj.joints)
+    assert [j for j in obj.joints if j in kept[0]] == kept[0]          # the object's order
+    assert {j.joint for j in capped[0].jobs} == set(kept[0])
+    draws = {tuple(plan_build(parse_recipe({**{"seed": s}, "objects": {
+        "specs": ["storage_furniture"]}, "joints": {"max_per_object": 1}}, "r.toml"),
+        tmp_path / f"s{s}").objects[0].joints) for s in range(6)}
+    assert len(draws) > 1                                              # the seed draws
 
 
 def test_a_table_parsed_twice_gives_the_same_recipe_and_is_left_alone():

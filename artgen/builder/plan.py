@@ -195,10 +195,18 @@ def provenance(obj, name: str, kind: str) -> str:
 
 
 def target_joints(obj, recipe: Recipe) -> list[str]:
-    """The joints of `obj` a recipe targets: of its types, limited (or continuous)."""
+    """The joints of `obj` a recipe targets: of its types, limited (or continuous); at
+    most `joints.max_per_object` of them, drawn from the recipe's seed and the object's
+    name (so the same ones every run), in the object's order."""
     types = set(recipe.joints.types)
-    return [j.name for j in obj.movable_joints()
-            if j.type in types and (j.limited or j.type == "continuous")]
+    names = [j.name for j in obj.movable_joints()
+             if j.type in types and (j.limited or j.type == "continuous")]
+    cap = recipe.joints.max_per_object
+    if 0 < cap < len(names):
+        rng = np.random.default_rng([recipe.seed, zlib.crc32(obj.name.encode())])
+        kept = set(rng.choice(len(names), cap, replace=False).tolist())
+        names = [n for i, n in enumerate(names) if i in kept]
+    return names
 
 
 def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:

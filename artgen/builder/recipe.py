@@ -60,6 +60,8 @@ class JointsConfig:
     types: list = field(default_factory=lambda: ["revolute", "prismatic"])
     continuous_range_deg: tuple = (0.0, 360.0)   # used when "continuous" is in types
     others: str = "rest"              # the non-target joints: rest | random | reveal
+    max_per_object: int = 0           # at most this many target joints of one object,
+                                      # drawn from the seed (0: every one)
 
 
 @dataclass
@@ -155,6 +157,9 @@ def _check(path: str, r: Recipe) -> None:
         bad("joints.types", f"{unknown or 'empty'}: expected some of {', '.join(JOINT_TYPES)}")
     if r.joints.others not in OTHERS:
         bad("joints.others", f"'{r.joints.others}': expected one of {', '.join(OTHERS)}")
+    if not 0 <= r.joints.max_per_object <= MAX_PER_JOINT:
+        bad("joints.max_per_object", f"{r.joints.max_per_object}: must lie in "
+            f"[0, {MAX_PER_JOINT}] (0: every target joint)")
     lo, hi = r.joints.continuous_range_deg
     if not -7200 <= lo < hi <= 7200:
         bad("joints.continuous_range_deg", f"[{lo}, {hi}]: need -7200 <= lo < hi <= 7200 "
