@@ -2,8 +2,9 @@
 
 What `artgen build asset_specs/larm_paper.toml --dry-run` computes, kept: the recipe
 planned over the shared real objects (../shared/partnet_mobility), their census (which
-target joints can be planned), and one calibration render of a real variant on the
-recipe's backend (Cycles, 512 px, 64 samples) for seconds and shard bytes per view.
+target joints can be planned), and the dry run's calibration (`--calibrate` jobs drawn
+across objects and categories, each rendered with the recipe's views on its backend:
+Cycles, 512 px, 64 samples) for seconds and shard bytes, as ranges over those jobs.
 Then the same recipe planned over a PartNet-Mobility-sized root (2,346 folders, object
 k a copy of shared object k mod 12, as benchmarks/plan.py makes it), each copy
 plannable where its original is, and costed at the same rates. Written to
@@ -25,7 +26,7 @@ from artgen import resources  # noqa: E402
 from artgen.assets.partnet_folder import PartNetFolder  # noqa: E402
 from artgen.builder import load_recipe, plan_build  # noqa: E402
 from artgen.builder.census import run_census  # noqa: E402
-from artgen.builder.estimate import Estimate, estimate  # noqa: E402
+from artgen.builder.estimate import Estimate, calibrate  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 from plan import SHARED, synthetic_root  # noqa: E402
 
@@ -40,18 +41,21 @@ def _over(recipe, root: Path):
 
 def _costs(name: str, folders: int, jobs, est: Estimate) -> dict:
     objects = {j.object for j in jobs}
+    hours = est.core_hours
     return {"root": name, "folders": folders, "objects_in_recipe": len(objects),
             "target_joints": len({(j.object, j.joint) for j in jobs}),
-            "variants": len(jobs), "views": est.views, "bytes": round(est.bytes),
-            "core_hours": round(est.core_hours, 1),
-            "core_hours_per_object_in_recipe": round(est.core_hours / max(1, len(objects)), 2),
-            "bytes_per_object_in_recipe": round(est.bytes / max(1, len(objects)))}
+            "variants": len(jobs), "views": round(est.views), "bytes": round(est.bytes.mean),
+            "core_hours": round(hours.mean, 1),
+            "core_hours_range": [round(hours.low, 1), round(hours.high, 1)],
+            "core_hours_per_object_in_recipe": round(hours.mean / max(1, len(objects)), 2),
+            "bytes_per_object_in_recipe": round(est.bytes.mean / max(1, len(objects)))}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", type=int, default=2346, help="size of the big root")
     parser.add_argument("--workers", type=int, default=2, help="census workers")
+    parser.add_argument("--calibrate", type=int, default=4, help="jobs calibrated")
     args = parser.parse_args()
     recipe = load_recipe(resources.folder("asset_specs") / "larm_paper.toml",
                          data_root=str(SHARED))
@@ -62,23 +66,29 @@ def main() -> None:
         ok, unchecked = census.plannable()
         plannable = ok | unchecked
         jobs = [j for j in plan.jobs if (j.object, j.joint) in plannable]
-        rate = estimate(recipe, jobs[0], len(jobs) * recipe.plan.total_views)
-        print(f"calibration on {jobs[0].key}: {rate.seconds_per_view:.2f} s/view, "
-              f"{rate.bytes_per_view / 1e3:.0f} kB/view, {rate.cores} cores")
+        categories = {o.name: o.category for o in plan.objects}
+        cal = calibrate(recipe, [j for j in jobs if (j.object, j.joint) in ok], categories,
+                        args.calibrate)
+        views = recipe.plan.total_views
+        print(f"calibration on {[m.key for m in cal.measured]}: "
+              f"{cal.view_s.text()} s/view, {cal.bytes_per_view.text(1e-3)} kB/view")
         originals = [f.path.name for f in PartNetFolder.under(SHARED)]
-        shared = _costs("the shared objects", len(originals), jobs, rate)
+        shared = _costs("the shared objects", len(originals), jobs,
+                        cal.estimate(len(jobs), len({j.object for j in jobs}), views))
         big_root = synthetic_root(args.objects, Path(tmp) / "root")
         big = plan_build(_over(recipe, big_root), Path(tmp) / "big")
         big_jobs = [j for j in big.jobs
                     if (originals[int(j.object) % len(originals)], j.joint) in plannable]
         sized = _costs("PartNet-Mobility-sized", args.objects, big_jobs,
-                       rate.scaled(len(big_jobs) * recipe.plan.total_views))
+                       cal.estimate(len(big_jobs), len({j.object for j in big_jobs}), views))
     result = {"recipe": recipe.name, "backend": recipe.render.backend,
               "settings": recipe.render.settings,
               "size": [recipe.plan.camera.width, recipe.plan.camera.height],
-              "views_per_variant": recipe.plan.total_views, "calibrated_on": jobs[0].key,
-              "seconds_per_view": round(rate.seconds_per_view, 3),
-              "bytes_per_view": round(rate.bytes_per_view), "cores": rate.cores,
+              "views_per_variant": recipe.plan.total_views,
+              "calibrated_on": [m.key for m in cal.measured],
+              "skipped": cal.skipped,
+              "seconds_per_view": round(cal.view_s.mean, 3),
+              "bytes_per_view": round(cal.bytes_per_view.mean),
               "plannable": len(ok), "unchecked": len(unchecked), "roots": [shared, sized]}
     for r in result["roots"]:
         print(r)

@@ -109,7 +109,7 @@ def test_the_census_command_and_a_dry_run_use_it(partnet_root, tmp_path, capsys)
                       '[plan.camera]\nwidth = 64\nheight = 64\n')
     assert main(["build", str(recipe), "--data-root", str(root), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "3 of 3 target joints can be planned" in out and "calibration" in out
+    assert "3 target joints: 3 can be planned, 0 are refused" in out and "calibration" in out
     # a census kept with --census is reused by a dry run whose plan settings match,
     # though its renderer, variants per joint and shards differ
     kept = tmp_path / "kept"
@@ -122,7 +122,7 @@ def test_the_census_command_and_a_dry_run_use_it(partnet_root, tmp_path, capsys)
     assert main(["build", str(other), "--data-root", str(root), "--dry-run",
                  "--census", str(kept)]) == 0
     assert (kept / "census.jsonl").read_text().splitlines() == first    # nothing redone
-    assert "3 of 3 target joints can be planned" in capsys.readouterr().out
+    assert "3 target joints: 3 can be planned, 0 are refused" in capsys.readouterr().out
     moved = tmp_path / "moved.toml"                      # other cameras: planned again
     moved.write_text(recipe.read_text().replace("views = 4", "views = 6"))
     assert main(["build", str(moved), "--data-root", str(root), "--dry-run",
@@ -216,3 +216,55 @@ def test_census_workers_are_capped_to_the_objects(partnet_root, tmp_path, monkey
         shutil.copytree(partnet_root / "8877", root / name)
     rows = run_census(root, parse_recipe(SMALL, "small.toml"), workers=8, plan=False).rows
     assert [r["id"] for r in rows] == ["a", "b"] and started == [2]
+
+
+def test_unchecked_joints_are_estimated_from_the_checked_ones_and_the_counts_add_up():
+    from artgen.builder.census import Census
+    def row(id, kinds, plans, unchecked):
+        return {"id": id, "targets": list(kinds), "kinds": kinds, "unchecked": unchecked,
+                "plans": [{"joint": j, "ok": ok} for j, ok in plans]}
+    keys = {f"k{i}": "prismatic" for i in range(10)}
+    census = Census([
+        # a keyboard: 4 keys checked, 1 plannable; 6 left unchecked; its lid plannable
+        row("kb", {**keys, "lid": "revolute"},
+            [("k0", True), ("k1", False), ("k2", False), ("k3", False), ("lid", True)],
+            [f"k{i}" for i in range(4, 10)]),
+        # a cabinet: its one door unchecked (none of its own revolutes checked: the
+        # share over every object's revolutes, 1 of 1)
+        row("cab", {"door": "revolute", "d": "prismatic"}, [("d", True)], ["door"])], {})
+    expected = census.expected_plannable()
+    assert expected[("kb", "k5")] == 0.25 and expected[("cab", "door")] == 1.0
+    counts = census.joint_counts()
+    assert (counts.plannable, counts.refused, counts.unchecked) == (3, 3, 7)
+    assert counts.targets == 13 and counts.expected == 6 * 0.25 + 1.0
+    assert counts.sentence().startswith(
+        "13 target joints: 3 can be planned, 3 are refused (a build records them as plan "
+        "failures), 7 were not checked in time, of which about 2 can be planned")
+
+
+def test_a_job_the_plan_refuses_is_skipped_by_the_calibration(partnet_root, remote_folder,
+                                                            tmp_path):
+    """The dry run calibrated on the first job and stopped when the plan refused it (a
+    remote's button): now it is said, and the next object's job measured instead."""
+    from artgen.builder import load_recipe, plan_build
+    from artgen.builder.estimate import calibrate
+    jobs, categories = [], {}
+    for root, pid in ((remote_folder.parent, remote_folder.name), (partnet_root, "40147")):
+        path = tmp_path / f"{pid}.toml"
+        path.write_text(f'[objects]\nsource = "partnet"\nids = ["{pid}"]\n[variants]\n'
+                        'per_joint = 1\n[plan]\nviews = 4\n[plan.camera]\nwidth = 48\n'
+                        'height = 48\n')
+        recipe = load_recipe(path, data_root=str(root))
+        plan = plan_build(recipe, tmp_path / pid)
+        jobs.append(plan.jobs[0])
+        categories.update({o.name: o.category for o in plan.objects})
+    cal = calibrate(recipe, jobs, categories, n=2)
+    assert [k for k, _ in cal.skipped] == [jobs[0].key]
+    assert "the moving part is visible in 0 of" in cal.skipped[0][1]
+    (m,) = cal.measured
+    assert m.key == jobs[1].key and m.views == 4 and m.load_s > 0
+    assert m.view_s > 0 and m.bytes_per_view > 0 and m.cpu_view_s > 0
+    est = cal.estimate(variants=10, objects=2, views_per_variant=4)
+    assert est.seconds.low <= est.seconds.mean <= est.seconds.high and est.jobs == 1
+    assert est.bytes.mean == pytest.approx(40 * m.bytes_per_view)
+    assert est.seconds.mean == pytest.approx(2 * m.load_s + 10 * (m.variant_s + 4 * m.view_s))

@@ -116,7 +116,8 @@ def test_build_dry_run_plans_estimates_and_writes_nothing(tmp_path, capsys):
     assert main(["build", str(DEMO_RECIPE), "--dry-run", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "7 objects" in text and "44 variants" in text and "704 views" in text
-    assert "calibration:" in text and "s/view" in text and "oven-0" in text
+    assert "calibration: 4 jobs measured" in text and "per view" in text and "oven-0" in text
+    assert "largest shares of the views: oven-0 (Oven, 3 target joints) 27%" in text
     assert not out.exists()
     assert main(["build", str(DEMO_RECIPE)]) == 2
     assert "--out" in capsys.readouterr().err

@@ -32,6 +32,30 @@ JOINT_TYPES = ("revolute", "prismatic", "continuous", "fixed")
 STATUSES = ("loads", "repaired", "fatal")
 
 
+@dataclass(frozen=True)
+class JointCounts:
+    """What a census says of a recipe's target joints, in counts that add up:
+    `plannable` + `refused` were checked, `unchecked` were not (the time bound), and of
+    those about `expected` are plannable (`Census.expected_plannable`)."""
+    plannable: int
+    refused: int
+    unchecked: int
+    expected: float
+
+    @property
+    def targets(self) -> int:
+        return self.plannable + self.refused + self.unchecked
+
+    def sentence(self) -> str:
+        text = (f"{self.targets} target joints: {self.plannable} can be planned, "
+                f"{self.refused} are refused (a build records them as plan failures)")
+        if self.unchecked:
+            text += (f", {self.unchecked} were not checked in time, of which about "
+                     f"{self.expected:.0f} can be planned (estimated from the checked "
+                     "joints of the same object and type, else of the same type)")
+        return text
+
+
 @dataclass
 class Census:
     rows: list[dict]                   # one per object, sorted by id
@@ -46,6 +70,34 @@ class Census:
         ok = {(r["id"], p["joint"]) for r in self.rows for p in r["plans"] if p["ok"]}
         unchecked = {(r["id"], j) for r in self.rows for j in r.get("unchecked", [])}
         return ok, unchecked
+
+    def expected_plannable(self) -> dict[tuple[str, str], float]:
+        """(object id, joint) -> the chance an unchecked joint can be planned: the share
+        of the object's checked joints of its type that could, else the share over
+        every object's checked joints of that type, else 1 (nothing to go by: as a
+        build would try it)."""
+        def share(plans):
+            return sum(p["ok"] for p in plans) / len(plans) if plans else None
+        kind = {(r["id"], j): r.get("kinds", {}).get(j, "") for r in self.rows
+                for j in r["targets"]}
+        by_type: dict[str, list] = {}
+        for r in self.rows:
+            for p in r["plans"]:
+                by_type.setdefault(kind[r["id"], p["joint"]], []).append(p)
+        out = {}
+        for r in self.rows:
+            for j in r.get("unchecked", []):
+                k = kind[r["id"], j]
+                mine = share([p for p in r["plans"] if kind[r["id"], p["joint"]] == k])
+                out[r["id"], j] = next(s for s in (mine, share(by_type.get(k, [])), 1.0)
+                                       if s is not None)
+        return out
+
+    def joint_counts(self) -> JointCounts:
+        plans = [p for r in self.rows for p in r["plans"]]
+        expected = self.expected_plannable()
+        return JointCounts(sum(p["ok"] for p in plans), sum(not p["ok"] for p in plans),
+                           len(expected), sum(expected.values()))
 
 
 def object_folders(root: str | Path) -> list[Path]:
@@ -68,8 +120,8 @@ def disk_files(folder: Path) -> tuple[int, str]:
 #: the fields of a census row and their types (a kept row lacking one is checked again)
 ROW_FIELDS = {"id": str, "category": str, "source": str, "status": str, "error": str,
               "repairs": list, "joints": dict, "targets": list, "plans": list,
-              "unchecked": list, "faces": int, "textures": int, "bytes": int,
-              "files": str}
+              "unchecked": list, "kinds": dict, "faces": int, "textures": int,
+              "bytes": int, "files": str}
 
 
 def _well_formed(row) -> bool:
@@ -92,8 +144,8 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
     started = time.perf_counter()
     row = {"id": folder.name, "category": "", "source": "", "status": "fatal", "error": "",
            "repairs": [], "joints": {t: 0 for t in JOINT_TYPES}, "targets": [],
-           "plans": [], "unchecked": [], "seconds_bound": seconds, "faces": 0,
-           "textures": 0}
+           "plans": [], "unchecked": [], "kinds": {}, "seconds_bound": seconds,
+           "faces": 0, "textures": 0}
     row["bytes"], row["files"] = disk_files(folder)
     try:
         obj = load_entry(folder, recipe)
@@ -112,6 +164,7 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
     for j in obj.joints.values():
         row["joints"][j.type] = row["joints"].get(j.type, 0) + 1
     row["targets"] = target_joints(obj, recipe)
+    row["kinds"] = {j: obj.joints[j].type for j in row["targets"]}
     if measurer is not None:
         for j in row["targets"]:
             if seconds is not None and time.perf_counter() - started > seconds:

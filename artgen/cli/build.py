@@ -31,7 +31,7 @@ def cmd_build(args) -> int:
             scale = recipe.objects.per_spec
         with tempfile.TemporaryDirectory(prefix="artgen-dry-") as tmp:
             return dry_run(recipe, plan_build(probe, tmp), args.workers, scale, args.census,
-                           args.object_seconds or None)
+                           args.object_seconds or None, args.calibrate)
     summary = Build(recipe, args.out).run(args.workers, args.executor, args.ray_address,
                                           progress=not args.no_progress, qa=args.qa,
                                           allow_nonempty=args.allow_nonempty)
@@ -53,71 +53,107 @@ def ray_address(text: str) -> str:
 
 
 def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None = None,
-            object_seconds: float | None = None) -> int:
+            object_seconds: float | None = None, calibration_jobs: int = 4) -> int:
     """Print the objects, joints, variants and a time estimate of a planned build; for
     a PartNet recipe the census of its objects (which target joints can be planned).
     `scale`: the plan holds one of every `scale` procedural objects of each spec;
     `census_dir`: a census folder (`artgen assets census --out`) whose rows are reused
     when they were made with the same plan settings, and where new rows are kept;
-    `object_seconds` bounds each object's census (joints left unchecked count as
-    plannable)."""
-    from artgen.builder.estimate import estimate
+    `object_seconds` bounds each object's census (the joints left unchecked are
+    estimated from the checked ones); `calibration_jobs`: jobs measured for the time
+    and bytes (`artgen.builder.estimate`)."""
+    from artgen.builder.estimate import calibrate
     from artgen.builder.plan import check_variant_count
     info = plan.summary()
-    jobs = plan.jobs
-    check_variant_count(len(jobs) * scale, recipe)
+    check_variant_count(len(plan.jobs) * scale, recipe)
+    weight = {j.key: 1.0 for j in plan.jobs}      # each job's expected share of a variant
+    measurable = plan.jobs
     if recipe.objects.source == "partnet":
         from artgen.builder.census import format_table, run_census
+        print(f"census of {len(plan.objects)} objects with this recipe's plan settings"
+              + (f" (rows of {census_dir} are reused, new ones kept there)" if census_dir
+                 else "; pass --census DIR to keep it for the next dry run of these "
+                      "settings"), flush=True)
         census = run_census(recipe.objects.data_root, recipe, census_dir, workers=workers,
                             folders=[o.folder for o in plan.objects], progress=True,
                             seconds=object_seconds)
         print(format_table(census))
-        ok, unchecked = census.plannable()
-        jobs = [j for j in plan.jobs if (j.object, j.joint) in ok | unchecked]
-        print(f"\n{len(ok)} of {info['joints']} target joints can be planned; the others "
-              "would be recorded as plan failures"
-              + (f" ({len(unchecked)} not checked in time are counted as plannable)"
-                 if unchecked else ""))
+        ok, _ = census.plannable()
+        expected = census.expected_plannable()
+        weight = {j.key: 1.0 if (j.object, j.joint) in ok else
+                  expected.get((j.object, j.joint), 0.0) for j in plan.jobs}
+        measurable = [j for j in plan.jobs if (j.object, j.joint) in ok]
+        print("\n" + census.joint_counts().sentence())
     else:
         rows = [{"name": o.name, "category": o.category or "-", "split": o.split,
                  "joints": ",".join(o.joints) or "-", "note": o.error[:60] or ""}
                 for o in plan.objects]
         print_table(rows, [("name", "object"), ("category", "category"), ("split", "split"),
                            ("joints", "target joints"), ("note", "problem")])
-    variants = len(jobs) * scale
-    views = variants * recipe.plan.total_views
+    views_per = recipe.plan.total_views
+    split_variants = {k: scale * sum(weight[j.key] for j in plan.jobs if j.split == k)
+                      for k in info["variants_per_split"]}
+    variants = sum(split_variants.values())
     per_shard = recipe.shards.samples_per_shard
-    shards = sum(-(-sum(j.split == k for j in jobs) * scale // per_shard)
-                 for k in info["variants_per_split"])
-    per_split = ", ".join(f"{k} {sum(j.split == k for j in jobs) * scale}"
-                          for k in info["variants_per_split"])
+    shards = sum(-(-round(v) // per_shard) for v in split_variants.values())
     if scale > 1:
         print(f"\n(planned from 1 object of each spec; the recipe makes {scale} of each, "
               "so the counts below are scaled; splits are then drawn over all of them)")
     print(f"\n{info['objects'] * scale} objects ({info['unusable_objects'] * scale} "
-          f"unusable), {info['joints'] * scale} target joints, {variants} variants "
-          f"({per_split}), "
-          f"{views} views of {recipe.plan.camera.width}x{recipe.plan.camera.height} on "
-          f"{recipe.render.backend}, {shards} shards")
+          f"unusable), {info['joints'] * scale} target joints, about {variants:.0f} variants "
+          f"({', '.join(f'{k} {v:.0f}' for k, v in split_variants.items())}), "
+          f"{variants * views_per:.0f} views of {recipe.plan.camera.width}x"
+          f"{recipe.plan.camera.height} on {recipe.render.backend}, {shards} shards")
+    _print_dominant(plan, weight, views_per)
     need, fits = recipe.plan.variant_bytes, fits_memory(recipe.plan.variant_bytes)
     print(f"memory: a worker holds about {human_bytes(need)} per variant while it renders, "
           f"so it needs {human_bytes(need / MEMORY_SHARE)} or more; this machine "
           f"({machine()}) {'has that' if fits else 'has not'}")
-    if jobs and not fits:
+    if measurable and not fits:
         print("no calibration: this machine cannot render the recipe; run the dry run on "
               "a machine like the farm's workers")
-    elif jobs:
-        est = estimate(recipe, jobs[0], views)
-        print(f"calibration: {est.seconds_per_view:.3f} s/view and "
-              f"{est.bytes_per_view / 1e3:.0f} kB/view on this machine -> about "
-              f"{est.minutes(workers):.1f} min with {workers} worker(s) and "
-              f"{human_bytes(est.bytes)} of shards")
-        print(f"for a farm: {views} views, {human_bytes(est.bytes)}, about "
-              f"{est.core_hours:.3g} core-hours on {recipe.render.backend} "
-              f"({est.seconds_per_view:.3f} s/view with this machine's {est.cores} cores; "
-              + ("GPU-hours: measure on a GPU machine with benchmarks/gpu.sh)"
-                 if recipe.render.backend != "sapien" else "a Vulkan GPU renders it)"))
+        return 0
+    if not measurable:
+        return 0
+    categories = {o.name: o.category for o in plan.objects}
+    cal = calibrate(recipe, measurable, categories, calibration_jobs)
+    for key, why in cal.skipped:
+        print(f"calibration skipped {key}: {why}")
+    if not cal.measured:
+        print("no calibration: no job of the recipe could be rendered here (see above)")
+        return 0
+    objects = scale * len({j.object for j in plan.jobs if weight[j.key] > 0})
+    est = cal.estimate(variants, objects, views_per)
+    names = ", ".join(f"{m.object} ({categories.get(m.object) or '-'})" for m in cal.measured)
+    print(f"calibration: {len(cal.measured)} jobs measured ({names}), each with its "
+          f"{views_per} views on {recipe.render.backend}; per view "
+          f"{cal.view_s.text(1e3)} ms and {cal.bytes_per_view.text(1e-3)} kB "
+          "(mean, and the lowest-highest job)")
+    print(f"this machine ({machine()}): about {est.minutes(workers).text(fmt='.1f')} min "
+          f"with {workers} worker(s), {est.bytes.text(show=human_bytes)} of shards")
+    print(f"for a farm: {est.views:.0f} views, {human_bytes(est.bytes.mean)}, about "
+          f"{est.core_hours.text()} CPU core-hours on {recipe.render.backend} "
+          + ("(GPU-hours: measure on a GPU machine with benchmarks/gpu.sh)"
+             if recipe.render.backend != "sapien" else "(a Vulkan GPU renders it)"))
     return 0
+
+
+def _print_dominant(plan, weight: dict[str, float], views_per: int, top: int = 3) -> None:
+    """The objects whose target joints take the largest shares of the views."""
+    by_object: dict[str, float] = {}
+    joints: dict[str, set] = {}
+    for j in plan.jobs:
+        by_object[j.object] = by_object.get(j.object, 0.0) + weight[j.key]
+        joints.setdefault(j.object, set()).add(j.joint)
+    total = sum(by_object.values())
+    if not total or len(by_object) < 2:
+        return
+    category = {o.name: o.category or "-" for o in plan.objects}
+    largest = sorted(by_object, key=lambda o: (-by_object[o], o))[:top]
+    print("largest shares of the views: " + ", ".join(
+        f"{o} ({category.get(o, '-')}, {len(joints[o])} target joints) "
+        f"{by_object[o] / total:.0%}" for o in largest)
+        + " (joints.max_per_object caps target joints per object)")
 
 
 def cmd_demo(args) -> int:
@@ -163,6 +199,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--object-seconds", type=whole(0), default=int(OBJECT_SECONDS),
                    help="--dry-run of a partnet recipe: seconds of census plan checks per "
                    "object (0: no bound; default %(default)s)")
+    p.add_argument("--calibrate", type=whole(1, 64), default=4, metavar="N",
+                   help="--dry-run: jobs rendered to measure time and bytes, drawn across "
+                   "objects and categories (default %(default)s)")
     p.add_argument("--dry-run", action="store_true",
                    help="print objects, joints, variants and a time estimate; write nothing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
