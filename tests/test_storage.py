@@ -17,6 +17,7 @@ pytest.importorskip("moto")
 
 from artgen.builder import Build, load_recipe  # noqa: E402
 from artgen.cli.main import main  # noqa: E402
+from artgen.shards.folder import BuildFolder  # noqa: E402
 
 RECIPE = """
 name = "storage"
@@ -331,3 +332,17 @@ def test_a_ray_cluster_with_no_shared_folder_builds_to_the_url_and_survives_a_lo
     staged = [p for p in cache_folder(url, "nodes").iterdir() if p.is_dir()]
     assert staged and all((p / "objects").is_dir() and not list(p.glob("*.tar"))
                           for p in staged)           # fetched objects, shards uploaded
+
+
+def test_a_url_build_deleted_and_begun_again_reuses_nothing_staged_for_the_old_one(
+        s3, recipe_path):
+    from artgen.storage import cache_folder
+    url = "s3://bkt/builds/again"
+    Build(load_recipe(recipe_path), url).run(workers=1, progress=False)
+    copy = BuildFolder(cache_folder(url))
+    stale = copy.partial_dir("train-000000.tar")
+    stale.mkdir(parents=True)
+    (stale / "x.tar").write_bytes(b"staged for the deleted build")
+    s3.rm(url, recursive=True)
+    again = Build(load_recipe(recipe_path), url).run(workers=1, progress=False)
+    assert again.rendered_now == again.samples == 6 and not stale.exists()

@@ -80,8 +80,17 @@ def leased(remote: Remote) -> Iterator[None]:
 
 def pull(remote: Remote, folder: BuildFolder) -> None:
     """Make the working copy's bookkeeping the URL's (what the URL lacks, the copy
-    loses: a copy never outlives its build)."""
+    loses: a copy never outlives its build). A URL that holds no build empties the copy
+    (its lock aside): variants staged for a build since deleted are not reused."""
     folder.path.mkdir(parents=True, exist_ok=True)
+    if remote.read_bytes(BuildFolder.BUILD) is None:
+        for entry in folder.path.iterdir():
+            if entry.name == BuildFolder.LOCK:
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
     for name in BOOKKEEPING:
         if not remote.get(name, folder.path / name):
             (folder.path / name).unlink(missing_ok=True)
