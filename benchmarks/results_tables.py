@@ -134,6 +134,27 @@ def object_storage_table() -> list[str]:
         f"{up['render_s']} s to render its views on one worker ({up['share']:.2%})."]
 
 
+def dry_run_table() -> list[str]:
+    r = _load("dry_run")
+    if r is None:
+        return _missing("dry_run.py")
+    rows = []
+    for name, x in r["rows"].items():
+        p, b = x["predicted"], x["built"]
+        rows.append([x["case"], f"{x['size'][0]} x {x['size'][1]} px", x["backend"],
+                     x["load_average"], f"{p['variants']:g} / {b['samples']}",
+                     f"{p['views']} / {b['views']}",
+                     f"{p['cpu_s'][0]} ({p['cpu_s'][1]}-{p['cpu_s'][2]}) / {b['cpu_s']}",
+                     f"{x['cpu_ratio']:.2f}",
+                     f"{p['bytes'][0] / 1e6:.1f} ({p['bytes'][1] / 1e6:.1f}-"
+                     f"{p['bytes'][2] / 1e6:.1f}) / {b['bytes'] / 1e6:.1f}",
+                     f"{x['bytes_ratio']:.2f}", len(p["jobs_measured"]), len(p["skipped"])])
+    return _table(["case", "views x size", "backend", "load", "variants: dry run / build",
+                   "views", "CPU s: dry run (range) / build", "CPU ratio",
+                   "MB: dry run (range) / build", "bytes ratio", "jobs measured",
+                   "skipped"], rows)
+
+
 def infinigen_table() -> list[str]:
     r = _load("infinigen")
     if r is None:
@@ -273,7 +294,7 @@ def eval_mixed_table() -> list[str]:
 TABLES = {"plan": plan_table, "farm": farm_table, "infinigen": infinigen_table,
           "mixed_sources": mixed_table, "depth_pixels": depth_table,
           "depth_timing": depth_timing_table, "census": census_table, "ray_scaling": ray_table,
-          "object_storage": object_storage_table,
+          "object_storage": object_storage_table, "dry_run": dry_run_table,
           "joints": joints_table, "recon_meshes": recon_meshes_table,
           "eval_shared": eval_shared_table,
           "eval_mixed": eval_mixed_table}
