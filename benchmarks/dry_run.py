@@ -76,10 +76,11 @@ def predict(recipe, out: Path, census_dir: Path) -> dict:
     t = time.perf_counter()
     plan = plan_build(recipe, out)
     weight = {j.key: 1.0 for j in plan.jobs}
-    measurable = plan.jobs
-    if recipe.objects.source == "partnet":
+    measurable, refusing_s = plan.jobs, 0.0
+    if recipe.objects.source == "partnet":      # every joint checked: views exact
         census = run_census(recipe.objects.data_root, recipe, census_dir, workers=2,
-                            folders=[o.folder for o in plan.objects])
+                            folders=[o.folder for o in plan.objects], seconds=None)
+        refusing_s = census.joint_counts().refused_seconds * recipe.variants.per_joint
         ok, _ = census.plannable()
         expected = census.expected_plannable()
         weight = {j.key: 1.0 if (j.object, j.joint) in ok else
@@ -88,7 +89,7 @@ def predict(recipe, out: Path, census_dir: Path) -> dict:
     variants = sum(weight.values())
     objects = len({j.object for j in plan.jobs if weight[j.key] > 0})
     cal = calibrate(recipe, measurable, {o.name: o.category for o in plan.objects})
-    est = cal.estimate(variants, objects, recipe.plan.total_views)
+    est = cal.estimate(variants, objects, recipe.plan.total_views, refusing_s)
     return {"variants": round(variants, 1), "views": round(est.views),
             "cpu_s": [round(x, 1) for x in (est.cpu_seconds.mean, est.cpu_seconds.low,
                                              est.cpu_seconds.high)],

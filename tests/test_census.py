@@ -222,7 +222,8 @@ def test_unchecked_joints_are_estimated_from_the_checked_ones_and_the_counts_add
     from artgen.builder.census import Census
     def row(id, kinds, plans, unchecked):
         return {"id": id, "targets": list(kinds), "kinds": kinds, "unchecked": unchecked,
-                "plans": [{"joint": j, "ok": ok} for j, ok in plans]}
+                "plans": [{"joint": j, "ok": ok, "seconds": 1.0 if ok else 4.0}
+                          for j, ok in plans]}
     keys = {f"k{i}": "prismatic" for i in range(10)}
     census = Census([
         # a keyboard: 4 keys checked, 1 plannable; 6 left unchecked; its lid plannable
@@ -237,6 +238,9 @@ def test_unchecked_joints_are_estimated_from_the_checked_ones_and_the_counts_add
     counts = census.joint_counts()
     assert (counts.plannable, counts.refused, counts.unchecked) == (3, 3, 7)
     assert counts.targets == 13 and counts.expected == 6 * 0.25 + 1.0
+    # a build tries every refused joint as long as the census did (4 s each), and the
+    # unchecked ones at their chance of refusal: 3 x 4 + (6 x 0.75 + 0) x 4
+    assert counts.refused_seconds == pytest.approx(12 + 4.5 * 4)
     assert counts.sentence().startswith(
         "13 target joints: 3 can be planned, 3 are refused (a build records them as plan "
         "failures), 7 were not checked in time, of which about 2 can be planned")

@@ -41,6 +41,7 @@ class JointCounts:
     refused: int
     unchecked: int
     expected: float
+    refused_seconds: float = 0.0    # a build's plan attempts on the joints it refuses
 
     @property
     def targets(self) -> int:
@@ -94,10 +95,16 @@ class Census:
         return out
 
     def joint_counts(self) -> JointCounts:
+        """The counts, and the seconds a build spends trying to plan the joints it
+        refuses (each variant tries, as the census's one try of variant 0 took; an
+        unchecked joint at its chance of refusal and the mean refusal's time)."""
         plans = [p for r in self.rows for p in r["plans"]]
         expected = self.expected_plannable()
-        return JointCounts(sum(p["ok"] for p in plans), sum(not p["ok"] for p in plans),
-                           len(expected), sum(expected.values()))
+        refusals = [p.get("seconds", 0.0) for p in plans if not p["ok"]]
+        mean = sum(refusals) / len(refusals) if refusals else 0.0
+        return JointCounts(sum(p["ok"] for p in plans), len(refusals), len(expected),
+                           sum(expected.values()), sum(refusals) + mean * sum(
+                               1 - e for e in expected.values()))
 
 
 def object_folders(root: str | Path) -> list[Path]:
@@ -170,7 +177,10 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
             if seconds is not None and time.perf_counter() - started > seconds:
                 row["unchecked"].append(j)
             else:
-                row["plans"].append({"joint": j, **_plannable(obj, j, recipe, measurer)})
+                t = time.perf_counter()
+                found = _plannable(obj, j, recipe, measurer)
+                row["plans"].append({"joint": j, **found,
+                                     "seconds": round(time.perf_counter() - t, 3)})
     row["seconds"] = time.perf_counter() - started
     return row
 

@@ -104,12 +104,17 @@ class Calibration:
     measured: list[Measured]
     skipped: list[tuple[str, str]]     # (key, why) of jobs that could not be measured
 
-    def estimate(self, variants: float, objects: int, views_per_variant: int) -> Estimate:
+    def estimate(self, variants: float, objects: int, views_per_variant: int,
+                 refusing_s: float = 0.0) -> Estimate:
+        """The build's cost at each measured job's rates; `refusing_s`: the seconds its
+        workers spend on variants the plan refuses (one thread: wall and CPU alike)."""
         m = self.measured
         return Estimate(
             variants, variants * views_per_variant, objects,
-            Span.of([x.seconds(objects, variants, views_per_variant) for x in m]),
-            Span.of([x.seconds(objects, variants, views_per_variant, cpu=True) for x in m]),
+            Span.of([x.seconds(objects, variants, views_per_variant) + refusing_s
+                     for x in m]),
+            Span.of([x.seconds(objects, variants, views_per_variant, cpu=True) + refusing_s
+                     for x in m]),
             Span.of([x.bytes_per_view * variants * views_per_variant for x in m]), len(m))
 
     @property

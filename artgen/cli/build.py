@@ -67,7 +67,7 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
     info = plan.summary()
     check_variant_count(len(plan.jobs) * scale, recipe)
     weight = {j.key: 1.0 for j in plan.jobs}      # each job's expected share of a variant
-    measurable = plan.jobs
+    measurable, refusing_s = plan.jobs, 0.0
     if recipe.objects.source == "partnet":
         from artgen.builder.census import format_table, run_census
         print(f"census of {len(plan.objects)} objects with this recipe's plan settings"
@@ -83,7 +83,9 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
         weight = {j.key: 1.0 if (j.object, j.joint) in ok else
                   expected.get((j.object, j.joint), 0.0) for j in plan.jobs}
         measurable = [j for j in plan.jobs if (j.object, j.joint) in ok]
-        print("\n" + census.joint_counts().sentence())
+        counts = census.joint_counts()
+        refusing_s = counts.refused_seconds * recipe.variants.per_joint
+        print("\n" + counts.sentence())
     else:
         rows = [{"name": o.name, "category": o.category or "-", "split": o.split,
                  "joints": ",".join(o.joints) or "-", "note": o.error[:60] or ""}
@@ -123,7 +125,7 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
         print("no calibration: no job of the recipe could be rendered here (see above)")
         return 0
     objects = scale * len({j.object for j in plan.jobs if weight[j.key] > 0})
-    est = cal.estimate(variants, objects, views_per)
+    est = cal.estimate(variants, objects, views_per, refusing_s)
     names = ", ".join(f"{m.object} ({categories.get(m.object) or '-'})" for m in cal.measured)
     print(f"calibration: {len(cal.measured)} jobs measured ({names}), each with its "
           f"{views_per} views on {recipe.render.backend}; per view "
