@@ -13,6 +13,7 @@ folders (`local_path`), with the local folder's own promises.
 from __future__ import annotations
 
 import errno
+import functools
 import hashlib
 import os
 import re
@@ -174,6 +175,7 @@ class Remote:
         self.delete(name)
 
 
+@functools.cache
 def register_gopen() -> None:
     """Teach webdataset's `gopen` the fsspec schemes it has no handler of its own for
     (s3, gcs, az, memory, ...), through its dispatch table: shards at such URLs then

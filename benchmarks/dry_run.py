@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import json
 import os
-import resource
 import shutil
 import sys
 import tempfile
@@ -31,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from artgen.builder import Build, load_recipe, plan_build  # noqa: E402
 from artgen.builder.census import run_census  # noqa: E402
-from artgen.builder.estimate import calibrate  # noqa: E402
+from artgen.builder.estimate import calibrate, cpu_seconds  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 
@@ -39,11 +38,6 @@ RESULTS = ROOT / "docs" / "results" / "dry_run.json"
 SHARED = ROOT.parent / "shared"
 SIZES = {"small": (8, 64), "large": (16, 128)}
 BACKENDS = {"pyrender": {}, "cycles": {"samples": 8}}
-
-
-def _cpu() -> float:
-    children = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def shared_root(into: Path) -> Path:
@@ -99,9 +93,9 @@ def predict(recipe, out: Path, census_dir: Path) -> dict:
 
 
 def build(recipe, out: Path) -> dict:
-    wall, cpu = time.perf_counter(), _cpu()
+    wall, cpu = time.perf_counter(), cpu_seconds()
     summary = Build(recipe, out).run(workers=2, progress=False)
-    wall, cpu = time.perf_counter() - wall, _cpu() - cpu
+    wall, cpu = time.perf_counter() - wall, cpu_seconds() - cpu
     index = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
     return {"samples": summary.samples, "failures": summary.failures,
             "views": sum(e["views"] for e in index),

@@ -30,7 +30,7 @@ from artgen.builder.recipe import Recipe
 CALIBRATION_JOBS = 4
 
 
-def _cpu() -> float:
+def cpu_seconds() -> float:
     """CPU seconds of this process and of its finished children (xatlas, Blender)."""
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     return time.process_time() + children.ru_utime + children.ru_stime
@@ -180,19 +180,19 @@ def _measure(job: Job, full, small, warm: bool) -> Measured:
     """`job`'s rates: its object loaded (timed), then, unless the workers are `warm`, a
     render by each that starts its renderer and draws its texture bank, then the timed
     renders at a quarter and at all of its views."""
-    t, c = time.perf_counter(), _cpu()
+    t, c = time.perf_counter(), cpu_seconds()
     small.obj(small.object_folder(job))
-    load, cpu_load = time.perf_counter() - t, _cpu() - c
+    load, cpu_load = time.perf_counter() - t, cpu_seconds() - c
     full.obj(full.object_folder(job))
     if not warm:
         small.render_job(job)
         full.render_job(job)
-    t, c = time.perf_counter(), _cpu()
+    t, c = time.perf_counter(), cpu_seconds()
     _, m = small.render_job(job)
-    t_small, c_small = time.perf_counter() - t, _cpu() - c
-    t, c = time.perf_counter(), _cpu()
+    t_small, c_small = time.perf_counter() - t, cpu_seconds() - c
+    t, c = time.perf_counter(), cpu_seconds()
     members, n = full.render_job(job)
-    t_full, c_full = time.perf_counter() - t, _cpu() - c
+    t_full, c_full = time.perf_counter() - t, cpu_seconds() - c
 
     def split(small_s: float, full_s: float) -> tuple[float, float]:
         view = (full_s - small_s) / (n - m) if n > m else full_s / n

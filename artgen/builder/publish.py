@@ -110,10 +110,7 @@ def publish_objects(remote: Remote, folder: BuildFolder) -> int:
     base = folder.objects_dir
     if not base.is_dir():
         return 0
-    there = {}
-    for obj in sorted(p for p in base.iterdir() if p.is_dir()):
-        there.update({f"objects/{obj.name}/{k}": v for k, v in
-                      remote.tree_sizes(f"objects/{obj.name}").items()})
+    there = {f"objects/{k}": v for k, v in remote.tree_sizes("objects").items()}
     sent = 0
     for path in sorted(p for p in base.rglob("*") if p.is_file()):
         name = path.relative_to(folder.path).as_posix()

@@ -25,7 +25,7 @@ from typing import Iterator
 
 from artgen.errors import DataError, FolderBusy
 from artgen.contract import is_shard_name
-from artgen.files import open_own, parse_json, read_jsonl, write_bytes, write_json
+from artgen.files import open_own, parse_json, read_jsonl, write_json
 from artgen.shards.tar import iter_shard, read_tar, write_tar
 
 log = logging.getLogger(__name__)
@@ -391,12 +391,11 @@ class RemoteBuild(BuildFolder):
         self.path.mkdir(parents=True, exist_ok=True)
         self.bytes_read = 0
         for name in (self.BUILD, self.INDEX, self.FAILURES, self.MANIFEST):
-            data = self.remote.read_bytes(name)
-            if data is None:
-                (self.path / name).unlink(missing_ok=True)
-            else:                       # whole: DDP ranks of one machine share the copy
-                write_bytes(self.path / name, data)
-                self.bytes_read += len(data)
+            local = self.path / name    # written whole: DDP ranks of a machine share it
+            if self.remote.get(name, local):
+                self.bytes_read += local.stat().st_size
+            else:
+                local.unlink(missing_ok=True)
 
     def __repr__(self) -> str:
         return f"RemoteBuild({self.remote.url!r})"
