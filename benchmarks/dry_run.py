@@ -29,8 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from artgen.builder import Build, load_recipe, plan_build  # noqa: E402
-from artgen.builder.census import run_census  # noqa: E402
-from artgen.builder.estimate import calibrate, cpu_seconds  # noqa: E402
+from artgen.builder.estimate import cpu_seconds, expect, forecast  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 
@@ -38,6 +37,7 @@ RESULTS = ROOT / "docs" / "results" / "dry_run.json"
 SHARED = ROOT.parent / "shared"
 SIZES = {"small": (8, 64), "large": (16, 128)}
 BACKENDS = {"pyrender": {}, "cycles": {"samples": 8}}
+WORKERS = 2
 
 
 def shared_root(into: Path) -> Path:
@@ -66,39 +66,32 @@ def recipe_for(case: str, size: str, backend: str, root: Path):
 
 
 def predict(recipe, out: Path, census_dir: Path) -> dict:
-    """The dry run's figures (as `artgen build --dry-run` computes them)."""
-    t = time.perf_counter()
+    """The dry run's figures, as `artgen build --dry-run --workers 2 --object-seconds 0`
+    computes them (every joint checked: the views can be exact)."""
+    t, cpu = time.perf_counter(), cpu_seconds()
     plan = plan_build(recipe, out)
-    weight = {j.key: 1.0 for j in plan.jobs}
-    measurable, refusing_s = plan.jobs, 0.0
-    if recipe.objects.source == "partnet":      # every joint checked: views exact
-        census = run_census(recipe.objects.data_root, recipe, census_dir, workers=2,
-                            folders=[o.folder for o in plan.objects], seconds=None)
-        refusing_s = census.joint_counts().refused_seconds * recipe.variants.per_joint
-        ok, _ = census.plannable()
-        expected = census.expected_plannable()
-        weight = {j.key: 1.0 if (j.object, j.joint) in ok else
-                  expected.get((j.object, j.joint), 0.0) for j in plan.jobs}
-        measurable = [j for j in plan.jobs if (j.object, j.joint) in ok]
-    variants = sum(weight.values())
-    objects = len({j.object for j in plan.jobs if weight[j.key] > 0})
-    cal = calibrate(recipe, measurable, {o.name: o.category for o in plan.objects})
-    est = cal.estimate(variants, objects, recipe.plan.total_views, refusing_s)
-    return {"variants": round(variants, 1), "views": round(est.views),
+    planning_s = cpu_seconds() - cpu
+    _, expected = expect(plan, WORKERS, str(census_dir), seconds=None)
+    cal, est = forecast(plan, expected, WORKERS, planning_s=planning_s)
+    return {"variants": round(est.variants, 1), "views": round(est.views),
+            "shards": round(est.shards, 1),
             "cpu_s": [round(x, 1) for x in (est.cpu_seconds.mean, est.cpu_seconds.low,
                                              est.cpu_seconds.high)],
             "bytes": [round(x) for x in (est.bytes.mean, est.bytes.low, est.bytes.high)],
+            "parts_cpu_s": {"planning": round(planning_s, 1),
+                            "refusing": round(expected.refusing_s, 1),
+                            "worker_start": round(cal.cpu_startup_s, 1)},
             "jobs_measured": [m.key for m in cal.measured], "skipped": cal.skipped,
             "seconds": round(time.perf_counter() - t, 1)}
 
 
 def build(recipe, out: Path) -> dict:
     wall, cpu = time.perf_counter(), cpu_seconds()
-    summary = Build(recipe, out).run(workers=2, progress=False)
+    summary = Build(recipe, out).run(workers=WORKERS, progress=False)
     wall, cpu = time.perf_counter() - wall, cpu_seconds() - cpu
     index = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
     return {"samples": summary.samples, "failures": summary.failures,
-            "views": sum(e["views"] for e in index),
+            "views": sum(e["views"] for e in index), "shards": len(list(out.glob("*.tar"))),
             "bytes": sum(p.stat().st_size for p in out.glob("*.tar")),
             "cpu_s": round(cpu, 1), "wall_s": round(wall, 1)}
 

@@ -5,7 +5,8 @@
     .venv/bin/python benchmarks/larm_state.py --quick              # a smoke run, no results
 
 Two protocols, three seeds per arm, at 32x32 (patch 8: 16 tokens a view, 0.15 s a
-step on one core, so that 10,000 steps take 25 minutes):
+step on one core, 0.18 s with two at once beside other work: 6,000 steps take about
+18 minutes):
 
     seen    many variants of two real PartNet-Mobility objects (26525, a table's drawer,
             prismatic; 7310, a microwave's door, revolute) for training; validation and
@@ -13,7 +14,7 @@ step on one core, so that 10,000 steps take 25 minutes):
             per-axis scales, textures, cameras and states). Can the model render a state
             of an object it has seen?
     curve   unseen procedural objects (asset_specs/larm_small.toml, split by object) at
-            three budgets (1k, 3k and 10k steps; the official arm at 3k only): do more
+            three budgets (1k, 3k and 6k steps; the official arm at 3k only): do more
             steps buy state rendering?
 
 Arms (every one with artgen's optimiser for the budget and no perceptual term, since no
@@ -61,10 +62,10 @@ ARMS = {"ablation": ("larm_small_nostate", {}),
         "token": ("larm_small", {}),
         "official": ("larm_small", OFFICIAL)}
 #: protocol -> budget -> arms: the official arm beside the others where it is a question
-#: (seen objects; unseen at 3k), the 10k runs for the two that answer the curve's
+#: (seen objects; unseen at 3k), the 6k runs for the two that answer the curve's
 BUDGETS = {"seen": {3000: list(ARMS)},
            "curve": {1000: ["ablation", "token"], 3000: list(ARMS),
-                     10000: ["ablation", "token"]}}
+                     6000: ["ablation", "token"]}}
 CAMERA = {"width": SIZE, "height": SIZE}
 
 
@@ -145,7 +146,7 @@ def main() -> None:
                         help="only these arms (of those each budget trains)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, nargs="+",
-                        help="only these budgets (seen: 3000; curve: 1000 3000 10000)")
+                        help="only these budgets (seen: 3000; curve: 1000 3000 6000)")
     parser.add_argument("--per-joint", type=int, default=150,
                         help="seen: training variants of each object's joint")
     parser.add_argument("--per-spec", type=int, default=20,

@@ -143,14 +143,14 @@ def dry_run_table() -> list[str]:
         p, b = x["predicted"], x["built"]
         rows.append([x["case"], f"{x['size'][0]} x {x['size'][1]} px", x["backend"],
                      x["load_average"], f"{p['variants']:g} / {b['samples']}",
-                     f"{p['views']} / {b['views']}",
+                     f"{p['views']} / {b['views']}", f"{p['shards']:g} / {b['shards']}",
                      f"{p['cpu_s'][0]} ({p['cpu_s'][1]}-{p['cpu_s'][2]}) / {b['cpu_s']}",
                      f"{x['cpu_ratio']:.2f}",
-                     f"{p['bytes'][0] / 1e6:.1f} ({p['bytes'][1] / 1e6:.1f}-"
-                     f"{p['bytes'][2] / 1e6:.1f}) / {b['bytes'] / 1e6:.1f}",
+                     f"{p['bytes'][0] / 1e6:.2f} ({p['bytes'][1] / 1e6:.2f}-"
+                     f"{p['bytes'][2] / 1e6:.2f}) / {b['bytes'] / 1e6:.2f}",
                      f"{x['bytes_ratio']:.2f}", len(p["jobs_measured"]), len(p["skipped"])])
     return _table(["case", "views x size", "backend", "load", "variants: dry run / build",
-                   "views", "CPU s: dry run (range) / build", "CPU ratio",
+                   "views", "shards", "CPU s: dry run (range) / build", "CPU ratio",
                    "MB: dry run (range) / build", "bytes ratio", "jobs measured",
                    "skipped"], rows)
 

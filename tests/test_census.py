@@ -4,7 +4,9 @@ log; the numbers a dry run uses."""
 import dataclasses
 import json
 import shutil
+import time
 
+import numpy as np
 import pytest
 from lxml import etree
 
@@ -163,8 +165,10 @@ def test_an_object_of_many_small_parts_is_bounded_in_time(remote_folder, tmp_pat
     assert "0/0 (57 unchecked)" in format_table(result)
     assert "--object-seconds" in format_table(result)
     from artgen.builder import census as module
-    assert module._reusable(row, 0.001) and module._reusable(row, 0.0005)
-    assert not module._reusable(row, 5.0) and not module._reusable(row, None)
+    assert module._reusable(row, 0.001, 1) and module._reusable(row, 0.0005, 1)
+    assert not module._reusable(row, 5.0, 1) and not module._reusable(row, None, 1)
+    # a row that checked one variant of each joint does not answer for a census of two
+    assert not module._reusable(row, 0.001, 2)
 
 
 def test_a_part_too_small_for_any_view_is_refused_before_any_redraw(remote_folder):
@@ -220,16 +224,21 @@ def test_census_workers_are_capped_to_the_objects(partnet_root, tmp_path, monkey
 
 def test_unchecked_joints_are_estimated_from_the_checked_ones_and_the_counts_add_up():
     from artgen.builder.census import Census
-    def row(id, kinds, plans, unchecked):
+    from artgen.builder.plan import Job
+
+    def row(id, kinds, plans, unchecked, more=()):
         return {"id": id, "targets": list(kinds), "kinds": kinds, "unchecked": unchecked,
-                "plans": [{"joint": j, "ok": ok, "seconds": 1.0 if ok else 4.0}
-                          for j, ok in plans]}
+                "plans": [{"joint": j, "ok": ok, "cpu_seconds": 1.0 if ok else 4.0}
+                          for j, ok in plans],
+                "more_variants": [{"joint": j, "variant": v, "ok": ok,
+                                   "cpu_seconds": 1.0 if ok else 2.0} for j, v, ok in more]}
     keys = {f"k{i}": "prismatic" for i in range(10)}
     census = Census([
         # a keyboard: 4 keys checked, 1 plannable; 6 left unchecked; its lid plannable
+        # at variant 0, refused at variant 1 (its scale draw hides it)
         row("kb", {**keys, "lid": "revolute"},
             [("k0", True), ("k1", False), ("k2", False), ("k3", False), ("lid", True)],
-            [f"k{i}" for i in range(4, 10)]),
+            [f"k{i}" for i in range(4, 10)], [("lid", 1, False)]),
         # a cabinet: its one door unchecked (none of its own revolutes checked: the
         # share over every object's revolutes, 1 of 1)
         row("cab", {"door": "revolute", "d": "prismatic"}, [("d", True)], ["door"])], {})
@@ -238,12 +247,22 @@ def test_unchecked_joints_are_estimated_from_the_checked_ones_and_the_counts_add
     counts = census.joint_counts()
     assert (counts.plannable, counts.refused, counts.unchecked) == (3, 3, 7)
     assert counts.targets == 13 and counts.expected == 6 * 0.25 + 1.0
-    # a build tries every refused joint as long as the census did (4 s each), and the
-    # unchecked ones at their chance of refusal: 3 x 4 + (6 x 0.75 + 0) x 4
-    assert counts.refused_seconds == pytest.approx(12 + 4.5 * 4)
+    assert (counts.variants_checked, counts.variants_refused) == (1, 1)
     assert counts.sentence().startswith(
         "13 target joints: 3 can be planned, 3 are refused (a build records them as plan "
         "failures), 7 were not checked in time, of which about 2 can be planned")
+    assert counts.sentence().endswith("; of 1 further variants checked, 1 are refused")
+    # per job: a checked variant as found; another variant of a checked joint at its
+    # checked variants' share; an unchecked joint at its estimate
+    jobs = [Job(key=f"{o}_{j}_{i}", object=o, joint=j, index=i, folder="", split="train")
+            for o, j, i in [("kb", "k1", 0), ("kb", "k1", 1), ("kb", "lid", 1),
+                            ("kb", "lid", 2), ("kb", "k5", 0), ("cab", "door", 0)]]
+    chance, refusing = census.job_chances(jobs)
+    assert list(chance.values()) == [0.0, 0.0, 0.0, 0.5, 0.25, 1.0]
+    # the refused variant 0 of k1 (4 s), its variant 1 at k1's refusals' time (4 s),
+    # lid's variant 1 as it took (2 s), its variant 2 at half of its refusal (1 s),
+    # k5 at 0.75 of the mean of every refusal ((3 x 4 + 2) / 4 = 3.5 s)
+    assert refusing == pytest.approx(4 + 4 + 2 + 0.5 * 2 + 0.75 * 3.5)
 
 
 def test_a_job_the_plan_refuses_is_skipped_by_the_calibration(partnet_root, remote_folder,
@@ -251,7 +270,7 @@ def test_a_job_the_plan_refuses_is_skipped_by_the_calibration(partnet_root, remo
     """The dry run calibrated on the first job and stopped when the plan refused it (a
     remote's button): now it is said, and the next object's job measured instead."""
     from artgen.builder import load_recipe, plan_build
-    from artgen.builder.estimate import calibrate
+    from artgen.builder.estimate import SHARD_TAIL_BYTES, Work, calibrate
     jobs, categories = [], {}
     for root, pid in ((remote_folder.parent, remote_folder.name), (partnet_root, "40147")):
         path = tmp_path / f"{pid}.toml"
@@ -268,7 +287,48 @@ def test_a_job_the_plan_refuses_is_skipped_by_the_calibration(partnet_root, remo
     (m,) = cal.measured
     assert m.key == jobs[1].key and m.views == 4 and m.load_s > 0
     assert m.view_s > 0 and m.bytes_per_view > 0 and m.cpu_view_s > 0
-    est = cal.estimate(variants=10, objects=2, views_per_variant=4)
+    # a worker's start is measured by starting one, as a build does
+    assert 0 < cal.startup_s and 0 < cal.cpu_startup_s
+    est = cal.estimate(Work(loads=2, variants=10, views_per_variant=4, workers=3, shards=2,
+                            other_s=5.0))
     assert est.seconds.low <= est.seconds.mean <= est.seconds.high and est.jobs == 1
-    assert est.bytes.mean == pytest.approx(40 * m.bytes_per_view)
-    assert est.seconds.mean == pytest.approx(2 * m.load_s + 10 * (m.variant_s + 4 * m.view_s))
+    assert est.bytes.mean == pytest.approx(40 * m.bytes_per_view + 2 * SHARD_TAIL_BYTES)
+    assert est.seconds.mean == pytest.approx(
+        2 * m.load_s + 10 * (m.variant_s + 4 * m.view_s) + 3 * cal.startup_s + 5.0)
+
+
+def test_the_bytes_a_dry_run_counts_are_what_a_shard_stores(tmp_path):
+    """The calibration counted the members' lengths, 0.7x of the shards built: a tar
+    stores a 512-byte header per member and pads each to 512 bytes."""
+    import tarfile
+
+    from artgen.builder.estimate import SHARD_TAIL_BYTES
+    from artgen.shards.tar import tar_bytes, write_tar
+    rng = np.random.default_rng(0)
+    samples = [(f"s{k}", {f"{v:04d}.rgb.png": rng.bytes(int(rng.integers(1, 3000)))
+                          for v in range(5)} | {"meta.json": b"{}"}) for k in range(3)]
+    size = write_tar(tmp_path / "a.tar", samples).stat().st_size
+    content = sum(tar_bytes(m) for _, m in samples)
+    assert content + 1024 <= size < content + 1024 + tarfile.RECORDSIZE
+    assert abs(size - content - SHARD_TAIL_BYTES) <= tarfile.RECORDSIZE / 2
+
+
+def test_cpu_time_counts_a_helper_that_is_still_running():
+    """A Blender helper renders Cycles views in its own process and lives until the
+    renderer closes: its CPU seconds count while it runs, not only once reaped."""
+    import subprocess
+    import sys
+
+    from artgen.builder.estimate import cpu_seconds
+    before = cpu_seconds()
+    helper = subprocess.Popen([sys.executable, "-c", "import time\nt = time.process_time()\n"
+                               "while time.process_time() - t < 1.0: pass\n"
+                               "time.sleep(60)"])
+    try:
+        deadline = time.monotonic() + 30
+        while cpu_seconds() - before < 1.0 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert cpu_seconds() - before >= 1.0 and helper.poll() is None
+    finally:
+        helper.kill()
+        helper.wait()

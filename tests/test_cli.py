@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -121,6 +122,30 @@ def test_build_dry_run_plans_estimates_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
     assert main(["build", str(DEMO_RECIPE)]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_a_procedural_dry_run_checks_the_plans_it_counts(tmp_path, capsys):
+    """The dry run counted every variant of a procedural recipe, and the build then
+    refused some at plan time (an oven's knobs are too small to see at 48 px): now its
+    census checks each job's plan, and the variants and shards it says are the
+    build's."""
+    recipe = tmp_path / "ovens.toml"
+    recipe.write_text('name = "ovens"\n[objects]\nsource = "procedural"\n'
+                      'specs = ["oven"]\n[variants]\nper_joint = 2\n[plan]\nviews = 8\n'
+                      '[plan.camera]\nwidth = 48\nheight = 48\n[shards]\n'
+                      'samples_per_shard = 2\n')
+    assert main(["build", str(recipe), "--dry-run", "--calibrate", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "3 target joints: 1 can be planned, 2 are refused" in text
+    said = re.search(r"about (\d+) variants", text).group(1)
+    shards = re.search(r"with 1 worker\(s\), (\d+) shards", text).group(1)
+    out = tmp_path / "built"
+    assert main(["build", str(recipe), "--out", str(out), "--no-progress"]) == 0
+    index = (out / "index.jsonl").read_text().splitlines()
+    failures = [json.loads(x) for x in (out / "failures.jsonl").read_text().splitlines()]
+    assert len(index) == int(said) == 2 and len(failures) == 4
+    assert {f["stage"] for f in failures} == {"plan"}
+    assert len(list(out.glob("*.tar"))) == int(shards) == 1
 
 
 def test_eval_joint_selectors_name_a_joint_of_every_object_or_of_one(procedural_dir,

@@ -35,13 +35,16 @@ STATUSES = ("loads", "repaired", "fatal")
 @dataclass(frozen=True)
 class JointCounts:
     """What a census says of a recipe's target joints, in counts that add up:
-    `plannable` + `refused` were checked, `unchecked` were not (the time bound), and of
-    those about `expected` are plannable (`Census.expected_plannable`)."""
+    `plannable` + `refused` were checked (variant 0), `unchecked` were not (the time
+    bound), and of those about `expected` are plannable (`Census.expected_plannable`);
+    `variants_refused` of the `variants_checked` other variants were refused (a
+    variant's own draws, its scale above all, decide whether its part can be seen)."""
     plannable: int
     refused: int
     unchecked: int
     expected: float
-    refused_seconds: float = 0.0    # a build's plan attempts on the joints it refuses
+    variants_checked: int = 0
+    variants_refused: int = 0
 
     @property
     def targets(self) -> int:
@@ -54,7 +57,15 @@ class JointCounts:
             text += (f", {self.unchecked} were not checked in time, of which about "
                      f"{self.expected:.0f} can be planned (estimated from the checked "
                      "joints of the same object and type, else of the same type)")
+        if self.variants_checked:
+            text += (f"; of {self.variants_checked} further variants checked, "
+                     f"{self.variants_refused} are refused")
         return text
+
+
+def _cpu(plan: dict) -> float:
+    """A plan check's CPU seconds (wall seconds in rows kept before CPU was measured)."""
+    return plan.get("cpu_seconds", plan.get("seconds", 0.0))
 
 
 @dataclass
@@ -95,16 +106,43 @@ class Census:
         return out
 
     def joint_counts(self) -> JointCounts:
-        """The counts, and the seconds a build spends trying to plan the joints it
-        refuses (each variant tries, as the census's one try of variant 0 took; an
-        unchecked joint at its chance of refusal and the mean refusal's time)."""
         plans = [p for r in self.rows for p in r["plans"]]
+        more = [p for r in self.rows for p in r.get("more_variants", [])]
         expected = self.expected_plannable()
-        refusals = [p.get("seconds", 0.0) for p in plans if not p["ok"]]
-        mean = sum(refusals) / len(refusals) if refusals else 0.0
-        return JointCounts(sum(p["ok"] for p in plans), len(refusals), len(expected),
-                           sum(expected.values()), sum(refusals) + mean * sum(
-                               1 - e for e in expected.values()))
+        return JointCounts(sum(p["ok"] for p in plans), sum(not p["ok"] for p in plans),
+                           len(expected), sum(expected.values()), len(more),
+                           sum(not p["ok"] for p in more))
+
+    def job_chances(self, jobs) -> tuple[dict[str, float], float]:
+        """Each job's chance that a build plans it, and the CPU seconds a build is
+        expected to spend on the plans it refuses. A job whose variant the census
+        checked: as the census found it (and as long as its try took). Another variant
+        of a checked joint: the share of that joint's checked variants that planned
+        (and their refusals' mean time). A joint not checked in time: its chance from
+        `expected_plannable` (and the mean of every refusal)."""
+        tries: dict[tuple, dict[int, dict]] = {}
+        for r in self.rows:
+            for p in [*r["plans"], *r.get("more_variants", [])]:
+                tries.setdefault((r["id"], p["joint"]), {})[p.get("variant", 0)] = p
+        every = [_cpu(p) for t in tries.values() for p in t.values() if not p["ok"]]
+        mean_all = sum(every) / len(every) if every else 0.0
+        unchecked = self.expected_plannable()
+        chance, refusing = {}, 0.0
+        for j in jobs:
+            checked = tries.get((j.object, j.joint), {})
+            if j.index in checked:
+                p = checked[j.index]
+                chance[j.key], cost = float(p["ok"]), 0.0 if p["ok"] else _cpu(p)
+            elif checked:
+                refused = [_cpu(p) for p in checked.values() if not p["ok"]]
+                chance[j.key] = 1 - len(refused) / len(checked)
+                cost = (1 - chance[j.key]) * (sum(refused) / len(refused) if refused
+                                              else mean_all)
+            else:
+                chance[j.key] = unchecked.get((j.object, j.joint), 1.0)
+                cost = (1 - chance[j.key]) * mean_all
+            refusing += cost
+        return chance, refusing
 
 
 def object_folders(root: str | Path) -> list[Path]:
@@ -144,14 +182,17 @@ OBJECT_SECONDS = 60.0
 
 
 def census_object(folder: Path, recipe: Recipe, measurer=None,
-                  seconds: float | None = OBJECT_SECONDS) -> dict:
+                  seconds: float | None = OBJECT_SECONDS, variants: int = 1) -> dict:
     """One object's row; with a `measurer` (a renderer that measures), a plan is drawn
     for variant 0 of every target joint, until `seconds` have gone on the object
-    (None: no bound); the joints left are listed under "unchecked"."""
+    (None: no bound); the joints left are listed under "unchecked". With `variants` >
+    1, variants 1 to `variants` - 1 of each joint are then checked too, in the time
+    left ("more_variants")."""
     started = time.perf_counter()
     row = {"id": folder.name, "category": "", "source": "", "status": "fatal", "error": "",
            "repairs": [], "joints": {t: 0 for t in JOINT_TYPES}, "targets": [],
            "plans": [], "unchecked": [], "kinds": {}, "seconds_bound": seconds,
+           "more_variants": [], "variants_checked": variants,
            "faces": 0, "textures": 0}
     row["bytes"], row["files"] = disk_files(folder)
     try:
@@ -173,24 +214,35 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
     row["targets"] = target_joints(obj, recipe)
     row["kinds"] = {j: obj.joints[j].type for j in row["targets"]}
     if measurer is not None:
+        def late() -> bool:
+            return seconds is not None and time.perf_counter() - started > seconds
         for j in row["targets"]:
-            if seconds is not None and time.perf_counter() - started > seconds:
+            if late():
                 row["unchecked"].append(j)
             else:
-                t = time.perf_counter()
-                found = _plannable(obj, j, recipe, measurer)
-                row["plans"].append({"joint": j, **found,
-                                     "seconds": round(time.perf_counter() - t, 3)})
+                row["plans"].append({"joint": j, **_timed(obj, j, 0, recipe, measurer)})
+        for v in range(1, variants):
+            for j in row["targets"]:
+                if j not in row["unchecked"] and not late():
+                    row["more_variants"].append({"joint": j, "variant": v,
+                                                 **_timed(obj, j, v, recipe, measurer)})
     row["seconds"] = time.perf_counter() - started
     return row
 
 
-def _plannable(obj, joint: str, recipe: Recipe, measurer) -> dict:
-    """Whether the build could plan variant 0 of `joint` (as its worker would)."""
+def _timed(obj, joint: str, index: int, recipe: Recipe, measurer) -> dict:
+    t, c = time.perf_counter(), time.process_time()
+    found = _plannable(obj, joint, index, recipe, measurer)
+    return {**found, "seconds": round(time.perf_counter() - t, 3),
+            "cpu_seconds": round(time.process_time() - c, 3)}
+
+
+def _plannable(obj, joint: str, index: int, recipe: Recipe, measurer) -> dict:
+    """Whether the build could plan variant `index` of `joint` (as its worker would)."""
     from artgen.builder.draw import draw_variant
     from artgen.render.plan import PlanError
     try:
-        variant, _ = draw_variant(obj, joint, 0, recipe.seed,
+        variant, _ = draw_variant(obj, joint, index, recipe.seed,
                                   recipe.variants.augment_config(), None,
                                   recipe.joints.others, recipe.plan, measurer)
     except PlanError as exc:
@@ -203,20 +255,22 @@ def _plannable(obj, joint: str, recipe: Recipe, measurer) -> dict:
 _WORKER: dict = {}
 
 
-def _start_worker(recipe: Recipe, plan: bool, seconds: float | None) -> None:
+def _start_worker(recipe: Recipe, plan: bool, seconds: float | None, variants: int) -> None:
     from artgen.render import get_renderer
-    _WORKER.update(recipe=recipe, seconds=seconds,
+    _WORKER.update(recipe=recipe, seconds=seconds, variants=variants,
                    measurer=get_renderer("pyrender") if plan else None)
 
 
 def _work(folder: str) -> dict:
     return census_object(Path(folder), _WORKER["recipe"], _WORKER["measurer"],
-                         _WORKER["seconds"])
+                         _WORKER["seconds"], _WORKER["variants"])
 
 
-def _reusable(row: dict, seconds: float | None) -> bool:
-    """A kept row answers for this census unless it left joints unchecked under a
-    tighter bound than this one's."""
+def _reusable(row: dict, seconds: float | None, variants: int) -> bool:
+    """A kept row answers for this census unless it checked fewer variants, or left
+    joints unchecked under a tighter bound than this one's."""
+    if row.get("variants_checked", 1) < variants:
+        return False
     if not row.get("unchecked"):
         return True
     bound = row.get("seconds_bound")
@@ -242,11 +296,12 @@ def _recipe_hash(recipe: Recipe, plan: bool) -> str:
 def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
                workers: int = 1, plan: bool = True, progress: bool = False,
                folders: list[Path] | None = None,
-               seconds: float | None = OBJECT_SECONDS) -> Census:
+               seconds: float | None = OBJECT_SECONDS, variants: int = 1) -> Census:
     """The census of every object under `root` (or of `folders`), resumed from
     `out`/census.jsonl when it was made for the same recipe; writes census.json,
     census.txt and index.html to `out` when given. `seconds` bounds each object's
-    plan checks (None: every target joint is checked)."""
+    plan checks (None: every target joint is checked); `variants`: how many variants
+    of each joint are checked (see `census_object`)."""
     from tqdm import tqdm
     folders = object_folders(root) if folders is None else sorted(map(Path, folders))
     tag = _recipe_hash(recipe, plan)
@@ -259,7 +314,8 @@ def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
         present = {f.name: f for f in folders}
         done = {r["id"]: r for r in read_jsonl(log, repair=True)
                 if _well_formed(r) and r.get("tag") == tag and r["id"] in present
-                and r["files"] == disk_files(present[r["id"]])[1] and _reusable(r, seconds)}
+                and r["files"] == disk_files(present[r["id"]])[1]
+                and _reusable(r, seconds, variants)}
     todo = [str(f) for f in folders if f.name not in done]
     bar = tqdm(total=len(folders), initial=len(folders) - len(todo), unit="object",
                desc="census", disable=not progress)
@@ -275,11 +331,11 @@ def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
         if workers > 1 and len(todo) > 1:
             ctx = mp.get_context("spawn")
             with ctx.Pool(min(workers, len(todo)), _start_worker,
-                          (recipe, plan, seconds)) as pool:   # no idle renderers
+                          (recipe, plan, seconds, variants)) as pool:   # no idle renderers
                 for row in pool.imap_unordered(_work, todo):
                     keep(row)
         else:
-            _start_worker(recipe, plan, seconds)
+            _start_worker(recipe, plan, seconds, variants)
             for folder in todo:
                 keep(_work(folder))
     finally:

@@ -6,34 +6,56 @@ smallest folders on disk in turn), each with the recipe's own views. Per job it
 measures apart what a build pays once per object (loading it), once per variant (the
 variant's draw, UVs, scene and plan) and once per view: the job is rendered at its
 full view count and at a quarter of it, after a warm-up render that starts the
-renderer. Bytes per view come from the job's real encodings. A job the plan refuses
-(a part too small to see) is skipped and said, never the end of the dry run. The
-estimate is a range over the measured jobs, in wall time on this machine and in CPU
-time (this process and its helpers), which is what a farm pays and what a build on a
-shared machine is fairly compared with.
+renderer. Bytes per view are the job's real encodings as a shard stores them (tar
+headers and padding included). It also starts one worker process as a build does
+(spawn, imports, renderer, texture bank) to measure a worker's start. A job the plan
+refuses (a part too small to see) is skipped and said, never the end of the dry run.
+
+`forecast` puts it together with what the census expects of every job
+(`Expected`): each job's chance of being planned, and the time a build spends on the
+plans it refuses. The estimate is a range over the measured jobs, in wall time on
+this machine and in CPU time (this process and all its helpers), which is what a farm
+pays and what a build on a shared machine is fairly compared with.
 """
 from __future__ import annotations
 
 import copy
-import resource
+import multiprocessing as mp
 import shutil
 import statistics
+import tarfile
 import tempfile
 import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
+import psutil
+
+from artgen.builder.census import Census, JointCounts
 from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
+from artgen.shards.tar import tar_bytes
 
 CALIBRATION_JOBS = 4
+#: what a shard adds to its samples' bytes: tar's two end blocks, and its padding to a
+#: whole record (half a record on average)
+SHARD_TAIL_BYTES = 1024 + tarfile.RECORDSIZE / 2
 
 
 def cpu_seconds() -> float:
-    """CPU seconds of this process and of its finished children (xatlas, Blender)."""
-    children = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return time.process_time() + children.ru_utime + children.ru_stime
+    """CPU seconds of this process, of its finished children and of its live
+    descendants (a Blender helper that renders Cycles views is one)."""
+    me = psutil.Process()
+    t = me.cpu_times()
+    total = t.user + t.system + t.children_user + t.children_system
+    for child in me.children(recursive=True):
+        try:
+            c = child.cpu_times()
+        except psutil.Error:        # gone since it was listed: counted once reaped
+            continue
+        total += c.user + c.system + c.children_user + c.children_system
+    return total
 
 
 @dataclass(frozen=True)
@@ -51,12 +73,12 @@ class Measured:
     cpu_view_s: float
     bytes_per_view: float
 
-    def seconds(self, objects: int, variants: float, views: int, cpu: bool = False) -> float:
-        """What a build of `variants` variants of `views` views over `objects` objects
-        would take at this job's rates."""
+    def seconds(self, loads: float, variants: float, views: int, cpu: bool = False) -> float:
+        """What `loads` object loads and `variants` variants of `views` views take at
+        this job's rates."""
         load, variant, view = ((self.cpu_load_s, self.cpu_variant_s, self.cpu_view_s) if cpu
                                else (self.load_s, self.variant_s, self.view_s))
-        return objects * load + variants * (variant + views * view)
+        return loads * load + variants * (variant + views * view)
 
 
 @dataclass(frozen=True)
@@ -82,7 +104,7 @@ class Estimate:
     """What a build costs at the rates of every calibrated job (each a `Span`)."""
     variants: float
     views: float
-    objects: int
+    shards: float
     seconds: Span               # wall seconds with one worker on this machine
     cpu_seconds: Span           # CPU seconds: core-hours on a farm
     bytes: Span
@@ -100,22 +122,40 @@ class Estimate:
 
 
 @dataclass(frozen=True)
+class Work:
+    """What a build does, in the units a calibration prices: object loads (each shard
+    loads its objects), variants rendered, views per variant, worker processes
+    started, shards written, and the CPU seconds of work priced elsewhere (planning
+    the build, the plan attempts on joints it refuses)."""
+    loads: float
+    variants: float
+    views_per_variant: int
+    workers: int = 1
+    shards: float = 1.0
+    other_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class Calibration:
     measured: list[Measured]
     skipped: list[tuple[str, str]]     # (key, why) of jobs that could not be measured
+    startup_s: float = 0.0             # a worker process's start: wall seconds
+    cpu_startup_s: float = 0.0         # and CPU seconds
 
-    def estimate(self, variants: float, objects: int, views_per_variant: int,
-                 refusing_s: float = 0.0) -> Estimate:
-        """The build's cost at each measured job's rates; `refusing_s`: the seconds its
-        workers spend on variants the plan refuses (one thread: wall and CPU alike)."""
-        m = self.measured
+    def estimate(self, work: Work) -> Estimate:
+        """`work`'s cost at each measured job's rates (the other seconds are of one
+        thread: wall and CPU alike)."""
+        def cost(m: Measured, cpu: bool) -> float:
+            start = self.cpu_startup_s if cpu else self.startup_s
+            return (m.seconds(work.loads, work.variants, work.views_per_variant, cpu)
+                    + work.workers * start + work.other_s)
+        views = work.variants * work.views_per_variant
         return Estimate(
-            variants, variants * views_per_variant, objects,
-            Span.of([x.seconds(objects, variants, views_per_variant) + refusing_s
-                     for x in m]),
-            Span.of([x.seconds(objects, variants, views_per_variant, cpu=True) + refusing_s
-                     for x in m]),
-            Span.of([x.bytes_per_view * variants * views_per_variant for x in m]), len(m))
+            work.variants, views, work.shards,
+            Span.of([cost(m, False) for m in self.measured]),
+            Span.of([cost(m, True) for m in self.measured]),
+            Span.of([m.bytes_per_view * views + work.shards * SHARD_TAIL_BYTES
+                     for m in self.measured]), len(self.measured))
 
     @property
     def bytes_per_view(self) -> Span:
@@ -151,8 +191,9 @@ def candidates(jobs: list[Job], categories: dict[str, str], seed: int) -> list[J
 
 def calibrate(recipe: Recipe, jobs: list[Job], categories: dict[str, str],
               n: int = CALIBRATION_JOBS) -> Calibration:
-    """Measure up to `n` jobs of `jobs` (see the module docstring); `categories`: object
-    name -> category, for drawing them across categories."""
+    """Measure up to `n` jobs of `jobs` and a worker's start (see the module
+    docstring); `categories`: object name -> category, for drawing them across
+    categories."""
     from artgen.builder.shard_worker import ShardWorker
     small = copy.deepcopy(recipe)
     small.plan.views = max(1, recipe.plan.views // 4)
@@ -173,7 +214,27 @@ def calibrate(recipe: Recipe, jobs: list[Job], categories: dict[str, str],
         full_worker.close()
         small_worker.close()
         shutil.rmtree(scratch, ignore_errors=True)
-    return Calibration(measured, skipped)
+    startup_s, cpu_startup_s = _worker_start(recipe) if measured else (0.0, 0.0)
+    return Calibration(measured, skipped, startup_s, cpu_startup_s)
+
+
+def _start_worker(recipe: Recipe) -> None:
+    """What a build's worker process does before its first variant."""
+    from artgen.builder.shard_worker import ShardWorker
+    worker = ShardWorker(recipe, tempfile.gettempdir())
+    worker.renderer()
+    worker.measurer()
+    worker.bank()
+    worker.close()
+
+
+def _worker_start(recipe: Recipe) -> tuple[float, float]:
+    """(wall, CPU) seconds of one worker process started as a build starts it."""
+    t, c = time.perf_counter(), cpu_seconds()
+    proc = mp.get_context("spawn").Process(target=_start_worker, args=(recipe,))
+    proc.start()
+    proc.join()
+    return time.perf_counter() - t, cpu_seconds() - c
 
 
 def _measure(job: Job, full, small, warm: bool) -> Measured:
@@ -200,4 +261,88 @@ def _measure(job: Job, full, small, warm: bool) -> Measured:
     variant_s, view_s = split(t_small, t_full)
     cpu_variant_s, cpu_view_s = split(c_small, c_full)
     return Measured(job.key, job.object, n, load, variant_s, view_s, cpu_load,
-                    cpu_variant_s, cpu_view_s, sum(map(len, members.values())) / n)
+                    cpu_variant_s, cpu_view_s, tar_bytes(members) / n)
+
+
+@dataclass(frozen=True)
+class Expected:
+    """What a build is expected to make of its planned jobs: each job's chance of being
+    planned (`Census.job_chances`; 1 without a census), the jobs known to plan (those
+    a calibration may render), and the CPU seconds its workers spend on the plans
+    they refuse."""
+    weight: dict[str, float]
+    measurable: list[Job]
+    refusing_s: float = 0.0
+    counts: JointCounts | None = None
+
+    @classmethod
+    def of(cls, jobs: list[Job], census: Census | None = None) -> "Expected":
+        if census is None:
+            return cls({j.key: 1.0 for j in jobs}, list(jobs))
+        ok, _ = census.plannable()
+        chance, refusing_s = census.job_chances(jobs)
+        return cls(chance, [j for j in jobs if (j.object, j.joint) in ok and chance[j.key]],
+                   refusing_s, census.joint_counts())
+
+    def variants(self, jobs: list[Job]) -> float:
+        return sum(self.weight[j.key] for j in jobs)
+
+
+#: a plan of at most this many jobs has every job's plan checked by the dry run's census
+#: (a larger one, variant 0 of every target joint)
+CHECK_EVERY_JOB = 400
+
+
+def censused(plan) -> list:
+    """The plan's objects a dry run's census checks (those with target joints)."""
+    if plan.recipe.objects.source == "static":
+        return []
+    return [o for o in plan.objects if not o.error and o.joints]
+
+
+def expect(plan, workers: int = 1, census_dir: str | None = None,
+           seconds: float | None = None, progress: bool = False
+           ) -> tuple[Census | None, Expected]:
+    """The census of `plan`'s objects (every job's plan checked when the plan has at
+    most CHECK_EVERY_JOB jobs, else variant 0 of every target joint, `seconds` at most
+    an object) and what it says the build will make; no census without objects to
+    check."""
+    from artgen.builder.census import run_census
+    objects = censused(plan)
+    if not objects:
+        return None, Expected.of(plan.jobs)
+    recipe = plan.recipe
+    census = run_census(recipe.objects.data_root, recipe, census_dir, workers=workers,
+                        folders=[o.folder for o in objects], progress=progress,
+                        seconds=seconds,
+                        variants=recipe.variants.per_joint
+                        if len(plan.jobs) <= CHECK_EVERY_JOB else 1)
+    return census, Expected.of(plan.jobs, census)
+
+
+def build_work(plan, expected: Expected, workers: int, scale: int = 1,
+               planning_s: float = 0.0) -> Work:
+    """What building `plan` does (the plan holding one of every `scale` objects of the
+    build: a procedural probe); `planning_s`: CPU seconds the plan took to make."""
+    def at_least_one(jobs):
+        left = 1.0
+        for j in jobs:
+            left *= 1.0 - expected.weight[j.key]
+        return 1.0 - left
+    shards = scale * sum(at_least_one(jobs) for jobs in plan.shards.values())
+    loads = scale * len({(j.shard, j.object) for j in plan.jobs})
+    return Work(loads, scale * expected.variants(plan.jobs), plan.recipe.plan.total_views,
+                min(workers, max(1, round(scale * len(plan.shards)))), shards,
+                scale * (planning_s + expected.refusing_s))
+
+
+def forecast(plan, expected: Expected, workers: int, scale: int = 1,
+             planning_s: float = 0.0, jobs: int = CALIBRATION_JOBS
+             ) -> tuple[Calibration, Estimate | None]:
+    """The dry run's calibration and estimate of building `plan` with `workers`
+    workers (None when no job could be measured); see `build_work`."""
+    categories = {o.name: o.category for o in plan.objects}
+    cal = calibrate(plan.recipe, expected.measurable, categories, jobs)
+    if not cal.measured:
+        return cal, None
+    return cal, cal.estimate(build_work(plan, expected, workers, scale, planning_s))

@@ -29,9 +29,13 @@ def cmd_build(args) -> int:
             probe = dataclasses.replace(recipe, objects=dataclasses.replace(
                 recipe.objects, per_spec=1))
             scale = recipe.objects.per_spec
+        from artgen.builder.estimate import cpu_seconds
         with tempfile.TemporaryDirectory(prefix="artgen-dry-") as tmp:
-            return dry_run(recipe, plan_build(probe, tmp), args.workers, scale, args.census,
-                           args.object_seconds or None, args.calibrate)
+            started = cpu_seconds()
+            plan = plan_build(probe, tmp)
+            return dry_run(recipe, plan, args.workers, scale, args.census,
+                           args.object_seconds or None, args.calibrate,
+                           planning_s=cpu_seconds() - started)
     summary = Build(recipe, args.out).run(args.workers, args.executor, args.ray_address,
                                           progress=not args.no_progress, qa=args.qa,
                                           allow_nonempty=args.allow_nonempty)
@@ -53,51 +57,44 @@ def ray_address(text: str) -> str:
 
 
 def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None = None,
-            object_seconds: float | None = None, calibration_jobs: int = 4) -> int:
-    """Print the objects, joints, variants and a time estimate of a planned build; for
-    a PartNet recipe the census of its objects (which target joints can be planned).
-    `scale`: the plan holds one of every `scale` procedural objects of each spec;
-    `census_dir`: a census folder (`artgen assets census --out`) whose rows are reused
-    when they were made with the same plan settings, and where new rows are kept;
-    `object_seconds` bounds each object's census (the joints left unchecked are
-    estimated from the checked ones); `calibration_jobs`: jobs measured for the time
-    and bytes (`artgen.builder.estimate`)."""
-    from artgen.builder.estimate import calibrate
+            object_seconds: float | None = None, calibration_jobs: int = 4,
+            planning_s: float = 0.0) -> int:
+    """Print the objects, joints, variants and a time estimate of a planned build, with
+    the census of its objects (which target joints can be planned: each is tried as a
+    build's worker would). `scale`: the plan holds one of every `scale` procedural
+    objects of each spec; `census_dir`: a census folder (`artgen assets census --out`)
+    whose rows are reused when they were made with the same plan settings, and where
+    new rows are kept; `object_seconds` bounds each object's census (the joints left
+    unchecked are estimated from the checked ones); `calibration_jobs`: jobs measured
+    for the time and bytes; `planning_s`: the CPU seconds `plan` took
+    (`artgen.builder.estimate`)."""
+    from artgen.builder.estimate import Expected, censused, expect, forecast
     from artgen.builder.plan import check_variant_count
     info = plan.summary()
     check_variant_count(len(plan.jobs) * scale, recipe)
-    weight = {j.key: 1.0 for j in plan.jobs}      # each job's expected share of a variant
-    measurable, refusing_s = plan.jobs, 0.0
-    if recipe.objects.source == "partnet":
-        from artgen.builder.census import format_table, run_census
-        print(f"census of {len(plan.objects)} objects with this recipe's plan settings"
+    need, fits = recipe.plan.variant_bytes, fits_memory(recipe.plan.variant_bytes)
+    if censused(plan) and fits:
+        print(f"census of {len(censused(plan))} objects with this recipe's plan settings"
               + (f" (rows of {census_dir} are reused, new ones kept there)" if census_dir
                  else "; pass --census DIR to keep it for the next dry run of these "
                       "settings"), flush=True)
-        census = run_census(recipe.objects.data_root, recipe, census_dir, workers=workers,
-                            folders=[o.folder for o in plan.objects], progress=True,
-                            seconds=object_seconds)
-        print(format_table(census))
-        ok, _ = census.plannable()
-        expected = census.expected_plannable()
-        weight = {j.key: 1.0 if (j.object, j.joint) in ok else
-                  expected.get((j.object, j.joint), 0.0) for j in plan.jobs}
-        measurable = [j for j in plan.jobs if (j.object, j.joint) in ok]
-        counts = census.joint_counts()
-        refusing_s = counts.refused_seconds * recipe.variants.per_joint
-        print("\n" + counts.sentence())
-    else:
+    census, expected = expect(plan, workers, census_dir, object_seconds, progress=True) \
+        if fits else (None, Expected.of(plan.jobs))
+    if census is not None:
+        if recipe.objects.source == "partnet":
+            from artgen.builder.census import format_table
+            print(format_table(census))
+        print("\n" + expected.counts.sentence())
+    if recipe.objects.source != "partnet":
         rows = [{"name": o.name, "category": o.category or "-", "split": o.split,
                  "joints": ",".join(o.joints) or "-", "note": o.error[:60] or ""}
                 for o in plan.objects]
         print_table(rows, [("name", "object"), ("category", "category"), ("split", "split"),
                            ("joints", "target joints"), ("note", "problem")])
     views_per = recipe.plan.total_views
-    split_variants = {k: scale * sum(weight[j.key] for j in plan.jobs if j.split == k)
+    split_variants = {k: scale * expected.variants([j for j in plan.jobs if j.split == k])
                       for k in info["variants_per_split"]}
     variants = sum(split_variants.values())
-    per_shard = recipe.shards.samples_per_shard
-    shards = sum(-(-round(v) // per_shard) for v in split_variants.values())
     if scale > 1:
         print(f"\n(planned from 1 object of each spec; the recipe makes {scale} of each, "
               "so the counts below are scaled; splits are then drawn over all of them)")
@@ -105,34 +102,32 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
           f"unusable), {info['joints'] * scale} target joints, about {variants:.0f} variants "
           f"({', '.join(f'{k} {v:.0f}' for k, v in split_variants.items())}), "
           f"{variants * views_per:.0f} views of {recipe.plan.camera.width}x"
-          f"{recipe.plan.camera.height} on {recipe.render.backend}, {shards} shards")
-    _print_dominant(plan, weight, views_per)
-    need, fits = recipe.plan.variant_bytes, fits_memory(recipe.plan.variant_bytes)
+          f"{recipe.plan.camera.height} on {recipe.render.backend}")
+    _print_dominant(plan, expected.weight, views_per)
     print(f"memory: a worker holds about {human_bytes(need)} per variant while it renders, "
           f"so it needs {human_bytes(need / MEMORY_SHARE)} or more; this machine "
           f"({machine()}) {'has that' if fits else 'has not'}")
-    if measurable and not fits:
-        print("no calibration: this machine cannot render the recipe; run the dry run on "
-              "a machine like the farm's workers")
+    if expected.measurable and not fits:
+        print("no census and no calibration: this machine cannot render the recipe; run "
+              "the dry run on a machine like the farm's workers")
         return 0
-    if not measurable:
+    if not expected.measurable:
         return 0
-    categories = {o.name: o.category for o in plan.objects}
-    cal = calibrate(recipe, measurable, categories, calibration_jobs)
+    cal, est = forecast(plan, expected, workers, scale, planning_s, calibration_jobs)
     for key, why in cal.skipped:
         print(f"calibration skipped {key}: {why}")
-    if not cal.measured:
+    if est is None:
         print("no calibration: no job of the recipe could be rendered here (see above)")
         return 0
-    objects = scale * len({j.object for j in plan.jobs if weight[j.key] > 0})
-    est = cal.estimate(variants, objects, views_per, refusing_s)
-    names = ", ".join(f"{m.object} ({categories.get(m.object) or '-'})" for m in cal.measured)
+    category = {o.name: o.category or "-" for o in plan.objects}
+    names = ", ".join(f"{m.object} ({category.get(m.object, '-')})" for m in cal.measured)
     print(f"calibration: {len(cal.measured)} jobs measured ({names}), each with its "
           f"{views_per} views on {recipe.render.backend}; per view "
           f"{cal.view_s.text(1e3)} ms and {cal.bytes_per_view.text(1e-3)} kB "
-          "(mean, and the lowest-highest job)")
+          f"(mean, and the lowest-highest job); a worker starts in {cal.startup_s:.1f} s")
     print(f"this machine ({machine()}): about {est.minutes(workers).text(fmt='.1f')} min "
-          f"with {workers} worker(s), {est.bytes.text(show=human_bytes)} of shards")
+          f"with {workers} worker(s), {est.shards:.0f} shards, "
+          f"{est.bytes.text(show=human_bytes)}")
     print(f"for a farm: {est.views:.0f} views, {human_bytes(est.bytes.mean)}, about "
           f"{est.core_hours.text()} CPU core-hours on {recipe.render.backend} "
           + ("(GPU-hours: measure on a GPU machine with benchmarks/gpu.sh)"

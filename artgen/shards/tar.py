@@ -29,6 +29,12 @@ def sample_sha256(members: dict[str, bytes]) -> str:
     return h.hexdigest()
 
 
+def tar_bytes(members: dict[str, bytes]) -> int:
+    """Bytes these members take in a tar: a 512-byte header each and its data padded
+    to 512 (a whole tar adds two zero blocks and pads to tarfile.RECORDSIZE)."""
+    return sum(512 + -(-len(data) // 512) * 512 for data in members.values())
+
+
 def write_tar(path: str | Path, samples: Iterable[tuple[str, dict[str, bytes]]]) -> Path:
     """Write `(key, members)` samples to `path` atomically; returns the path."""
     with atomic(path) as f:
