@@ -139,7 +139,8 @@ def dry_run_table() -> list[str]:
     if r is None:
         return _missing("dry_run.py")
     rows = []
-    for name, x in r["rows"].items():
+    for x in sorted(r["rows"].values(), key=lambda x: (x["case"] != "shared", x["size"],
+                                                       x["backend"] != "pyrender")):
         p, b = x["predicted"], x["built"]
         rows.append([x["case"], f"{x['size'][0]} x {x['size'][1]} px", x["backend"],
                      x["load_average"], f"{p['variants']:g} / {b['samples']}",
@@ -188,12 +189,15 @@ def farm_table() -> list[str]:
     r = _load("farm")
     if r is None:
         return _missing("farm.py")
+    def hours(x):
+        lo, hi = x["core_hours_range"]
+        return f"{x['core_hours']:,} ({lo:,}-{hi:,})"
     return _table(["root", "folders", "objects in the recipe", "target joints", "variants",
-                   "views", "s/view", "shards", "core-hours", "core-hours per object",
-                   "MB per object"],
+                   "views", "s/view", "shards", "core-hours (range)",
+                   "core-hours per object", "MB per object"],
                   [[x["root"], f"{x['folders']:,}", f"{x['objects_in_recipe']:,}",
                     f"{x['target_joints']:,}", f"{x['variants']:,}", f"{x['views']:,}",
-                    r["seconds_per_view"], human_bytes(x["bytes"]), f"{x['core_hours']:,}",
+                    r["seconds_per_view"], human_bytes(x["bytes"]), hours(x),
                     x["core_hours_per_object_in_recipe"],
                     round(x["bytes_per_object_in_recipe"] / 1e6)] for x in r["roots"]])
 
@@ -204,14 +208,16 @@ def farm_readme() -> list[str]:
     if r is None:
         return _missing("farm.py")
     shared, big = r["roots"]
-    return [f"`--dry-run` prints views, bytes and core-hours from this machine's measured "
-            f"rate: the paper's recipe ({r['backend']}, {r['size'][0]} px, "
-            f"{r['views_per_variant']} views per variant) came to "
-            f"{shared['core_hours_per_object_in_recipe']} core-hours and "
+    lo, hi = (round(x, -1) for x in big["core_hours_range"])
+    return [f"`--dry-run` prints views, bytes and core-hours from a calibration of "
+            f"{len(r['calibrated_on'])} of the recipe's jobs on this machine: the paper's "
+            f"recipe ({r['backend']}, {r['size'][0]} px, {r['views_per_variant']} views per "
+            f"variant) came to {shared['core_hours_per_object_in_recipe']} core-hours and "
             f"{round(shared['bytes_per_object_in_recipe'] / 1e6)} MB of shards per object in "
             f"its categories; a PartNet-Mobility-sized root of {big['folders']:,} folders "
             f"(copies of the shared objects, {big['objects_in_recipe']:,} in the recipe's "
-            f"categories) about {round(big['core_hours'], -1):,.0f} core-hours and "
+            f"categories) about {round(big['core_hours'], -1):,.0f} core-hours "
+            f"({lo:,.0f}-{hi:,.0f} over the calibrated jobs) and "
             f"{human_bytes(big['bytes'])} ([docs/benchmarks.md](docs/benchmarks.md#planning-a-farm-"
             "from-a-dry-run))."]
 
