@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -203,24 +204,31 @@ def run_protocol(protocol: str, args) -> None:
     seeds = args.seeds[:1] if args.quick else args.seeds
     names = [(arm, steps, seed) for steps in budgets for seed in seeds for arm in plan[steps]
              if arm in args.arms]
-    for start in range(0, len(names), args.parallel):
-        wave = [n for n in names[start:start + args.parallel]
-                if not (results / f"{run_name(*n)}.json").is_file()]
-        jobs = []
-        for arm, steps, seed in wave:
-            name = run_name(arm, steps, seed)
-            path = out / "inputs" / f"{name}.toml"
-            path.write_text(toml_text(config(arm, steps, seed,
-                                             "val" if "val" not in builds else None)))
-            jobs.append(stages.start(
-                f"train {name}", "larm", "train", path, "--build", builds["data"], "--out",
-                out / name, "--no-progress", env={"OMP_NUM_THREADS": "1"},
-                done=out / name / "checkpoints" / f"step_{steps:08d}.pt"))
-        for job in jobs:
-            stages.finish(job)
-        for arm, steps, seed in wave:
-            score_run(stages, out, results, protocol, arm, steps, seed, val_build,
-                      test_build, samples, scoring)
+    pending = [n for n in names if not (results / f"{run_name(*n)}.json").is_file()]
+    running: list = []                  # (name, its training stage), `parallel` at most
+
+    def train(arm: str, steps: int, seed: int):
+        name = run_name(arm, steps, seed)
+        path = out / "inputs" / f"{name}.toml"
+        path.write_text(toml_text(config(arm, steps, seed,
+                                         "val" if "val" not in builds else None)))
+        return stages.start(
+            f"train {name}", "larm", "train", path, "--build", builds["data"], "--out",
+            out / name, "--no-progress", env={"OMP_NUM_THREADS": "1"},
+            done=out / name / "checkpoints" / f"step_{steps:08d}.pt")
+
+    while pending or running:           # a finished training makes room for the next
+        while pending and len(running) < args.parallel:
+            n = pending.pop(0)
+            running.append((n, train(*n)))
+        while not (finished := [r for r in running if r[1] is None
+                                or r[1].process.poll() is not None]):
+            time.sleep(5)
+        n, job = finished[0]
+        running.remove(finished[0])
+        stages.finish(job)
+        score_run(stages, out, results, protocol, *n, val_build, test_build, samples,
+                  scoring)
     picture(stages, out, results, figures, protocol, max(budgets), builds["paired"])
 
 

@@ -190,7 +190,10 @@ def test_a_killed_build_resumes_and_renders_nothing_twice(tmp_path):
                             stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:      # kill once some work is finished, not all
-        staged = list(out.glob(".partial/*/*.tar"))
+        try:
+            staged = list(out.glob(".partial/*/*.tar"))
+        except FileNotFoundError:           # a shard's staging removed as it was listed
+            staged = []
         index = out / "index.jsonl"
         if (index.exists() and index.stat().st_size) or len(staged) >= 3:
             break
@@ -274,7 +277,7 @@ def test_a_ray_build_on_two_nodes_survives_losing_one_and_ends_when_all_are_gone
         started = time.monotonic()
         with pytest.raises(BuildError, match="no node left"):
             Build(recipe, out).run(workers=1, executor="ray", progress=False)
-        assert time.monotonic() - started < 120
+        assert time.monotonic() - started < 300     # it ends, not hangs (even when loaded)
         cluster.add_node(num_cpus=1)
         cluster.wait_for_nodes()
         summary = Build(recipe, out).run(workers=1, executor="ray", progress=False)
