@@ -193,7 +193,7 @@ def farm_table() -> list[str]:
         lo, hi = x["core_hours_range"]
         return f"{x['core_hours']:,} ({lo:,}-{hi:,})"
     return _table(["root", "folders", "objects in the recipe", "target joints", "variants",
-                   "views", "s/view", "shards", "core-hours (range)",
+                   "views", "s/view (wall, here)", "shards", "core-hours (range)",
                    "core-hours per object", "MB per object"],
                   [[x["root"], f"{x['folders']:,}", f"{x['objects_in_recipe']:,}",
                     f"{x['target_joints']:,}", f"{x['variants']:,}", f"{x['views']:,}",
