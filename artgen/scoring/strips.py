@@ -30,7 +30,7 @@ def strip(models: dict[str, Predictor], build: str, key: str, states=STRIP_STATE
         return (not set(views.values()) & set(every["inputs"]), int(moved.sum()))
     chosen = [max(seen, key=rank)[round(q, 6)] for q in states]
     rows = {"inputs": np.concatenate(list(given.rgb.permute(0, 2, 3, 1).numpy()), 1),
-            "": [f"q = {q:g}" for q in states]}
+            "q": [f"{q:g}" for q in states]}
     for label, predictor in models.items():
         pred = predictor(given, [every["cameras"][i] for i in chosen], list(states))
         rows[label] = np.concatenate([p["rgb"] for p in pred], 1)
