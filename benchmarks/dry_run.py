@@ -28,8 +28,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from artgen.builder import Build, load_recipe, plan_build  # noqa: E402
-from artgen.builder.estimate import cpu_seconds, expect, forecast  # noqa: E402
+from artgen.builder import Build, load_recipe  # noqa: E402
+from artgen.builder.estimate import cpu_seconds, expect, forecast, timed_plan  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 
@@ -68,9 +68,8 @@ def recipe_for(case: str, size: str, backend: str, root: Path):
 def predict(recipe, out: Path, census_dir: Path) -> dict:
     """The dry run's figures, as `artgen build --dry-run --workers 2 --object-seconds 0`
     computes them (every joint checked: the views can be exact)."""
-    t, cpu = time.perf_counter(), cpu_seconds()
-    plan = plan_build(recipe, out)
-    planning_s = cpu_seconds() - cpu
+    t = time.perf_counter()
+    plan, planning_s = timed_plan(recipe, out)
     _, expected = expect(plan, WORKERS, str(census_dir), seconds=None)
     cal, est = forecast(plan, expected, WORKERS, planning_s=planning_s)
     return {"variants": round(est.variants, 1), "views": round(est.views),

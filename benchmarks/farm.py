@@ -26,9 +26,9 @@ sys.path.insert(0, str(ROOT))
 
 from artgen import resources  # noqa: E402
 from artgen.assets.partnet_folder import PartNetFolder  # noqa: E402
-from artgen.builder import load_recipe, plan_build  # noqa: E402
-from artgen.builder.estimate import Estimate, Expected, build_work, cpu_seconds, expect, \
-    forecast  # noqa: E402
+from artgen.builder import load_recipe  # noqa: E402
+from artgen.builder.estimate import Estimate, Expected, build_work, expect, forecast, \
+    timed_plan  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 from plan import SHARED, synthetic_root  # noqa: E402
 
@@ -72,9 +72,7 @@ def main() -> None:
     recipe = load_recipe(resources.folder("asset_specs") / "larm_paper.toml",
                          data_root=str(SHARED))
     with tempfile.TemporaryDirectory() as tmp:
-        started = cpu_seconds()
-        plan = plan_build(recipe, Path(tmp) / "shared")
-        planning_s = cpu_seconds() - started
+        plan, planning_s = timed_plan(recipe, Path(tmp) / "shared")
         _, expected = expect(plan, args.workers, progress=True)
         cal, est = forecast(plan, expected, args.farm, planning_s=planning_s,
                             jobs=args.calibrate)
@@ -83,9 +81,7 @@ def main() -> None:
         originals = [f.path.name for f in PartNetFolder.under(SHARED)]
         shared = _costs("the shared objects", len(originals), plan, est)
         big_root = synthetic_root(args.objects, Path(tmp) / "root")
-        started = cpu_seconds()
-        big = plan_build(_over(recipe, big_root), Path(tmp) / "big")
-        big_planning_s = cpu_seconds() - started
+        big, big_planning_s = timed_plan(_over(recipe, big_root), Path(tmp) / "big")
         sized = _costs("PartNet-Mobility-sized", args.objects, big, cal.estimate(build_work(
             big, _copies(expected, plan, big, originals), args.farm,
             planning_s=big_planning_s)))

@@ -137,6 +137,7 @@ def test_a_procedural_dry_run_checks_the_plans_it_counts(tmp_path, capsys):
     assert main(["build", str(recipe), "--dry-run", "--calibrate", "1"]) == 0
     text = capsys.readouterr().out
     assert "3 target joints: 1 can be planned, 2 are refused" in text
+    assert "of 3 further variants checked, 2 are refused" in text    # every job checked
     said = re.search(r"about (\d+) variants", text).group(1)
     shards = re.search(r"with 1 worker\(s\), (\d+) shards", text).group(1)
     out = tmp_path / "built"

@@ -320,6 +320,14 @@ def expect(plan, workers: int = 1, census_dir: str | None = None,
     return census, Expected.of(plan.jobs, census)
 
 
+def timed_plan(recipe: Recipe, out) -> tuple:
+    """`plan_build(recipe, out)` and the CPU seconds it took (a build plans too)."""
+    from artgen.builder.plan import plan_build
+    started = cpu_seconds()
+    plan = plan_build(recipe, out)
+    return plan, cpu_seconds() - started
+
+
 def build_work(plan, expected: Expected, workers: int, scale: int = 1,
                planning_s: float = 0.0) -> Work:
     """What building `plan` does (the plan holding one of every `scale` objects of the

@@ -15,7 +15,7 @@ from artgen.shards.folder import BuildFolder
 
 def cmd_build(args) -> int:
     """Build a dataset from a recipe (or, with --dry-run, print what it would do)."""
-    from artgen.builder import Build, load_recipe, plan_build
+    from artgen.builder import Build, load_recipe
     recipe = load_recipe(args.recipe, data_root=args.data_root)
     if not args.dry_run and not args.out:
         raise UsageError("build needs --out DIR (or --dry-run)")
@@ -29,13 +29,11 @@ def cmd_build(args) -> int:
             probe = dataclasses.replace(recipe, objects=dataclasses.replace(
                 recipe.objects, per_spec=1))
             scale = recipe.objects.per_spec
-        from artgen.builder.estimate import cpu_seconds
+        from artgen.builder.estimate import timed_plan
         with tempfile.TemporaryDirectory(prefix="artgen-dry-") as tmp:
-            started = cpu_seconds()
-            plan = plan_build(probe, tmp)
+            plan, planning_s = timed_plan(probe, tmp)
             return dry_run(recipe, plan, args.workers, scale, args.census,
-                           args.object_seconds or None, args.calibrate,
-                           planning_s=cpu_seconds() - started)
+                           args.object_seconds or None, args.calibrate, planning_s)
     summary = Build(recipe, args.out).run(args.workers, args.executor, args.ray_address,
                                           progress=not args.no_progress, qa=args.qa,
                                           allow_nonempty=args.allow_nonempty)
@@ -73,8 +71,8 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
     info = plan.summary()
     check_variant_count(len(plan.jobs) * scale, recipe)
     need, fits = recipe.plan.variant_bytes, fits_memory(recipe.plan.variant_bytes)
-    if censused(plan) and fits:
-        print(f"census of {len(censused(plan))} objects with this recipe's plan settings"
+    if fits and (checked := censused(plan)):
+        print(f"census of {len(checked)} objects with this recipe's plan settings"
               + (f" (rows of {census_dir} are reused, new ones kept there)" if census_dir
                  else "; pass --census DIR to keep it for the next dry run of these "
                       "settings"), flush=True)
