@@ -110,3 +110,8 @@ class FolderBusy(ArtgenError):
     """A folder another process is writing (a build holds its output folder's lock)."""
 
     exit_code = 3
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``timeout``, Slurm, Kubernetes) taken as Ctrl-C is: whatever a command
+    holds (a build's lease, its workers) is given back on the way out."""

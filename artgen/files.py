@@ -13,7 +13,7 @@ import os
 import re
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import Any, BinaryIO, Callable, Iterator
 
 import numpy as np
 
@@ -89,12 +89,15 @@ def parse_json(data: str | bytes, where: str):
         raise DataError(f"{where}: not valid JSON ({exc})") from None
 
 
-def read_jsonl(path: str | Path, repair: bool = False) -> list[dict]:
+def read_jsonl(path: str | Path, repair: bool = False, where: str | None = None,
+               parse: Callable[[dict, str], Any] | None = None) -> list:
     """The complete lines of a JSON-lines log ([] when it does not exist). A torn last
     line (a crash mid-append) is skipped; with `repair` (the log's one writer, before it
     appends) it is also cut off the file, which is never followed through a link. A
-    line that is not a JSON record is a DataError naming the file and line."""
+    line that is not a JSON record is a DataError naming the file (as `where` names it,
+    the path by default) and line; `parse(record, "FILE:LINE")` types each record."""
     path = Path(path)
+    where = str(path) if where is None else where
     if not os.path.lexists(path):
         return []
     fd = open_own(path, os.O_RDWR if repair else os.O_RDONLY)
@@ -106,11 +109,11 @@ def read_jsonl(path: str | Path, repair: bool = False) -> list[dict]:
     records = []
     for number, line in enumerate(good.decode(errors="replace").splitlines(), 1):
         if line.strip():
-            record = parse_json(line, f"{path}:{number}")
+            record = parse_json(line, f"{where}:{number}")
             if not isinstance(record, dict):
-                raise DataError(f"{path}:{number}: expected a JSON object, got "
+                raise DataError(f"{where}:{number}: expected a JSON object, got "
                                 f"{type(record).__name__}")
-            records.append(record)
+            records.append(record if parse is None else parse(record, f"{where}:{number}"))
     return records
 
 

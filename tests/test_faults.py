@@ -307,6 +307,8 @@ def test_a_shard_that_crashes_its_worker_the_same_way_ends_as_a_recorded_failure
     path = recipe_file(tmp_path, extra="\n[render]\nretries = 1\n")
     recipe = load_recipe(path)
     out = tmp_path / "b"
+    out.mkdir()
+    Build(recipe, out)._claim_folder()     # the folder is this recipe's build, begun
     from artgen.builder.plan import plan_build
     plan = plan_build(recipe, out)
     shard, jobs = next(iter(plan.shards.items()))

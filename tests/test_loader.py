@@ -224,7 +224,7 @@ def test_persistent_workers_see_each_epoch(many_shards):
 def test_epochs_shuffle_from_the_seed_and_resume_skips_what_was_consumed(many_shards):
     def order(seed, epoch, workers=0, consumed=0):
         ds = LarmShards(many_shards, inputs=2, seed=seed)
-        ds.resume(epoch, consumed)
+        ds.resume(epoch, consumed, batch_size=1, drop_last=False)
         return [k for b in DataLoader(ds, batch_size=1, num_workers=workers)
                 for k in b["key"]]
     first = order(0, 0)
@@ -246,7 +246,7 @@ def test_resume_as_the_trainer_uses_it_delivers_every_sample_once(request, fixtu
     ds = LarmShards(folder, inputs=2, seed=5)
 
     def order(epoch, workers, batch, consumed=0, stop=None):
-        ds.resume(epoch, consumed, batch)
+        ds.resume(epoch, consumed, batch_size=batch, drop_last=True)
         keys = []
         for b in DataLoader(ds, batch_size=batch, num_workers=workers, drop_last=True):
             keys += b["key"]
@@ -272,7 +272,9 @@ def test_a_rank_outside_the_world_is_refused(many_shards):
         with pytest.raises(UsageError, match="need a whole world_size >= 1 and 0 <= rank"):
             LarmShards(many_shards, rank=rank, world_size=world)
     with pytest.raises(UsageError, match="consumed -1"):
-        LarmShards(many_shards).resume(0, -1)
+        LarmShards(many_shards).resume(0, -1, batch_size=1, drop_last=False)
+    with pytest.raises(TypeError, match="batch_size"):     # never left to a default
+        LarmShards(many_shards).resume(0, 4)
     with pytest.raises(UsageError, match="epoch 9223372036854775808"):
         LarmShards(many_shards).set_epoch(2 ** 63)
 

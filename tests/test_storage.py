@@ -214,7 +214,7 @@ def test_a_store_that_refuses_writes_stops_before_anything_renders(recipe_path, 
     register_implementation("refusing", Refusing, clobber=True)
     code = main(["build", str(recipe_path), "--out", "refusing://bkt/x", "--no-progress"])
     err = capsys.readouterr().err
-    assert code == 3 and "refusing://bkt/x: refuses writes (permission denied)" in err, err
+    assert code == 3 and "refusing://bkt/x: not authorised to write (permission denied" in err, err
     assert Refusing.store == {}
 
 

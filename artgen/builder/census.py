@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from artgen.assets.partnet_folder import PartNetFolder
-from artgen.builder.plan import load_entry, provenance, target_joints
+from artgen.builder.plan import load_entry, provenance, target_joints, untargeted
 from artgen.builder.recipe import Recipe
 from artgen.files import append_jsonl, read_jsonl, write_bytes, write_json
 from artgen.pictures import html_page
@@ -212,6 +212,7 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
     for j in obj.joints.values():
         row["joints"][j.type] = row["joints"].get(j.type, 0) + 1
     row["targets"] = target_joints(obj, recipe)
+    row["untargeted"] = untargeted(obj, recipe)
     row["kinds"] = {j: obj.joints[j].type for j in row["targets"]}
     if measurer is not None:
         def late() -> bool:
@@ -393,7 +394,8 @@ def _note(row: dict) -> str:
     left = row.get("unchecked", [])
     late = (f"{len(left)} joints not checked within the object's {row['seconds_bound']:g} s "
             "(--object-seconds)" if left else "")
-    return "; ".join([x for x in [repairs, late] if x] + opened + bad)
+    return "; ".join([x for x in [repairs, late, row.get("untargeted", "")] if x]
+                     + opened + bad)
 
 
 MAX_CELL = 32             # characters of a table cell; a longer one is folded or cut

@@ -21,7 +21,7 @@ from typing import Callable
 
 from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
-from artgen.builder.shard_worker import count_lost_attempt
+from artgen.builder.shard_worker import count_lost_attempt, finish_shard
 from artgen.shards.folder import BuildFolder
 from artgen.errors import StorageError, storage_error
 
@@ -29,14 +29,15 @@ Task = tuple[str, list[Job]]
 STARTUP_S = 300.0    # extra time a fresh worker gets before its first variant starts
 
 
-def _worker_main(conn, recipe: Recipe, out: str, log: str, url: str | None) -> None:
+def _worker_main(conn, recipe: Recipe, out: str, log: str, url: str | None,
+                 owner: str | None) -> None:
     fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     sys.stdout = open(1, "w", buffering=1, closefd=False)
     sys.stderr = open(2, "w", buffering=1, closefd=False)
     from artgen.builder.shard_worker import ShardWorker
-    worker = ShardWorker(recipe, out, url)
+    worker = ShardWorker(recipe, out, url, owner)
     try:
         while True:
             task = conn.recv()
@@ -76,6 +77,7 @@ class LocalExecutor:
     workers: int = 1
     attempts: dict[str, int] = field(default_factory=dict)
     url: str | None = None          # a build published there (workers upload shards)
+    owner: str | None = None        # under the lease of this owner
 
     def _start(self, slot: _Slot) -> None:
         ctx = mp.get_context("spawn")
@@ -85,7 +87,7 @@ class LocalExecutor:
         slot.log = str(logs / f"worker-{slot.number}.log")
         slot.proc = ctx.Process(target=_worker_main, daemon=True,
                                 args=(theirs, self.recipe, str(self.out), slot.log,
-                                      self.url))
+                                      self.url, self.owner))
         slot.proc.start()
         theirs.close()
         slot.conn, slot.task, slot.key = ours, None, None
@@ -96,19 +98,24 @@ class LocalExecutor:
         except OSError:
             return ""
 
-    def _lost(self, slot: _Slot, why: str, queue: deque) -> None:
-        """The worker hung or died: kill it, count the attempt, requeue the shard."""
+    def _lost(self, slot: _Slot, why: str, queue: deque,
+              on_result: Callable[[dict], None]) -> None:
+        """The worker hung or died: kill it, count the attempt, requeue the shard (or,
+        once every variant of it is recorded as failed, finish it here)."""
         shard, jobs = slot.task
         if slot.proc.is_alive():
             slot.proc.kill()
         slot.proc.join()
-        count_lost_attempt(BuildFolder(self.out), shard, jobs, slot.key, self.attempts,
-                           self.recipe.render.retries, why, self._log_tail(slot))
-        queue.appendleft(slot.task)
+        if count_lost_attempt(BuildFolder(self.out), shard, jobs, slot.key, self.attempts,
+                              self.recipe.render.retries, why, self._log_tail(slot)):
+            queue.appendleft(slot.task)
+        else:
+            on_result(finish_shard(BuildFolder(self.out), shard, jobs))
         self._start(slot)
 
     def run(self, tasks: list[Task], on_result: Callable[[dict], None],
-            on_start: Callable[[str], None] = lambda key: None) -> None:
+            on_start: Callable[[str], None] = lambda key: None,
+            on_tick: Callable[[], None] = lambda: None) -> None:
         queue = deque(tasks)
         slots = [_Slot(k) for k in range(max(1, min(self.workers, len(tasks))))]
         for slot in slots:
@@ -116,6 +123,7 @@ class LocalExecutor:
         timeout = self.recipe.render.timeout_s
         try:
             while queue or any(s.task for s in slots):
+                on_tick()
                 for slot in slots:
                     if slot.task is None and queue:
                         slot.task = queue.popleft()
@@ -141,13 +149,14 @@ class LocalExecutor:
                                     break
                         except (EOFError, OSError):
                             self._lost(slot, f"worker died (exit {slot.proc.exitcode})",
-                                       queue)
+                                       queue, on_result)
                             continue
                     elif slot.proc.sentinel in ready and not slot.proc.is_alive():
-                        self._lost(slot, f"worker died (exit {slot.proc.exitcode})", queue)
+                        self._lost(slot, f"worker died (exit {slot.proc.exitcode})", queue,
+                                   on_result)
                     elif slot.task is not None and now - slot.since > (
                             timeout if slot.key else timeout + STARTUP_S):
-                        self._lost(slot, f"timed out after {timeout:g}s", queue)
+                        self._lost(slot, f"timed out after {timeout:g}s", queue, on_result)
         except BaseException:             # a stopped build waits for no worker
             for slot in slots:
                 if slot.proc is not None and slot.proc.is_alive():

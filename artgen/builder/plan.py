@@ -13,6 +13,7 @@ sorted by key and cut into shards of ``samples_per_shard``.
 from __future__ import annotations
 
 import zlib
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -35,6 +36,7 @@ class ObjectEntry:
     split: str = "train"
     joints: list[str] = field(default_factory=list)
     error: str = ""                     # why it cannot be used (recorded as a failure)
+    note: str = ""                      # why it has no target joint (it makes no sample)
 
 
 @dataclass
@@ -209,6 +211,21 @@ def target_joints(obj, recipe: Recipe) -> list[str]:
     return names
 
 
+def untargeted(obj, recipe: Recipe) -> str:
+    """Why `obj` has no joint the recipe targets ("" when it has some)."""
+    if target_joints(obj, recipe):
+        return ""
+    movable = obj.movable_joints()
+    if not movable:
+        return "no movable joint"
+    types = sorted(set(recipe.joints.types))
+    if not any(j.type in types for j in movable):
+        kinds = Counter(j.type for j in movable)
+        return (f"no joint of the recipe's types ({', '.join(types)}); it has "
+                + ", ".join(f"{n} {t}" for t, n in sorted(kinds.items())))
+    return "its joints of the recipe's types have no limits"
+
+
 def _split(entries: list[ObjectEntry], recipe: Recipe) -> None:
     held = set(recipe.split.held_out_categories)
     rest = []
@@ -295,7 +312,8 @@ def plan_build(recipe: Recipe, out: str | Path) -> BuildPlan:
         origins[name] = provenance(obj, name, kind)
         entries.append(ObjectEntry(name, str(folder), obj.category, joints=joints,
                                    error=f"joint name '{bad}' {name_problem(bad)}: it "
-                                   "cannot make a sample key" if bad else ""))
+                                   "cannot make a sample key" if bad else "",
+                                   note="" if joints else untargeted(obj, recipe)))
     _check_size(entries, recipe)
     _split([e for e in entries if not e.error], recipe)
     own = (out / "objects").resolve()

@@ -24,7 +24,7 @@ from typing import Callable
 
 from artgen.builder.local import STARTUP_S, Task
 from artgen.builder.recipe import Recipe
-from artgen.builder.shard_worker import count_lost_attempt
+from artgen.builder.shard_worker import count_lost_attempt, finish_shard
 from artgen.shards.folder import BuildFolder
 from artgen.errors import BuildError, StorageError, storage_error
 
@@ -33,13 +33,14 @@ READY_S = 60.0           # a replacement worker that no node takes in this time 
 
 
 class _ShardActor:
-    def __init__(self, recipe: Recipe, out: str, url: str | None = None):
+    def __init__(self, recipe: Recipe, out: str, url: str | None = None,
+                 owner: str | None = None):
         from artgen.builder.shard_worker import ShardWorker
         if url:                       # no shared folder: this node's own working copy
             import ray
             from artgen.storage import cache_folder
             out = str(cache_folder(url, "nodes", ray.get_runtime_context().get_node_id()[:16]))
-        self.worker = ShardWorker(recipe, out, url)
+        self.worker = ShardWorker(recipe, out, url, owner)
 
     def ready(self, token: str | None) -> str | None:
         """Answers once the actor has a node and its worker is made: None when this node
@@ -96,6 +97,7 @@ class RayExecutor:
     starting: dict = field(default_factory=dict)    # ready ref -> (replacement, asked at)
     token: Path | None = None                       # the file every node must see
     url: str | None = None          # a build published there: no shared folder needed
+    owner: str | None = None        # under the lease of this owner
 
     def _init(self):
         import ray
@@ -113,7 +115,8 @@ class RayExecutor:
         return ray
 
     def run(self, tasks: list[Task], on_result: Callable[[dict], None],
-            on_start: Callable[[str], None] = lambda key: None) -> None:
+            on_start: Callable[[str], None] = lambda key: None,
+            on_tick: Callable[[], None] = lambda: None) -> None:
         ray = self._init()
         actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_ShardActor)
         # an actor takes a CPU: more actors than the cluster has CPUs would never start
@@ -123,7 +126,8 @@ class RayExecutor:
             log.warning("ray: %d workers asked for, the cluster has %d CPUs: using %d",
                         self.workers, cpus, cpus)
         n = max(1, min(self.workers, len(tasks), cpus))
-        actors = [actor_cls.remote(self.recipe, str(self.out), self.url) for _ in range(n)]
+        actors = [actor_cls.remote(self.recipe, str(self.out), self.url, self.owner)
+                  for _ in range(n)]
         self.token = None if self.url else write_token(self.out)
         try:
             self._check_seen(ray.get([a.ready.remote(self._token()) for a in actors],
@@ -136,6 +140,7 @@ class RayExecutor:
         self.starting.clear()
         try:
             while queue or running:
+                on_tick()
                 self._take_started(ray, idle, running, queue)
                 while idle and queue:
                     actor, task = idle.popleft(), queue.popleft()
@@ -150,7 +155,7 @@ class RayExecutor:
                     try:
                         result = ray.get(ref)
                     except Exception as exc:    # the actor died (crash, OOM, node lost)
-                        self._replace(ray, actor_cls, actor, task, queue,
+                        self._replace(ray, actor_cls, actor, task, queue, on_result,
                                       f"worker died: {type(exc).__name__}")
                         continue
                     if "storage" in result:
@@ -164,7 +169,7 @@ class RayExecutor:
                     limit = self.recipe.render.timeout_s * len(task[1]) + STARTUP_S
                     if now - since > limit:
                         running.pop(ref)
-                        self._replace(ray, actor_cls, actor, task, queue,
+                        self._replace(ray, actor_cls, actor, task, queue, on_result,
                                       f"timed out after {limit:.0f}s")
         finally:
             for actor in [*idle, *(a for a, _, _ in running.values()),
@@ -183,22 +188,27 @@ class RayExecutor:
     def _check_seen(self, answers) -> None:
         unseen = sorted({a for a in answers if a})
         if unseen and self.url:
-            raise BuildError(f"{self.url}: Ray node {', '.join(unseen)} cannot write it; "
+            from artgen.storage import shown
+            raise BuildError(f"{shown(self.url)}: Ray node {', '.join(unseen)} cannot write it; "
                              "every node uploads its shards there")
         if unseen:
             raise BuildError(f"{self.out}: Ray node {', '.join(unseen)} does not see the "
                              "output folder; every node writes its shards there, so it "
                              "must be on a filesystem all nodes mount at the same path")
 
-    def _replace(self, ray, actor_cls, actor, task, queue, why: str) -> None:
-        """Kill `actor`, count the attempt, queue the shard again, and ask for a fresh
-        actor; it joins the workers once a node has taken it (`_take_started`)."""
+    def _replace(self, ray, actor_cls, actor, task, queue, on_result, why: str) -> None:
+        """Kill `actor`, count the attempt, queue the shard again (or finish it here
+        once all its variants are recorded as failed), and ask for a fresh actor; it
+        joins the workers once a node has taken it (`_take_started`)."""
         ray.kill(actor)
         shard, jobs = task
-        count_lost_attempt(BuildFolder(self.out), shard, jobs, None, self.attempts,
-                           self.recipe.render.retries, why)
-        queue.appendleft(task)
-        fresh = actor_cls.remote(self.recipe, str(self.out), self.url)
+        folder = BuildFolder(self.out)
+        if count_lost_attempt(folder, shard, jobs, None, self.attempts,
+                              self.recipe.render.retries, why):
+            queue.appendleft(task)
+        else:
+            on_result(finish_shard(folder, shard, jobs))
+        fresh = actor_cls.remote(self.recipe, str(self.out), self.url, self.owner)
         self.starting[fresh.ready.remote(self._token())] = (fresh, time.monotonic())
 
     def _take_started(self, ray, idle, running, queue) -> None:

@@ -20,6 +20,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from artgen import __version__
+from artgen.builder.lease import LeaseLost
 from artgen.builder.plan import BuildPlan, plan_build
 from artgen.builder.recipe import Recipe
 from artgen.contract import SCHEMA_VERSION, is_shard_name
@@ -99,8 +100,9 @@ class Build:
         self.folder = BuildFolder(cache_folder(self.remote.url) if self.remote
                                   else local_path(out))
         self.out = self.folder.path
-        self.where = self.remote.url if self.remote else str(self.out)
+        self.where = self.remote.shown if self.remote else str(self.out)
         self.card = True             # whether the dataset card is artgen's to write
+        self.lease = None            # a URL build's lease while it runs
         self._published = 0.0
 
     def _claim_folder(self) -> None:
@@ -169,49 +171,71 @@ class Build:
                        progress: bool, qa: bool, allow_nonempty: bool) -> BuildSummary:
         if self.out.exists() and not self.out.is_dir():
             raise BuildError(f"{self.out} exists and is not a folder")
-        if self.out.is_dir() and not allow_nonempty:
-            self._refuse_foreign(self.folder.foreign_entries())
+        if self.out.is_dir() and not self.folder.build_path.exists():
+            self._check_unowned([p.name for p in self.out.iterdir()], allow_nonempty)
         self.out.mkdir(parents=True, exist_ok=True)
         with self.folder.lock():
             self.folder.clean_temporaries()
             self._claim_folder()
             return self._run(workers, executor, ray_address, progress, qa)
 
-    def _refuse_foreign(self, foreign: list[str]) -> None:
-        if foreign:
-            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+    def _check_unowned(self, names: list[str], allow_nonempty: bool) -> None:
+        """Refuse a folder (or URL) that holds no build but other entries, unless
+        `allow_nonempty`; and always one whose entries a build would overwrite."""
+        foreign, taken = self.folder.unowned(names)
+
+        def listed(names: list[str]) -> str:
+            return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+        if taken:
+            raise BuildError(f"{self.where} holds no artgen build ({BuildFolder.BUILD} is "
+                             f"missing) but entries named as a build's own ({listed(taken)}):"
+                             " they are not artgen's and a build would overwrite them; move "
+                             "them or choose a new folder")
+        if foreign and not allow_nonempty:
             raise BuildError(f"{self.where} is not empty and holds no artgen build "
-                             f"({shown}): choose a new folder, or pass --allow-nonempty "
-                             "to build beside those files")
+                             f"({listed(foreign)}): choose a new folder, or pass "
+                             "--allow-nonempty to build beside those files")
 
     def _run_at_url(self, workers: int, executor: str, ray_address: str | None,
                     progress: bool, qa: bool, allow_nonempty: bool) -> BuildSummary:
         """The build at a URL: the storage checked before anything renders, the URL
         leased, its bookkeeping pulled into the local copy, the run, what it made
-        published."""
-        from artgen.builder.publish import leased, publish, pull
+        published (each publication and upload only while the lease is this build's)."""
+        from artgen.builder.lease import Lease
+        from artgen.builder.publish import pull
         remote = self.remote
         remote.check_writable()
-        there = remote.sizes()
-        if BuildFolder.BUILD not in there and not allow_nonempty:
-            self._refuse_foreign(self.folder.foreign_names(there))
+        there = remote.entries()
+        if BuildFolder.BUILD not in there:
+            self._check_unowned(list(there), allow_nonempty)
         self.out.mkdir(parents=True, exist_ok=True)
-        with self.folder.lock(), leased(remote):
+        with self.folder.lock(), Lease(remote).held() as self.lease:
             pull(remote, self.folder)
             self.folder.clean_temporaries()
             self._claim_folder()
-            publish(remote, self.folder, [BuildFolder.BUILD])
+            self._publish([BuildFolder.BUILD])
             return self._run(workers, executor, ray_address, progress, qa)
 
     def _publish(self, names=None, now: bool = True) -> None:
         """A URL build's bookkeeping to its URL (`now`: else only once every
-        PUBLISH_EVERY_S)."""
+        PUBLISH_EVERY_S), once its lease is renewed: never after it was lost."""
         if self.remote is None or (not now and time.monotonic() - self._published
                                    < PUBLISH_EVERY_S):
             return
         from artgen.builder.publish import BOOKKEEPING, publish
+        self.lease.renew()
         publish(self.remote, self.folder, names or BOOKKEEPING)
         self._published = time.monotonic()
+
+    def _where_of(self, name: str) -> str:
+        """A file of the build as messages name it (at a URL: its URL, not the copy)."""
+        return f"{self.where}/{name}"
+
+    def _tick(self) -> None:
+        """What the executor calls between its steps: a URL build stops there once its
+        lease is lost."""
+        if self.remote is not None:
+            self.lease.check()
 
     def _run(self, workers: int, executor: str, ray_address: str | None, progress: bool,
              qa: bool) -> BuildSummary:
@@ -220,10 +244,13 @@ class Build:
             from artgen.builder.publish import publish_objects
             publish_objects(self.remote, self.folder)
         self.folder.index_path.touch()          # a build folder has an index, even empty
-        index = {e.key: e for e in (IndexEntry.parse(r, str(self.folder.index_path))
-                                    for r in read_jsonl(self.folder.index_path, repair=True))}
-        failures = standing_failures(read_jsonl(self.folder.failures_path, repair=True),
-                                     index)
+        folder = self.folder
+        index = {e.key: e for e in read_jsonl(folder.index_path, repair=True,
+                                               where=self._where_of(folder.INDEX),
+                                               parse=IndexEntry.parse)}
+        failures = standing_failures(read_jsonl(folder.failures_path, repair=True,
+                                                where=self._where_of(folder.FAILURES),
+                                                parse=FailureRecord.checked), index)
         retried = {k for k, r in failures.items() if r.get("retry")}
         if retried:
             log.info("%d variants failed for the machine's reasons (a helper lost, a "
@@ -274,13 +301,16 @@ class Build:
 
         try:
             if tasks:
-                run_tasks(self.recipe, self.out, tasks, on_result, on_start, workers,
-                          executor, ray_address, self.remote.url if self.remote else None)
-        except (StorageError, OSError):
+                run_tasks(self.recipe, self.out, tasks, on_result, on_start, self._tick,
+                          workers, executor, ray_address,
+                          self.remote.url if self.remote else None,
+                          self.lease.owner if self.lease else None)
+        except (StorageError, OSError) as exc:
             try:                         # say what exists, if the disk still takes it
                 self.write_manifest(plan, index, failures)
-                self._publish()
-            except OSError:
+                if not isinstance(exc, LeaseLost):
+                    self._publish()
+            except (StorageError, OSError):
                 pass
             raise
         finally:
@@ -348,15 +378,18 @@ class Build:
                                     if s["split"] == split) for split in SPLITS}).encode())
 
 
-def run_tasks(recipe, out, tasks, on_result, on_start, workers: int, executor: str,
-              ray_address: str | None, url: str | None = None) -> None:
-    """Render `tasks` with the executor; `url`: the build is published there."""
+def run_tasks(recipe, out, tasks, on_result, on_start, on_tick, workers: int,
+              executor: str, ray_address: str | None, url: str | None = None,
+              owner: str | None = None) -> None:
+    """Render `tasks` with the executor, `on_tick` called between its steps; `url`: the
+    build is published there, under the lease of `owner`."""
     if executor == "local":
         from artgen.builder.local import LocalExecutor
-        LocalExecutor(recipe, out, workers, url=url).run(tasks, on_result, on_start)
+        LocalExecutor(recipe, out, workers, url=url, owner=owner).run(
+            tasks, on_result, on_start, on_tick)
     elif executor == "ray":
         from artgen.builder.ray_executor import RayExecutor
-        RayExecutor(recipe, out, workers, ray_address, url=url).run(tasks, on_result,
-                                                                     on_start)
+        RayExecutor(recipe, out, workers, ray_address, url=url, owner=owner).run(
+            tasks, on_result, on_start, on_tick)
     else:
         raise BuildError(f"unknown executor '{executor}' (choose local or ray)")

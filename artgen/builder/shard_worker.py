@@ -13,29 +13,34 @@ scene and GL context, or a Blender worker, are expensive to start).
 from __future__ import annotations
 
 import json
+import logging
 import traceback
 from pathlib import Path
 from typing import Callable
 
 from artgen.builder.plan import Job
 from artgen.builder.recipe import Recipe
-from artgen.contract import META, Provenance
+from artgen.contract import Provenance
 from artgen.errors import HelperLost, storage_error
 from artgen.host import check_memory
 from artgen.files import write_json
 from artgen.shards.folder import BuildFolder, FailureRecord, IndexEntry
-from artgen.shards.tar import read_tar, sample_sha256, write_tar
+from artgen.shards.tar import ShardError, read_tar, read_whole, sample_sha256, write_tar
+
+log = logging.getLogger(__name__)
 
 
 class ShardWorker:
     """Renders shards of one recipe; reuses objects, texture bank, renderer and the
     renderer that measures plans (the same one when the backend measures)."""
 
-    def __init__(self, recipe: Recipe, out: str | Path, url: str | None = None):
+    def __init__(self, recipe: Recipe, out: str | Path, url: str | None = None,
+                 owner: str | None = None):
         from artgen.storage import Remote
         self.recipe = recipe
         self.folder = BuildFolder(out)
-        self.remote = Remote(url) if url else None     # the build is published there
+        self.remote = Remote(url) if url else None     # the build is published there,
+        self.owner = owner                             # under this build's lease
         self._objects: dict[str, object] = {}
         self._renderer = None
         self._measurer = None
@@ -138,7 +143,11 @@ class ShardWorker:
             folder.stage(shard, job.key, members, views)
         result = finish_shard(self.folder, shard, jobs)
         if self.remote is not None and folder.shard_path(shard).is_file():
+            from artgen.builder.lease import LeaseLost, holds
             from artgen.builder.publish import publish_shard
+            if not holds(self.remote, self.owner):
+                raise LeaseLost(f"{self.remote.shown}: this build lost its lease; {shard} "
+                                "is not uploaded")
             publish_shard(self.remote, folder, shard)
         return result
 
@@ -157,11 +166,14 @@ def record_failure(folder: BuildFolder, job: Job, stage: str, error: BaseExcepti
 
 def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: str | None,
                        attempts: dict[str, int], retries: int, why: str,
-                       stderr: str = "") -> None:
+                       stderr: str = "") -> bool:
     """A worker hung or died on `key` (None: on the shard's next unfinished variant, or
     writing the shard when none is left): count the attempt and, past `retries`,
     record the variant (or every variant of the shard not yet recorded) as failed, so
-    the requeued shard skips it. Shared by the executors."""
+    the requeued shard skips it. Whether to requeue the shard: not once every variant
+    is recorded as failed (the executor then finishes it with `finish_shard`, and a
+    worker that dies before it looks at its variants is never respawned forever).
+    Shared by the executors."""
     def recorded(j: Job) -> bool:
         return folder.failed_path(shard, j.key).exists()
 
@@ -170,27 +182,35 @@ def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: st
                     and not recorded(j)), None)
     counter = key if key is not None else f"shard:{shard}"
     attempts[counter] = attempts.get(counter, 0) + 1
-    if attempts[counter] <= retries:
-        return
-    folder.partial_dir(shard).mkdir(parents=True, exist_ok=True)
-    lost = [j for j in jobs if j.key == key] if key is not None else \
-        [j for j in jobs if not recorded(j)]
-    what = "" if key is not None else " writing the shard"
-    for job in lost:
-        record_failure(folder, job, "render", f"{why}{what} ({attempts[counter]} attempts)",
-                       stderr=stderr, retry=True)
+    if attempts[counter] > retries:
+        folder.partial_dir(shard).mkdir(parents=True, exist_ok=True)
+        lost = [j for j in jobs if j.key == key] if key is not None else \
+            [j for j in jobs if not recorded(j)]
+        what = "" if key is not None else " writing the shard"
+        for job in lost:
+            record_failure(folder, job, "render",
+                           f"{why}{what} ({attempts[counter]} attempts)", stderr=stderr,
+                           retry=True)
+    return not all(recorded(j) for j in jobs)
 
 
 def stage_written(folder: BuildFolder, shard: str, jobs: list[Job]) -> None:
     """Stage the samples a written shard already holds (a rerun that retries one of
-    its variants renders only that one; the others keep their bytes and checksums)."""
+    its variants renders only that one; the others keep their bytes and checksums).
+    A shard that is not whole (cut short, corrupt, not a tar) gives nothing back: its
+    samples are rendered again, and the shard written anew replaces it."""
     path = folder.shard_path(shard)
     if not path.is_file():
         return
     wanted = {j.key for j in jobs}
-    for key, members in read_tar(path).items():
+    try:
+        samples = read_whole(path)
+    except ShardError as exc:
+        log.warning("%s; its samples are rendered again", exc)
+        return
+    for key, (meta, members) in samples.items():
         if key in wanted and folder.staged_views(shard, key) is None:
-            folder.stage(shard, key, members, len(json.loads(members[META])["views"]))
+            folder.stage(shard, key, members, len(meta["views"]))
 
 
 def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:

@@ -85,7 +85,7 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
         print("\n" + expected.counts.sentence())
     if recipe.objects.source != "partnet":
         rows = [{"name": o.name, "category": o.category or "-", "split": o.split,
-                 "joints": ",".join(o.joints) or "-", "note": o.error[:60] or ""}
+                 "joints": ",".join(o.joints) or "-", "note": (o.error or o.note)[:60]}
                 for o in plan.objects]
         print_table(rows, [("name", "object"), ("category", "category"), ("split", "split"),
                            ("joints", "target joints"), ("note", "problem")])

@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 
 from artgen import __version__
 from artgen.cli import assets, build, data, larm, recon, view
-from artgen.errors import STORAGE_ERRNOS, ArtgenError
+from artgen.errors import STORAGE_ERRNOS, ArtgenError, Terminated
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,8 +27,16 @@ def main(argv: list[str] | None = None) -> int:
     space, no permission, a folder another build holds); anything else is a bug and
     shows its traceback."""
     args = build_parser().parse_args(argv)
+    on_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if on_main else None
     try:
         return args.func(args)
+    except Terminated:
+        print("artgen: stopped by SIGTERM", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print("artgen: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:   # output piped into `head` and the like
         sys.stderr.close()
         return 0
@@ -36,6 +46,14 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         print(f"artgen: error: {e}", file=sys.stderr)
         return 3 if e.errno in STORAGE_ERRNOS else 2
+    finally:
+        if on_main:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _terminate(signum, frame) -> None:
+    """SIGTERM unwinds the command as Ctrl-C does (leases released, workers ended)."""
+    raise Terminated()
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """`artgen view`: a sample (or an object folder) in 3D, in the browser or as a picture."""
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -32,12 +33,19 @@ def cmd_view(args) -> int:
         from artgen.view.scene import scene_of
         if _is_object(source):
             raise UsageError("--screenshot draws a build's sample: give a build folder")
+        shot = Path(args.screenshot)
+        if shot.suffix.lower() != ".png" or shot.is_dir():
+            raise UsageError(f"--screenshot {shot}: expected a .png file name")
+        if not shot.parent.is_dir():
+            raise UsageError(f"--screenshot {shot}: no such folder {shot.parent}")
         build = BuildFolder(source)
         key = args.key or build.require().index()[0].key
         scene = scene_of(build, key, args.stride)
-        Image.fromarray(picture(scene, args.q)).save(args.screenshot)
+        Image.fromarray(picture(scene, args.q)).save(shot)
         print(f"{key}: {len(scene.cameras)} cameras, {len(scene.cloud.xyz):,} points -> "
-              f"{args.screenshot}")
+              f"{shot}")
+        for problem in scene.problems:
+            print(f"artgen: warning: {key}: not drawn: {problem}", file=sys.stderr)
         return 0
     from artgen.view.server import ObjectViewer, Viewer
     viewer = (ObjectViewer(source, args.host, args.port) if _is_object(source) else

@@ -71,9 +71,22 @@ def read_torch_file(path: str | Path, what: str, device="cpu"):
     try:
         return torch.load(path, map_location=device, weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises several kinds here
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DataError(f"{path}: not a {what} file artgen can load safely (tensors and "
-                        f"plain values only): {first}") from None
+                        f"plain values only): {_refusal(path, exc)}") from None
+
+
+def _refusal(path: Path, exc: Exception) -> str:
+    """Why torch's safe loader refused `path`, in artgen's words: the objects it would
+    have had to build (named from the pickle's opcodes, nothing run; escaped), else
+    the kind of failure. Never torch's advice to load it unsafely."""
+    try:
+        unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception:  # noqa: BLE001 - not a torch file at all
+        unsafe = []
+    if unsafe:
+        shown = ", ".join(ascii(g) for g in unsafe[:3]) + (", ..." if len(unsafe) > 3 else "")
+        return f"it holds objects of {shown}, which artgen never unpickles"
+    return f"it does not read as a torch file ({type(exc).__name__})"
 
 
 def save(path: Path, state: dict) -> None:

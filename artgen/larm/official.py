@@ -98,6 +98,45 @@ def _tokenizer_order(columns: int, channels: int, patch: int) -> np.ndarray:
     return np.concatenate([order, np.arange(order.size, columns)])   # q stays last
 
 
+WEIGHT_DTYPES = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+
+
+def _named(name: str) -> str:
+    """A tensor's name as a message shows it: escaped (a name from a file may hold
+    terminal escapes, a right-to-left override or a newline)."""
+    return ascii(name)
+
+
+def check_tensors(tensors: dict, path: str) -> None:
+    """Refuse, naming the tensor, what a conversion must not take: a sparse or
+    non-float tensor, tensors that declare more than the file holds (stride-0,
+    ``expand``ed views: copying them would allocate what the file only claims), and
+    weights that are NaN or infinite. Checked in that order, before anything is
+    copied."""
+    for name, t in tensors.items():
+        if t.layout != torch.strided:
+            raise DataError(f"{path}: tensor {_named(PREFIX + name)} is {t.layout} (weights "
+                            "are dense tensors)")
+        if t.dtype not in WEIGHT_DTYPES:
+            raise DataError(f"{path}: tensor {_named(PREFIX + name)} is {t.dtype}, not a "
+                            "float tensor of weights")
+    storages = {t.untyped_storage().data_ptr(): t.untyped_storage().nbytes()
+                for t in tensors.values()}
+    held = sum(storages.values())
+    declared = sum(t.numel() * t.element_size() for t in tensors.values())
+    if declared > held:
+        worst = max(tensors, key=lambda k: tensors[k].numel() * tensors[k].element_size()
+                    - tensors[k].untyped_storage().nbytes())
+        raise DataError(f"{path}: its tensors declare {declared:,} bytes but the file holds "
+                        f"{held:,} for them (e.g. {_named(PREFIX + worst)}, a view that "
+                        "repeats its storage); refused before anything is copied")
+    for name, t in tensors.items():
+        if not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise DataError(f"{path}: tensor {_named(PREFIX + name)} holds {bad:,} NaN or "
+                            "infinite weights")
+
+
 def _unwrap(state, path: str) -> dict:
     """The decoder's tensors of a loaded file, without ``module.`` and ``decoder.``."""
     if isinstance(state, dict) and state.get("format") == checkpoint.FORMAT:
@@ -110,10 +149,11 @@ def _unwrap(state, path: str) -> dict:
     out = {}
     for key, value in state.items():
         if not isinstance(key, str) or not torch.is_tensor(value):
-            raise DataError(f"{path}: not a LARM state dict ({key!r} is not a named tensor)")
+            raise DataError(f"{path}: not a LARM state dict ({ascii(key)} is not a named "
+                            "tensor)")
         name = key[len("module."):] if key.startswith("module.") else key
         if not name.startswith(PREFIX):
-            raise DataError(f"{path}: not a LARM state dict ({key!r} is not under "
+            raise DataError(f"{path}: not a LARM state dict ({_named(key)} is not under "
                             "'[module.]decoder.')")
         out[name[len(PREFIX):]] = value
     return out
@@ -162,7 +202,8 @@ def to_artgen(tensors: dict, config: ModelConfig, path: str = "<state dict>"
               for k, v in to_official(reference, config).items()}
     dropped = sorted(PREFIX + k for k in tensors if k.startswith(DROPPED))
     kept = {k: v for k, v in tensors.items() if not k.startswith(DROPPED)}
-    problems = [f"decoder.{k} is no tensor of LARM's model" for k in sorted(set(kept) - set(wanted))]
+    problems = [f"{_named(PREFIX + k)} is no tensor of LARM's model"
+                for k in sorted(set(kept) - set(wanted))]
     problems += [f"no tensor decoder.{k}" for k in sorted(set(wanted) - set(kept))]
     problems += [f"decoder.{k} has shape {tuple(kept[k].shape)}, not {tuple(shape)}"
                  for k, shape in wanted.items() if k in kept and kept[k].shape != shape]
@@ -170,6 +211,7 @@ def to_artgen(tensors: dict, config: ModelConfig, path: str = "<state dict>"
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
         raise DataError(f"{path}: not the LARM model its shapes describe: "
                         + "; ".join(problems[:3]) + more)
+    check_tensors(kept, path)
     out = {}
     for name, value in kept.items():
         stem, _, leaf = name.rpartition(".")

@@ -198,7 +198,8 @@ class Trainer:
         """Batches forever, epoch after epoch, from the recorded data position."""
         d, o = self.config.data, self.config.optim
         while True:
-            self.dataset.resume(self.epoch, self.consumed, o.batch_size, drop_last=True)
+            self.dataset.resume(self.epoch, self.consumed, batch_size=o.batch_size,
+                                drop_last=True)
             loader = DataLoader(self.dataset, batch_size=o.batch_size, num_workers=d.workers,
                                 drop_last=True, pin_memory=self.device.type == "cuda")
             got = False

@@ -19,7 +19,7 @@ import logging
 import os
 import re
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Iterator
 
@@ -34,16 +34,28 @@ SPLITS = ("train", "val", "test", "heldout")
 INDEX_NAME = "index.jsonl"
 
 
+_KINDS = {"str": str, "int": int, "bool": bool, "dict": dict, "list": list}
+
+
 def _typed(cls, record, where: str):
     """`cls` from a JSON record's fields (extra fields are ignored: a newer writer);
-    a DataError naming `where` when one is missing or the record is not an object."""
+    a DataError naming `where` and the fields when one is missing or of another kind,
+    or the record is not an object."""
     if not isinstance(record, dict):
         raise DataError(f"{where}: expected a JSON object, got {type(record).__name__}")
-    names = {f.name for f in fields(cls)}
-    try:
-        return cls(**{k: v for k, v in record.items() if k in names})
-    except TypeError as exc:
-        raise DataError(f"{where}: {exc}") from None
+    what = f"not an artgen {cls.__name__} record"
+    missing = [f.name for f in fields(cls) if f.name not in record
+               and f.default is MISSING and f.default_factory is MISSING]
+    if missing:
+        raise DataError(f"{where}: {what} (it lacks {', '.join(missing)})")
+    for f in fields(cls):
+        kind = _KINDS.get(str(f.type))
+        value = record.get(f.name)
+        if f.name in record and kind and (not isinstance(value, kind) or
+                                          (kind is int and isinstance(value, bool))):
+            raise DataError(f"{where}: {what} ('{f.name}' is a {type(value).__name__}, "
+                            f"not a {kind.__name__})")
+    return cls(**{f.name: record[f.name] for f in fields(cls) if f.name in record})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,6 +106,15 @@ class FailureRecord:
         return cls(key=key, object=object, joint=joint, shard=shard, stage=stage,
                    error=text.splitlines()[0] if text else repr(error), detail=text[-2000:],
                    traceback_tail=trace[-2000:], stderr_tail=stderr[-2000:], retry=retry)
+
+    @classmethod
+    def parse(cls, record, where: str = "failures.jsonl") -> "FailureRecord":
+        return _typed(cls, record, where)
+
+    @classmethod
+    def checked(cls, record, where: str) -> dict:
+        """A failure log's line as a record's dict, once it parses as one."""
+        return cls.parse(record, where).record()
 
     def record(self) -> dict:
         return asdict(self)
@@ -160,6 +181,10 @@ class BuildFolder:
     def where(self) -> str:
         """The build as messages name it."""
         return str(self.path)
+
+    def where_of(self, name: str) -> str:
+        """A file of the build as messages name it (at a URL: its URL, not the copy)."""
+        return f"{self.where}/{name}"
 
     # -- files ------------------------------------------------------------------------
     @property
@@ -275,19 +300,20 @@ class BuildFolder:
         m = re.fullmatch(r"\.(.+)\.tmp-\d+", name)
         return bool(m and self.WRITTEN.fullmatch(m.group(1)))
 
-    def foreign_entries(self) -> list[str]:
-        """What lies in this folder that no artgen build wrote (a folder that holds no
-        build yet): a build refuses such a folder unless asked to share it."""
-        if self.build_path.exists():
-            return []
-        return self.foreign_names(p.name for p in self.path.iterdir())
+    #: the names a build writes in its folder (a user's file of such a name would be lost)
+    OWN = frozenset({BUILD, MANIFEST, INDEX, FAILURES, PARTIAL, LOGS, LOCK, "objects", "qa"})
 
-    def foreign_names(self, names) -> list[str]:
-        """Of a folder's (or a URL's) entry `names`, those no artgen build writes."""
-        own = {self.BUILD, self.MANIFEST, self.INDEX, self.FAILURES, self.PARTIAL, self.LOGS,
-               self.LOCK, "objects", "qa"}          # a README.md there is a user's
-        return sorted(n for n in names if n not in own and not is_shard_name(n)
-                      and not self.is_temporary(n))
+    def unowned(self, names) -> tuple[list[str], list[str]]:
+        """Of the entries `names` of a folder (or a URL prefix) that holds no
+        ``build.json``, (those that are not artgen's, of those the ones named as a
+        build's own files). Without build.json nothing there is artgen's but a lock, a
+        write probe and build.json's own temporary: a user's manifest.json or index.jsonl
+        is the user's, and a build would overwrite it."""
+        from artgen.storage import PROBE_PREFIX
+        foreign = sorted(n for n in names if n != self.LOCK and not n.startswith(PROBE_PREFIX)
+                         and re.fullmatch(r"\.build\.json\.tmp-\d+", n) is None)
+        return foreign, [n for n in foreign if n in self.OWN or is_shard_name(n)
+                         or self.is_temporary(n)]
 
     # -- reading ----------------------------------------------------------------------
     def is_build(self) -> bool:
@@ -301,19 +327,22 @@ class BuildFolder:
 
     def index(self, split: str | None = None) -> list[IndexEntry]:
         """Index entries (of `split`), in file order."""
-        entries = [IndexEntry.parse(r, str(self.index_path)) for r in read_jsonl(self.index_path)]
+        entries = read_jsonl(self.index_path, where=self.where_of(self.INDEX),
+                             parse=IndexEntry.parse)
         return [e for e in entries if split is None or e.split == split]
 
     def failures(self) -> list[dict]:
         """The failures that stand (see :func:`standing_failures`), in file order."""
         keys = {e.key for e in self.index()} if self.index_path.is_file() else set()
-        return list(standing_failures(read_jsonl(self.failures_path), keys).values())
+        return list(standing_failures(read_jsonl(
+            self.failures_path, where=self.where_of(self.FAILURES),
+            parse=FailureRecord.checked), keys).values())
 
     def manifest(self) -> Manifest:
         if not self.manifest_path.is_file():
             raise DataError(f"{self.where}: no {self.MANIFEST} (not a build folder?)")
-        return Manifest.parse(parse_json(self.manifest_path.read_bytes(),
-                                         str(self.manifest_path)), str(self.manifest_path))
+        where = self.where_of(self.MANIFEST)
+        return Manifest.parse(parse_json(self.manifest_path.read_bytes(), where), where)
 
     def shards(self, split: str | None = None) -> list[str]:
         """Names of the shards holding indexed samples (of `split`), sorted; a DataError
@@ -325,6 +354,12 @@ class BuildFolder:
         """Shard name -> its indexed samples (of `split`; of those, the ones in `keys`),
         sorted by name, from one reading of the index; a DataError when the split has
         no samples."""
+        return self.indexed(split, keys)[0]
+
+    def indexed(self, split: str | None = None, keys: set[str] | None = None
+                ) -> tuple[dict[str, int], set[str]]:
+        """(`shard_counts`, the keys they count): what a reader of the split reads,
+        and nothing a shard holds that the index does not name."""
         entries = self.require().index(split)
         if not entries:
             raise DataError(f"{self.where}: no samples"
@@ -340,7 +375,7 @@ class BuildFolder:
             if missing:
                 log.warning("%s: %d of the %d keys asked for are not in split '%s' (e.g. "
                             "'%s')", self.where, len(missing), len(keys), split, missing[0])
-        return counts
+        return counts, {e.key for e in entries if keys is None or e.key in keys}
 
     def samples(self, split: str | None = None) -> Iterator[tuple[str, dict[str, bytes]]]:
         """(key, members) of every sample of the shards of `split` (or all), in order."""
@@ -402,7 +437,7 @@ class RemoteBuild(BuildFolder):
 
     @property
     def where(self) -> str:
-        return self.remote.url
+        return self.remote.shown
 
     def shard_path(self, name: str) -> str:                   # type: ignore[override]
         return self.remote.uri(name)

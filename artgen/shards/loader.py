@@ -103,8 +103,8 @@ class LarmShards(IterableDataset):
     `split` is read from the index, the shards streamed from the URL) or a list of
     shard paths/URLs; `keys` keeps only those samples. `size` is (H, W) or an int; None
     keeps the stored size. Call :meth:`set_epoch` each epoch (it reaches DataLoader
-    workers, persistent ones included); ``resume(epoch, consumed, batch_size,
-    drop_last)`` skips what a run already consumed of that epoch (``consumed``: samples
+    workers, persistent ones included); ``resume(epoch, consumed, batch_size=,
+    drop_last=)`` skips what a run already consumed of that epoch (``consumed``: samples
     this rank's DataLoader delivered, in batches of the DataLoader's `batch_size`): the
     rest of the epoch is exactly the samples not yet seen, in the order the
     uninterrupted run would have delivered them (with DataLoader workers the skip
@@ -142,12 +142,12 @@ class LarmShards(IterableDataset):
                  mode: str = "larm", keys: Sequence[str] | None = None,
                  on_error: str = "raise", shuffle_buffer: int = SHUFFLE_BUFFER,
                  balance: str = "pad"):
-        self.keys = set(keys) if keys else None
+        self.keys = set(keys) if keys else None       # the samples read (None: all)
         self.counts: dict[str, int] | None = None     # samples per shard, when known
         if names_a_build(source):
             build = open_build(source)
-            self.counts = {str(build.shard_path(name)): n
-                           for name, n in build.shard_counts(split, self.keys).items()}
+            counts, self.keys = build.indexed(split, self.keys)    # what the index names
+            self.counts = {str(build.shard_path(name)): n for name, n in counts.items()}
             self.urls = list(self.counts)
             _warn_if_incomplete(build)
         else:
@@ -187,19 +187,24 @@ class LarmShards(IterableDataset):
         return int(self._shared.values[1])
 
     def set_epoch(self, epoch: int) -> None:
-        self.resume(epoch, 0)
+        self._check("epoch", epoch)
+        self._shared.values[:2] = [epoch, 0]
 
-    def resume(self, epoch: int, consumed: int, batch_size: int = 1,
-               drop_last: bool = True) -> None:
+    def resume(self, epoch: int, consumed: int, *, batch_size: int, drop_last: bool) -> None:
         """Start `epoch` after the `consumed` samples this rank's DataLoader (of
-        `batch_size` and `drop_last`) already delivered of it."""
+        `batch_size` and `drop_last`, as it was made) already delivered of it. Both are
+        required: with DataLoader workers the samples to skip depend on them, and a
+        default would skip the wrong ones without a word."""
         for name, value, lo in (("epoch", epoch, 0), ("consumed", consumed, 0),
                                 ("batch_size", batch_size, 1)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
-                    or not lo <= value < 2 ** 63:
-                raise UsageError(f"{name} {value!r}: expected a whole number in "
-                                 f"[{lo}, 2**63)")
+            self._check(name, value, lo)
         self._shared.values[:] = [epoch, consumed, batch_size, int(bool(drop_last))]
+
+    @staticmethod
+    def _check(name: str, value, lo: int = 0) -> None:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+                or not lo <= value < 2 ** 63:
+            raise UsageError(f"{name} {value!r}: expected a whole number in [{lo}, 2**63)")
 
     def assignment(self, reader: int, readers: int) -> Assignment:
         """What reader `reader` of `readers` reads this epoch."""

@@ -8,14 +8,15 @@ the index), None reads them all.
 """
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from artgen.contract import META, decode
+from artgen.contract import decode
+from artgen.errors import DataError
 from artgen.shards.folder import open_build
+from artgen.shards.tar import iter_shard
 
 Q_BINS = 10                 # joint-state histogram bins over [0, 1]
 
@@ -88,9 +89,14 @@ def stats(folder: str | Path, max_samples: int | None = None) -> dict:
             wanted.setdefault(e.shard, set()).add(e.key)
     split_of = {e.key: e.split for e in index}
     for shard, keys in sorted(wanted.items()):
-        for key, members in build.read_shard(shard).items():
-            if key in keys:
-                per_split[split_of[key]].add_sample(json.loads(members[META]), members)
+        url = str(build.shard_path(shard))
+        for key, meta, members in iter_shard(url, lambda k, m: k in keys):
+            try:
+                per_split[split_of[key]].add_sample(meta, members)
+            except (KeyError, TypeError, ValueError, DataError) as exc:
+                raise DataError(f"{url}: sample {key} cannot be read ({type(exc).__name__}: "
+                                f"{exc}); `artgen shards verify` lists what is wrong") \
+                    from None
     files = {} if manifest else build.shard_files()
     shards = manifest.shards if manifest else {
         name: {"bytes": files.get(name, 0)} for name in sorted({e.shard for e in index})}

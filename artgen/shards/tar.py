@@ -78,6 +78,24 @@ def read_tar(path: str | Path, stream=None) -> dict[str, dict[str, bytes]]:
     return out
 
 
+def read_whole(path: str | Path) -> dict[str, tuple[dict, dict[str, bytes]]]:
+    """Every sample of a shard artgen wrote, ``{key: (meta, members)}``, only if the
+    shard is whole: a ShardError naming it when it is cut short, corrupt, not a USTAR
+    tar or holds a sample without a usable meta.json (what a rerun may take back
+    without rendering must be exactly what was written)."""
+    out = {}
+    try:
+        with open(path, "rb") as stream:
+            for key, meta, members in _ustar_samples(stream, lambda k, m: True, str(path)):
+                if not isinstance(meta, dict) or not isinstance(meta.get("views"), list):
+                    raise ShardError(f"{path}: sample {key}'s {META} lists no views")
+                out[key] = (meta, members)
+    except NotUstar:
+        raise ShardError(f"{path}: not a shard artgen wrote (a member of another tar "
+                         "format)") from None
+    return out
+
+
 #: want(key, meta) -> True (read every member), False (skip the sample) or a set of
 #: member names to read.
 Want = Callable[[str, dict], "bool | set[str]"]
