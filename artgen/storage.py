@@ -75,8 +75,9 @@ def _botocore_error(exc: BaseException, where: str, verb: str) -> StorageError |
                             "bucket names are 3-63 lowercase letters, digits, dots and "
                             "hyphens)")
     if isinstance(exc, (boto.ConnectionError, boto.HTTPClientError)):
-        endpoint = shown(getattr(exc, "kwargs", {}).get("endpoint_url") or "its endpoint")
-        return StorageError(f"{where}: the storage cannot be reached ({endpoint}: "
+        endpoint = urlsplit(getattr(exc, "kwargs", {}).get("endpoint_url") or "")
+        at = f"{shown(f'{endpoint.scheme}://{endpoint.netloc}')}: " if endpoint.netloc else ""
+        return StorageError(f"{where}: the storage cannot be reached ({at}"
                             f"{type(exc).__name__}) while trying to {verb}")
     if isinstance(exc, boto.BotoCoreError):
         return StorageError(f"{where}: the storage client failed to {verb} "

@@ -62,3 +62,28 @@ def pytest_collection_modifyitems(config, items):
     slow = Counter(item.path for item in items if item.get_closest_marker("slow"))
     first_seen = {path: k for k, path in enumerate(dict.fromkeys(i.path for i in items))}
     items.sort(key=lambda item: (-slow[item.path], first_seen[item.path]))
+
+
+@pytest.fixture(scope="module")
+def s3(tmp_path_factory):
+    """An S3 endpoint on 127.0.0.1 for one test module, its bucket `bkt` made, the
+    clients' environment (and a cache of artgen's own) set while the module runs; an
+    s3fs filesystem of it."""
+    pytest.importorskip("s3fs")
+    pytest.importorskip("moto")
+    from helpers import S3Server
+    server = S3Server()
+    env = {**server.env, "ARTGEN_CACHE": str(tmp_path_factory.mktemp("cache"))}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        fs = server.filesystem()
+        fs.mkdir("bkt")
+        yield fs
+    finally:
+        server.stop()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

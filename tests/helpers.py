@@ -89,3 +89,59 @@ def variant(objects, name, joint):
 # limited joint of the shared and built-in objects.
 ORACLE_CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("microwave", "joint_0"),
                 ("oven", "joint_1"), ("oven", "joint_2"), ("table", "joint_0")]
+
+
+class S3Server:
+    """A real S3 API (moto in server mode) on 127.0.0.1, started and stopped by a test:
+    `env` is what a client (or an artgen subprocess) needs to reach it; `stop()` takes
+    the storage away in the middle of whatever uses it."""
+
+    def __init__(self, **server_env: str):
+        import os
+        import socket
+        import subprocess
+        import sys
+        import time
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(self.port)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env={**os.environ, **server_env})
+        self.env = {"AWS_ENDPOINT_URL": f"http://127.0.0.1:{self.port}",
+                    "AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
+                    "AWS_DEFAULT_REGION": "us-east-1", "AWS_EC2_METADATA_DISABLED": "true"}
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
+                return
+            except OSError:
+                if time.monotonic() > deadline or self.process.poll() is not None:
+                    self.stop()
+                    raise
+                time.sleep(0.2)
+
+    def filesystem(self):
+        """An s3fs client of this server (the environment must be `env`)."""
+        import s3fs
+        return s3fs.S3FileSystem(skip_instance_cache=True, endpoint_url=self.env[
+            "AWS_ENDPOINT_URL"], key="test", secret="test")
+
+    def stop(self) -> None:
+        self.process.terminate()
+        self.process.wait(10)
+
+
+def tiny_recipe(path, specs=("table",), per_joint=1, *, name="tiny", seed=1, views=2,
+                size=40, per_shard=2, test_share=None, extra=""):
+    """Write a small procedural recipe (`specs` of asset_specs/objects) to `path`."""
+    import json
+    split = "" if test_share is None else f"[split]\ntest_share = {test_share}\n"
+    path.write_text(f'name = "{name}"\nseed = {seed}\n[objects]\nsource = "procedural"\n'
+                    f"specs = {json.dumps(list(specs))}\n[variants]\n"
+                    f"per_joint = {per_joint}\n[plan]\nviews = {views}\n[plan.camera]\n"
+                    f"width = {size}\nheight = {size}\n[shards]\n"
+                    f"samples_per_shard = {per_shard}\n{split}{extra}")
+    return path

@@ -15,32 +15,12 @@ from artgen.builder import Build, load_recipe, parse_recipe
 from artgen.errors import SpecError
 from artgen.shards import read_tar, sample_sha256
 from artgen.shards.folder import BuildFolder
-
-TINY = """
-name = "tiny"
-seed = 3
-[objects]
-source = "procedural"
-specs = {specs}
-[variants]
-per_joint = {per_joint}
-[plan]
-views = {views}
-[plan.camera]
-width = {size}
-height = {size}
-[shards]
-samples_per_shard = 3
-{extra}
-"""
-
+from helpers import tiny_recipe
 
 def tiny(tmp_path, specs=("table", "storage_furniture"), per_joint=2, extra="",
          name="tiny.toml", views=2, size=48):
-    path = tmp_path / name
-    path.write_text(TINY.format(specs=json.dumps(list(specs)), per_joint=per_joint,
-                                extra=extra, views=views, size=size))
-    return load_recipe(path)
+    return load_recipe(tiny_recipe(tmp_path / name, specs, per_joint, seed=3, views=views,
+                                   size=size, per_shard=3, extra=extra))
 
 
 def index_of(out):

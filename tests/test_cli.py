@@ -124,6 +124,16 @@ def test_build_dry_run_plans_estimates_and_writes_nothing(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
 
 
+def test_a_dry_run_whose_joints_are_all_of_other_types_says_so(tmp_path, capsys):
+    recipe = tmp_path / "cans.toml"
+    recipe.write_text('name = "cans"\n[objects]\nsource = "procedural"\n'
+                      'specs = ["trash_can"]\n[joints]\ntypes = ["prismatic"]\n'
+                      '[plan]\nviews = 4\n')
+    assert main(["build", str(recipe), "--dry-run", "--calibrate", "1"]) == 0
+    row = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("trash_can-0"))
+    assert row.rstrip().endswith("no prismatic joint (it has 1 revolute)"), row
+
+
 def test_a_procedural_dry_run_checks_the_plans_it_counts(tmp_path, capsys):
     """The dry run counted every variant of a procedural recipe, and the build then
     refused some at plan time (an oven's knobs are too small to see at 48 px): now its

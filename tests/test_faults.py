@@ -25,31 +25,11 @@ from artgen.shards.folder import BuildFolder
 from artgen.cli.main import main
 from artgen.errors import AssetError, DataError, SpecError
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
-
-TINY = """
-name = "faults"
-seed = 1
-[objects]
-source = "procedural"
-specs = {specs}
-[variants]
-per_joint = {per_joint}
-[plan]
-views = 2
-[plan.camera]
-width = 40
-height = 40
-[shards]
-samples_per_shard = 2
-[split]
-test_share = 0.0
-"""
-
+from helpers import tiny_recipe
 
 def recipe_file(tmp_path, specs=("table",), per_joint=1, extra="") -> Path:
-    path = tmp_path / "r.toml"
-    path.write_text(TINY.format(specs=json.dumps(list(specs)), per_joint=per_joint) + extra)
-    return path
+    return tiny_recipe(tmp_path / "r.toml", specs, per_joint, name="faults",
+                       test_share=0.0, extra=extra)
 
 
 def fresh_copy(built: Path, tmp_path: Path) -> Path:
@@ -332,6 +312,39 @@ def test_a_shard_that_crashes_its_worker_the_same_way_ends_as_a_recorded_failure
     assert main(["shards", "verify", str(out)]) == 0
 
 
+def test_a_shard_named_text_file_in_a_build_is_rendered_again_not_respawned_forever(
+        build):
+    """A shard replaced by 19 bytes of text and missing from the index (a lost driver,
+    a user's mistake): the rerun renders its samples again, within bounds."""
+    index = BuildFolder(build).index()
+    shard = build / index[0].shard
+    whole = shard.read_bytes()
+    shard.write_text("not a tar, 19 bytes")
+    kept = [json.dumps(e.record()) for e in index if e.shard != shard.name]
+    (build / "index.jsonl").write_text("".join(x + "\n" for x in kept))
+    started = time.monotonic()
+    again = Build(load_recipe(build.parent / "r.toml"), build).run(progress=False)
+    assert time.monotonic() - started < 240
+    assert again.failures == 0 and again.rendered_now == len(index) - len(kept)
+    assert shard.read_bytes() == whole and main(["shards", "verify", str(build)]) == 0
+
+
+def test_the_loader_reads_only_the_samples_the_index_names(build):
+    """An intruder sample in a shard (written by someone else, never indexed) is not
+    trained on: with an index at hand, the loader reads what it names."""
+    pytest.importorskip("torch")
+    from artgen.shards.loader import LarmShards
+    index = BuildFolder(build).index()
+    shard = build / index[0].shard
+    samples = list(read_tar(shard).items())
+    key, members = samples[0]
+    intruder = "intruder__" + key
+    write_tar(shard, samples + [(intruder, members)])
+    seen = [s["key"] for s in LarmShards(build, inputs=1, targets=1, mode="pretrain",
+                                         shuffle=False)]
+    assert intruder not in seen and sorted(seen) == sorted(e.key for e in index)
+
+
 def test_a_rerun_retries_a_lost_variant_and_keeps_its_shards_other_samples(build):
     """One variant of a written shard failed for the machine's reasons (its record says
     retry): the rerun renders that one alone, rewrites the shard with it, and the
@@ -441,7 +454,7 @@ def test_huge_recipes_are_refused_at_once_with_an_estimate(tmp_path, capsys):
             ("views = 1000000000\n", "plan", "would need about"),
             ("[variants]\nper_joint = 1000000000\n", "variants.per_joint", "must lie in")):
         path = tmp_path / "big.toml"
-        text = TINY.format(specs='["table"]', per_joint=1)
+        text = recipe_file(tmp_path).read_text()
         if extra.startswith("views"):
             text = text.replace("views = 2\n", extra)
         else:
@@ -541,7 +554,7 @@ def test_errors_say_what_and_where(build, tmp_path, capsys, procedural_dir):
     # seed -1, a billion-pixel-wide image, an --out that is a file
     for old, new, says in (("seed = 1", "seed = -1", "field 'seed'"),
                            ("width = 40", "width = 1000000000", "beyond 16384 pixels")):
-        (tmp_path / "e.toml").write_text(TINY.format(specs='["table"]', per_joint=1)
+        (tmp_path / "e.toml").write_text(recipe_file(tmp_path).read_text()
                                          .replace(old, new))
         code, err = error_of(capsys, ["build", str(tmp_path / "e.toml"), "--dry-run"])
         assert code == 2 and says in err and "e.toml" in err
@@ -617,7 +630,7 @@ def test_two_objects_of_one_name_are_refused_or_named_apart(tmp_path, capsys):
         (meshes / sub).mkdir(parents=True)
         trimesh.creation.box().export(meshes / sub / "box.obj")
     static = tmp_path / "m.toml"
-    static.write_text(TINY.format(specs="[]", per_joint=1).replace(
+    static.write_text(recipe_file(tmp_path, ()).read_text().replace(
         'source = "procedural"\nspecs = []', f'source = "static"\ndata_root = "{meshes}"'))
     summary = Build(load_recipe(static), tmp_path / "m").run(progress=False)
     assert summary.samples == 2 and summary.failures == 0

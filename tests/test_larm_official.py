@@ -165,6 +165,59 @@ def test_a_file_that_is_not_a_larm_state_dict_gets_one_line(tmp_path, capsys, ca
     assert not (tmp_path / "o.pt").exists() and not Path(BOOM).exists()
 
 
+@pytest.mark.parametrize("case, message", [
+    ("nan", "tensor 'decoder.model.0.in_linear.weight' holds 1 NaN or infinite weights"),
+    ("inf", "tensor 'decoder.norm_1.weight' holds 2 NaN or infinite weights"),
+    ("sparse", "tensor 'decoder.norm_2.weight' is torch.sparse_coo"),
+    ("expanded", "declare .* bytes but the file holds"),
+    ("bool", "tensor 'decoder.norm_1.weight' is torch.bool, not a float tensor"),
+    ("complex", "tensor 'decoder.norm_1.weight' is torch.complex64, not a float tensor"),
+    ("hostile name", r"\\x1b\[31m.*\\u202e.*\\n"),
+])
+def test_weights_a_model_cannot_use_are_refused_naming_the_tensor(tmp_path, capsys, case,
+                                                                   message):
+    """Non-finite, sparse, boolean or complex weights, tensors that declare far more
+    than the file holds (stride-0 views: 10 GB asked of a few kB), names that would
+    drive the terminal: one line each, escaped, nothing written."""
+    state = official_state(xyz=False)
+    d = "module.decoder."
+    if case == "nan":
+        state[d + "model.0.in_linear.weight"][3, 4] = math.nan
+    elif case == "inf":
+        state[d + "norm_1.weight"][:2] = torch.tensor([math.inf, -math.inf])
+    elif case == "sparse":
+        state[d + "norm_2.weight"] = state[d + "norm_2.weight"].to_sparse()
+    elif case == "expanded":       # a 1024-wide model, every weight one stored number
+        state = {k: torch.zeros(1).expand(v.shape) for k, v in official_state(
+            width=1024, layers=4, p=8, mlp=4096, xyz=False).items()}
+    elif case in ("bool", "complex"):
+        dtype = torch.bool if case == "bool" else torch.complex64
+        state[d + "norm_1.weight"] = state[d + "norm_1.weight"].to(dtype)
+    else:
+        state[d + "model.0.\x1b[31mevil\u202e\n"] = torch.zeros(3)
+    source = tmp_path / "x.pth"
+    torch.save(state, source)
+    assert source.stat().st_size < 200_000
+    assert main(["larm", "convert", str(source), "--out", str(tmp_path / "o.pt")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(source) in err and err.isascii(), err
+    assert pytest.importorskip("re").search(message, err), err
+    assert not (tmp_path / "o.pt").exists()
+
+
+def test_a_pickle_that_would_run_code_is_refused_without_torchs_advice(tmp_path, capsys):
+    """torch's message says to load with weights_only=False: the one thing not to do
+    with a stranger's file. The refusal names what the file would import, escaped."""
+    Path(BOOM).unlink(missing_ok=True)
+    source = tmp_path / "x.pth"
+    torch.save({"module.decoder.norm_1.weight": Boom()}, source)
+    Path(BOOM).unlink(missing_ok=True)
+    assert main(["larm", "convert", str(source), "--out", str(tmp_path / "o.pt")]) == 2
+    err = capsys.readouterr().err
+    assert not Path(BOOM).exists()
+    assert "weights_only=False" not in err and "pathlib" in err and err.count("\n") == 1
+
+
 def test_the_official_config_file_is_the_code_and_the_released_model_size():
     path = REPO / "configs" / "larm_official.toml"
     config = parse_config(read_toml(path, "config"), str(path))

@@ -191,6 +191,49 @@ def test_a_bad_key_a_half_written_build_and_a_corrupt_sample_are_one_line(paired
     assert code == 2 and "index.jsonl" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("name", ["x.xyz", "a_folder", "missing/x.png"])
+def test_a_screenshot_name_that_is_no_png_file_is_one_line(paired, tmp_path, capsys, name):
+    (tmp_path / "a_folder").mkdir()
+    code = main(["view", str(paired), "--screenshot", str(tmp_path / name)])
+    err = capsys.readouterr().err
+    assert code == 2 and f"--screenshot {tmp_path / name}" in err and err.count("\n") == 1
+    assert not (tmp_path / "missing").exists()
+
+
+def test_a_screenshot_names_the_views_it_could_not_draw(paired, tmp_path, capsys):
+    build = tmp_path / "b"
+    shutil.copytree(paired, build)
+    b = BuildFolder(build)
+    shard = b.shard_path(b.index()[0].shard)
+    samples = read_tar(shard)
+    key = next(iter(samples))
+    broken = dict(samples[key])
+    broken[member(1, "depth")] = b"not an EXR"
+    write_tar(shard, [(k, broken if k == key else m) for k, m in samples.items()])
+    out = tmp_path / "shot.png"
+    assert main(["view", str(build), key, "--screenshot", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert out.is_file() and f"artgen: warning: {key}: not drawn: view 1:" in err, err
+
+
+def test_ctrl_c_while_the_viewer_starts_is_one_line_and_frees_the_port(paired):
+    """Ctrl-C half a second into `artgen view` (loading the sample, starting the
+    server): "artgen: interrupted", exit 130, no traceback, the port free."""
+    import sys
+
+    from artgen.view.server import port_free
+    port = free_port()
+    code = ("import os, signal, sys, threading\n"
+            "from artgen.cli.main import main\n"
+            "threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()\n"
+            f"sys.exit(main(['view', {str(paired)!r}, '--port', '{port}']))\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 130 and run.stderr.strip() == "artgen: interrupted", \
+        run.stderr[-2000:]
+    assert "artgen view: http" not in run.stdout and port_free("127.0.0.1", port)
+
+
 def test_an_object_folder_is_posed_along_its_joint(procedural_dir):
     from artgen.view.server import ObjectViewer
     viewer = ObjectViewer(procedural_dir / "storage_furniture-0", port=free_port())

@@ -221,8 +221,8 @@ def untargeted(obj, recipe: Recipe) -> str:
     types = sorted(set(recipe.joints.types))
     if not any(j.type in types for j in movable):
         kinds = Counter(j.type for j in movable)
-        return (f"no joint of the recipe's types ({', '.join(types)}); it has "
-                + ", ".join(f"{n} {t}" for t, n in sorted(kinds.items())))
+        return (f"no {' or '.join(types)} joint (it has "
+                + ", ".join(f"{n} {t}" for t, n in sorted(kinds.items())) + ")")
     return "its joints of the recipe's types have no limits"
 
 
