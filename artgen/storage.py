@@ -1,7 +1,8 @@
 """Object storage: a build published at an fsspec URL (``s3://``, ``gs://``, ``az://``,
 ``memory://``, ...) instead of a local folder.
 
-`Remote` is the few whole-object operations a build needs (read, write, upload,
+`locate` says whether a text names a local folder (a path, ``file://``) or a store
+(any other ``scheme://``): the one place that decides it. `Store` is the few whole-object operations a build needs (read, write, upload,
 download, list, an exclusive create for the lock), each a single object PUT or GET, so
 on an object store a file appears whole or not at all (a multipart upload appears when
 it completes). Credentials are the cloud SDKs' own (environment, profile, instance
@@ -29,10 +30,10 @@ from artgen.errors import StorageError, UsageError
 
 #: where a build at a URL keeps its local working copy (bookkeeping, staged variants)
 CACHE_ENV = "ARTGEN_CACHE"
-_RAISE = object()           # `Remote._call` without a value for a missing object
+_RAISE = object()           # `Store._call` without a value for a missing object
 
 
-def is_url(target: str | Path) -> bool:
+def _is_url(target: str | Path) -> bool:
     """Whether `target` names object storage: it starts with a scheme other than file
     and ``://`` (``pipe:curl http://...`` is a command, not a URL)."""
     m = re.match(r"([A-Za-z][A-Za-z0-9+.-]+)://", str(target))
@@ -47,12 +48,9 @@ def local_path(target: str | Path) -> Path:
     return Path(text)
 
 
-def cache_folder(url: str, *parts: str) -> Path:
-    """The local working folder of the build at `url` (under $ARTGEN_CACHE, default
-    ~/.cache/artgen), one per URL; `parts` below it."""
-    base = Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "artgen")
-    return base.joinpath("builds", hashlib.sha256(url.rstrip("/").encode()).hexdigest()[:16],
-                         *parts)
+def locate(target: str | Path) -> "Path | Store":
+    """Where `target` is: a local path, or the `Store` at its URL."""
+    return Store(str(target)) if _is_url(target) else local_path(target)
 
 
 def shown(url: str) -> str:
@@ -85,7 +83,7 @@ def _botocore_error(exc: BaseException, where: str, verb: str) -> StorageError |
     return None
 
 
-def remote_error(exc: BaseException, url: str, verb: str = "read/write"
+def store_error(exc: BaseException, url: str, verb: str = "read/write"
                  ) -> StorageError | None:
     """The StorageError an exception of the storage client stands for, or None; `verb`
     is what was being done (read, write), as the message says it."""
@@ -107,7 +105,7 @@ def remote_error(exc: BaseException, url: str, verb: str = "read/write"
     return None
 
 
-class Remote:
+class Store:
     """A folder at an fsspec URL: names are file names under it (a shard, or
     objects/NAME/mobility.urdf), never paths climbing out of it. `shown` is the URL as
     messages name it (credentials masked)."""
@@ -136,6 +134,17 @@ class Remote:
         self.tags = S3Tags(self) if type(self.fs).__name__ == "S3FileSystem" \
             else ContentTags(self)
 
+    def __reduce__(self):
+        """Pickled as its URL (a worker process or a Ray actor opens its own client)."""
+        return (Store, (self.url,))
+
+    def cache(self, *parts: str) -> Path:
+        """The local working folder of the build at this URL (under $ARTGEN_CACHE,
+        default ~/.cache/artgen), one per URL; `parts` below it."""
+        base = Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "artgen")
+        return base.joinpath("builds", hashlib.sha256(self.url.encode()).hexdigest()[:16],
+                             *parts)
+
     def path(self, name: str) -> str:
         if not name or name.startswith("/") or set(name.split("/")) & {"..", "."}:
             raise UsageError(f"{name!r}: not a name inside {self.shown}")
@@ -153,9 +162,9 @@ class Remote:
         except FileNotFoundError as exc:
             if missing is not _RAISE:
                 return missing
-            raise remote_error(exc, self.url, verb) from exc
+            raise store_error(exc, self.url, verb) from exc
         except Exception as exc:  # noqa: BLE001 - the client's own exception types
-            error = remote_error(exc, self.url, verb)
+            error = store_error(exc, self.url, verb)
             if error is None:
                 raise
             raise error from exc
@@ -244,7 +253,7 @@ class S3Tags:
 
     atomic = True
 
-    def __init__(self, remote: Remote):
+    def __init__(self, remote: Store):
         self.fs = remote.fs
 
     def _split(self, path: str) -> dict:
@@ -301,7 +310,7 @@ class ContentTags:
 
     atomic = False
 
-    def __init__(self, remote: Remote):
+    def __init__(self, remote: Store):
         self.fs = remote.fs
 
     @staticmethod
@@ -343,8 +352,11 @@ class ContentTags:
 def register_gopen() -> None:
     """Teach webdataset's `gopen` the fsspec schemes it has no handler of its own for
     (s3, gcs, az, memory, ...), through its dispatch table: shards at such URLs then
-    stream as any webdataset URL does."""
-    import fsspec
+    stream as any webdataset URL does (without fsspec there are none to add)."""
+    try:
+        import fsspec
+    except ImportError:
+        return
     from webdataset.gopen import gopen_schemes
 
     def fsspec_open(url, mode="rb", bufsize=8192, **kw):

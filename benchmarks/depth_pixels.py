@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from artgen.assets import load_object  # noqa: E402
 from artgen.augment import make_variant  # noqa: E402
-from artgen.builder.plan import target_joints  # noqa: E402
+from artgen.builder.jobs import target_joints  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 from artgen.render import get_renderer, plan_views  # noqa: E402

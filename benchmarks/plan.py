@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from artgen.assets import load_object  # noqa: E402
 from artgen.assets.partnet_folder import PartNetFolder  # noqa: E402
-from artgen.builder.plan import plan_build  # noqa: E402
+from artgen.builder.jobs import plan_build  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 

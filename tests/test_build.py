@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from artgen.errors import SpecError
 from artgen.shards import read_tar, sample_sha256
 from artgen.shards.folder import BuildFolder
 from helpers import tiny_recipe
+
 
 def tiny(tmp_path, specs=("table", "storage_furniture"), per_joint=2, extra="",
          name="tiny.toml", views=2, size=48):
@@ -50,7 +52,7 @@ def test_bad_recipes_name_the_field(table, field):
 def test_a_cap_on_target_joints_per_object_keeps_the_same_ones_every_run(tmp_path):
     """joints.max_per_object: an object with more target joints keeps that many, drawn
     from the seed (the same every plan, another draw for another seed)."""
-    from artgen.builder.plan import plan_build
+    from artgen.builder.jobs import plan_build
     every = plan_build(tiny(tmp_path, specs=("storage_furniture",)), tmp_path / "a")
     (obj,) = every.objects
     assert len(obj.joints) >= 2
@@ -317,7 +319,7 @@ def test_verify_finds_truncation_corruption_and_strays(tmp_path, capsys):
 @pytest.mark.parametrize("share, test_objects", [(0.0, 0), (0.5, 3), (0.9, 5), (1.0, 6)])
 def test_splits_are_by_object_and_share_one_holds_every_object_out(tmp_path, share,
                                                                    test_objects):
-    from artgen.builder.plan import plan_build
+    from artgen.builder.jobs import plan_build
     recipe = tiny(tmp_path, specs=("table", "safe", "trash_can"),
                   extra=f"[split]\ntest_share = {share}\n")
     recipe.objects.per_spec = 2
@@ -333,7 +335,7 @@ def test_splits_are_by_object_and_share_one_holds_every_object_out(tmp_path, sha
                                                (0.5, 0.5, (3, 3)), (0.0, 0.01, (0, 1))])
 def test_a_val_share_takes_objects_from_train_and_leaves_test_as_it_was(tmp_path, test, val,
                                                                         counts):
-    from artgen.builder.plan import plan_build
+    from artgen.builder.jobs import plan_build
 
     def splits(val_share):
         recipe = tiny(tmp_path, specs=("table", "safe", "trash_can"),
@@ -357,9 +359,13 @@ def test_a_ray_node_that_does_not_see_the_output_folder_ends_the_build_naming_it
     build folder. A node on another filesystem (here: a check file that is nowhere)
     stops the build with its address and the requirement, before any shard is run."""
     ray = pytest.importorskip("ray")
-    from artgen.builder import BuildError, ray_executor
-    monkeypatch.setattr(ray_executor, "write_token",
-                        lambda out: tmp_path / "elsewhere" / "node-check")
+    from artgen.builder import BuildError
+    from artgen.builder.target import FolderTarget
+    real = FolderTarget(tmp_path / "out2").node_probe()    # the real one: in the build
+    assert Path(real).is_file() and Path(real).parent == \
+        BuildFolder(tmp_path / "out2").partial_dir()
+    monkeypatch.setattr(FolderTarget, "node_probe",
+                        lambda self: str(tmp_path / "elsewhere" / "node-check"))
     recipe = tiny(tmp_path, specs=("table",), per_joint=1)
     try:
         with pytest.raises(BuildError, match=r"Ray node [\d.]+ does not see the output"):
@@ -367,9 +373,6 @@ def test_a_ray_node_that_does_not_see_the_output_folder_ends_the_build_naming_it
     finally:
         ray.shutdown()
     assert not list((tmp_path / "out").glob("*.tar"))
-    monkeypatch.undo()
-    real = ray_executor.write_token(tmp_path / "out2")     # the real one: in the build
-    assert real.is_file() and real.parent == BuildFolder(tmp_path / "out2").partial_dir()
 
 
 def test_a_root_mixing_sources_records_where_each_object_came_from(partnet_root, tmp_path):

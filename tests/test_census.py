@@ -175,7 +175,7 @@ def test_a_part_too_small_for_any_view_is_refused_before_any_redraw(remote_folde
     """At 32 px a 1 cm button covers at most a few pixels from the nearest camera of
     the ranges: the bound says so without drawing a camera for the part."""
     from artgen.augment import make_variant
-    from artgen.builder.plan import load_entry
+    from artgen.builder.jobs import load_entry
     from artgen.render import get_renderer
     from artgen.render.plan import CameraConfig, PartHiddenError, PlanConfig, make_plan
     recipe = parse_recipe(SMALL, "small.toml")
@@ -224,7 +224,7 @@ def test_census_workers_are_capped_to_the_objects(partnet_root, tmp_path, monkey
 
 def test_unchecked_joints_are_estimated_from_the_checked_ones_and_the_counts_add_up():
     from artgen.builder.census import Census
-    from artgen.builder.plan import Job
+    from artgen.builder.jobs import Job
 
     def row(id, kinds, plans, unchecked, more=()):
         return {"id": id, "targets": list(kinds), "kinds": kinds, "unchecked": unchecked,

@@ -22,6 +22,7 @@ import pytest
 
 from artgen.builder import Build, load_recipe
 from artgen.shards.folder import BuildFolder
+from artgen.shards.staging import Staging
 from artgen.cli.main import main
 from artgen.errors import AssetError, DataError, SpecError
 from artgen.shards.tar import read_tar, sample_sha256, write_tar
@@ -126,8 +127,8 @@ def test_a_second_build_of_a_folder_is_refused_naming_the_first(tmp_path, capsys
     out = tmp_path / "b"
     out.mkdir()
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from artgen.shards.folder import BuildFolder\n"
-         "with BuildFolder(sys.argv[1]).lock():\n    print('held', flush=True)\n"
+        [sys.executable, "-c", "import sys, time; from artgen.shards.staging import Staging\n"
+         "with Staging(sys.argv[1]).lock():\n    print('held', flush=True)\n"
          "    time.sleep(60)", str(out)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
@@ -288,8 +289,9 @@ def test_a_shard_that_crashes_its_worker_the_same_way_ends_as_a_recorded_failure
     recipe = load_recipe(path)
     out = tmp_path / "b"
     out.mkdir()
-    Build(recipe, out)._claim_folder()     # the folder is this recipe's build, begun
-    from artgen.builder.plan import plan_build
+    from artgen.builder.bookkeeping import claim
+    claim(Staging(out), recipe, str(out))    # the folder is this recipe's build, begun
+    from artgen.builder.jobs import plan_build
     plan = plan_build(recipe, out)
     shard, jobs = next(iter(plan.shards.items()))
     staging = BuildFolder(out).partial_dir(shard)
@@ -301,11 +303,11 @@ def test_a_shard_that_crashes_its_worker_the_same_way_ends_as_a_recorded_failure
     summary = Build(recipe, out).run(progress=False)
     assert time.monotonic() - started < 120
     failures = BuildFolder(out).failures()
-    assert summary.failures == len(jobs) and {f["key"] for f in failures} == {
+    assert summary.failures == len(jobs) and {f.key for f in failures} == {
         j.key for j in jobs}
-    assert all("writing the shard" in f["error"] for f in failures)
+    assert all("writing the shard" in f.error for f in failures)
     # the worker was lost, not the variants: a rerun tries them again and makes them
-    assert all(f["retry"] for f in failures)
+    assert all(f.retry for f in failures)
     again = Build(recipe, out).run(progress=False)
     assert again.failures == 0 and again.samples == summary.samples + len(jobs)
     assert BuildFolder(out).failures() == [] and BuildFolder(out).manifest().complete
@@ -374,19 +376,19 @@ def test_a_staged_sample_carries_its_view_count_and_a_tar_without_one_is_not_sta
         build, tmp_path):
     """Finishing a shard takes each sample's view count from beside its staged tar
     (no meta.json parsed); a staged tar whose count is missing is rendered again."""
+    from artgen.builder.jobs import Job
     from artgen.builder.shard_worker import finish_shard
-    from artgen.builder.plan import Job
     source = BuildFolder(build)
     entry = source.index()[0]
     members = read_tar(source.shard_path(entry.shard))[entry.key]
-    folder = BuildFolder(tmp_path / "b")
+    folder = Staging(tmp_path / "b")
     folder.partial_dir("train-000000.tar").mkdir(parents=True)
     folder.stage("train-000000.tar", entry.key, members, 5)    # a count the meta won't give
     assert folder.staged_views("train-000000.tar", entry.key) == 5
     job = Job(key=entry.key, shard="train-000000.tar", split=entry.split,
               object=entry.object, joint=entry.joint, index=entry.index, folder="",
               source="procedural")
-    (written,) = finish_shard(folder, "train-000000.tar", [job])["index"]
+    (written,) = finish_shard(folder, "train-000000.tar", [job]).index
     assert written.views == 5 and written.sha256 == entry.sha256
     folder.views_path("train-000000.tar", entry.key).unlink()
     assert folder.staged_views("train-000000.tar", entry.key) is None
@@ -464,7 +466,7 @@ def test_huge_recipes_are_refused_at_once_with_an_estimate(tmp_path, capsys):
         code, err = error_of(capsys, ["build", str(path), "--dry-run"])
         assert code == 2 and f"field '{field}'" in err and says in err
         assert time.monotonic() - started < 60
-    from artgen.builder.plan import MAX_VARIANTS, plan_build
+    from artgen.builder.jobs import MAX_VARIANTS, plan_build
     recipe = load_recipe(recipe_file(tmp_path, per_joint=100_000))
     recipe.objects.per_spec = 1 + MAX_VARIANTS // 100_000          # tables of 1 joint
     with pytest.raises(SpecError, match="more than one build plans"):
@@ -559,9 +561,9 @@ def test_errors_say_what_and_where(build, tmp_path, capsys, procedural_dir):
         code, err = error_of(capsys, ["build", str(tmp_path / "e.toml"), "--dry-run"])
         assert code == 2 and says in err and "e.toml" in err
     (tmp_path / "afile").write_text("x")
-    with pytest.raises(SystemExit) as exit_:
-        main(["build", str(recipe_file(tmp_path)), "--out", str(tmp_path / "afile")])
-    assert exit_.value.code == 2 and "exists and is not a folder" in capsys.readouterr().err
+    code, err = error_of(capsys, ["build", str(recipe_file(tmp_path)), "--out",
+                                  str(tmp_path / "afile")])
+    assert code == 2 and "afile exists and is not a folder" in err
 
 
 def test_a_bug_is_not_dressed_up_as_a_user_error(monkeypatch):

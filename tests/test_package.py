@@ -108,7 +108,7 @@ def test_the_builds_records_are_made_by_keyword():
 
     from artgen.builder.run import BuildSummary
     from artgen.shards.card import card_text
-    from artgen.shards.folder import FailureRecord, IndexEntry, Manifest
+    from artgen.shards.records import FailureRecord, IndexEntry, Manifest
     for record in (IndexEntry, FailureRecord, Manifest, BuildSummary):
         assert all(f.kw_only for f in dataclasses.fields(record)), record.__name__
     for function in (card_text, FailureRecord.of):
@@ -202,13 +202,13 @@ def test_no_library_module_imports_the_cli():
 
 def test_the_contracts_file_names_are_spelled_once():
     """A sample's meta.json is `contract.META` (an object folder's is the layout's own
-    `PartNetFolder.META`); a build folder's bookkeeping files are `BuildFolder`'s. A
+    `PartNetFolder.META`); a build folder's bookkeeping files are `BuildLayout`'s. A
     second spelling is where a rename would miss."""
     import re
     owners = {"meta.json": {"artgen/contract.py", "artgen/assets/partnet_folder.py"},
-              "index.jsonl": {"artgen/shards/folder.py"},
-              "manifest.json": {"artgen/shards/folder.py"},
-              "failures.jsonl": {"artgen/shards/folder.py"}}
+              "index.jsonl": {"artgen/shards/layout.py"},
+              "manifest.json": {"artgen/shards/layout.py"},
+              "failures.jsonl": {"artgen/shards/layout.py"}}
     for name, allowed in owners.items():
         spelled = {str(p.relative_to(REPO)) for p in (REPO / "artgen").rglob("*.py")
                    if re.search(rf"[\"']{re.escape(name)}[\"']", p.read_text())}

@@ -181,7 +181,7 @@ def test_reading_the_files_alone_gives_the_plan_what_a_full_load_gives(partnet_r
     import shutil
 
     from artgen.assets.partnet import read_articulation
-    from artgen.builder.plan import target_joints
+    from artgen.builder.jobs import target_joints
     from artgen.builder.recipe import Recipe
     folders = sorted(p for p in partnet_root.iterdir() if (p / "mobility.urdf").is_file())
     assert len(folders) >= 12
@@ -206,7 +206,7 @@ def test_reading_the_files_alone_gives_the_plan_what_a_full_load_gives(partnet_r
     with pytest.raises(Exception, match="no visual geometry"):
         load_object(bare)
     # a build plans it from those files alone: its jobs are made, no object error
-    from artgen.builder.plan import plan_build
+    from artgen.builder.jobs import plan_build
     recipe.objects.source, recipe.objects.data_root = "partnet", str(tmp_path)
     plan = plan_build(recipe, tmp_path / "build")
     assert [e.error for e in plan.objects] == [""]

@@ -89,8 +89,8 @@ def samples(out):
 def test_a_drawer_behind_a_closed_door_is_revealed_and_recorded(tmp_path):
     rest, summary = build(tmp_path, "rest")
     failures = BuildFolder(rest).failures()
-    assert {f["joint"] for f in failures} == {"joint_1"} and summary.failures == 2
-    assert all("moving part is visible in" in f["error"] for f in failures)
+    assert {f.joint for f in failures} == {"joint_1"} and summary.failures == 2
+    assert all("moving part is visible in" in f.error for f in failures)
     revealed, summary = build(tmp_path, "reveal")
     assert summary.failures == 0 and summary.samples == 4
     for key, (meta, members) in samples(revealed).items():

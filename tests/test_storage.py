@@ -263,7 +263,7 @@ def test_a_ray_cluster_with_no_shared_folder_builds_to_the_url_and_survives_a_lo
 
     from artgen.builder import ray_executor
     from artgen.shards.verify import verify
-    from artgen.storage import cache_folder
+    from artgen.storage import Store
     monkeypatch.setattr(ray_executor, "READY_S", 5.0)
     url = "s3://bkt/builds/ray"
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
@@ -285,17 +285,17 @@ def test_a_ray_cluster_with_no_shared_folder_builds_to_the_url_and_survives_a_lo
     assert summary.samples == 6 and summary.failures == 0 and verify(url).ok
     assert checksums(s3.cat_file(f"{url}/index.jsonl").decode().splitlines()) == \
         checksums((local / "index.jsonl").read_text().splitlines())
-    staged = [p for p in cache_folder(url, "nodes").iterdir() if p.is_dir()]
+    staged = [p for p in Store(url).cache("nodes").iterdir() if p.is_dir()]
     assert staged and all((p / "objects").is_dir() and not list(p.glob("*.tar"))
                           for p in staged)           # fetched objects, shards uploaded
 
 
 def test_a_url_build_deleted_and_begun_again_reuses_nothing_staged_for_the_old_one(
         s3, recipe_path):
-    from artgen.storage import cache_folder
+    from artgen.storage import Store
     url = "s3://bkt/builds/again"
     Build(load_recipe(recipe_path), url).run(workers=1, progress=False)
-    copy = BuildFolder(cache_folder(url))
+    copy = BuildFolder(Store(url).cache())
     stale = copy.partial_dir("train-000000.tar")
     stale.mkdir(parents=True)
     (stale / "x.tar").write_bytes(b"staged for the deleted build")

@@ -22,7 +22,7 @@ from artgen.builder.lease import Lease, LeaseLost, holds  # noqa: E402
 from artgen.cli.main import main  # noqa: E402
 from artgen.errors import FolderBusy  # noqa: E402
 from artgen.shards.verify import verify  # noqa: E402
-from artgen.storage import Remote  # noqa: E402
+from artgen.storage import Store  # noqa: E402
 from helpers import tiny_recipe  # noqa: E402
 
 def recipe_file(folder: Path, specs=("table",), per_joint=1, per_shard=2) -> Path:
@@ -273,36 +273,36 @@ def store(request, s3) -> str:
 
 
 def test_a_paused_holder_loses_its_lease_and_never_renews_or_releases_the_takers(store):
-    remote = Remote(store)
-    paused = Lease(remote, seconds=1.0)
+    bucket = Store(store)
+    paused = Lease(bucket, seconds=1.0)
     paused.acquire()
     with pytest.raises(FolderBusy, match="is being built by process"):
-        Lease(remote, seconds=1.0).acquire()           # renewed: held
+        Lease(bucket, seconds=1.0).acquire()           # renewed: held
     time.sleep(1.3)                                     # paused past its lease
-    taker = Lease(remote, seconds=1.0)
+    taker = Lease(bucket, seconds=1.0)
     taker.acquire()
-    assert holds(remote, taker.owner) and not holds(remote, paused.owner)
+    assert holds(bucket, taker.owner) and not holds(bucket, paused.owner)
     with pytest.raises(LeaseLost, match="lost its lease to process"):
         paused.renew()
     with pytest.raises(LeaseLost):
         paused.check()                                  # it stays lost
     paused.release()                                    # the taker's lease stays
-    assert holds(remote, taker.owner)
+    assert holds(bucket, taker.owner)
     taker.renew()
     taker.release()
-    assert remote.read_bytes(".lock") is None
+    assert bucket.read_bytes(".lock") is None
 
 
 def test_a_stale_lease_taken_by_two_builds_at_once_goes_to_one(store):
     """Two builds find the same stale lease: the conditional write lets one in."""
-    remote = Remote(store)
-    stale = Lease(remote, seconds=1.0)
+    bucket = Store(store)
+    stale = Lease(bucket, seconds=1.0)
     stale.acquire()
     time.sleep(1.3)
-    first, second = Lease(remote, seconds=1.0), Lease(remote, seconds=1.0)
-    held = remote.read_tagged(".lock")
+    first, second = Lease(bucket, seconds=1.0), Lease(bucket, seconds=1.0)
+    held = bucket.read_tagged(".lock")
     first.acquire()
-    assert remote.replace(".lock", b"{}", held[1]) is None   # the second's write refused
+    assert bucket.replace(".lock", b"{}", held[1]) is None   # the second's write refused
     with pytest.raises(FolderBusy, match="is being built"):
         second.acquire()
     first.release()

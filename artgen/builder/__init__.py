@@ -1,5 +1,5 @@
 """Dataset builds: recipes, the job plan, executors (local processes, Ray), resume."""
-from artgen.builder.plan import BuildPlan, plan_build
+from artgen.builder.jobs import BuildPlan, plan_build
 from artgen.builder.recipe import Recipe, load_recipe, parse_recipe
 from artgen.builder.run import Build, BuildError, BuildSummary
 

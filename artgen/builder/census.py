@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from artgen.assets.partnet_folder import PartNetFolder
-from artgen.builder.plan import load_entry, provenance, target_joints, untargeted
+from artgen.builder.jobs import load_entry, provenance, target_joints, untargeted
 from artgen.builder.recipe import Recipe
 from artgen.files import append_jsonl, read_jsonl, write_bytes, write_json
 from artgen.pictures import html_page

@@ -33,7 +33,7 @@ from pathlib import Path
 import psutil
 
 from artgen.builder.census import Census, JointCounts
-from artgen.builder.plan import Job
+from artgen.builder.jobs import Job
 from artgen.builder.recipe import Recipe
 from artgen.shards.tar import tar_bytes
 
@@ -195,10 +195,12 @@ def calibrate(recipe: Recipe, jobs: list[Job], categories: dict[str, str],
     docstring); `categories`: object name -> category, for drawing them across
     categories."""
     from artgen.builder.shard_worker import ShardWorker
+    from artgen.builder.target import FolderTarget
     small = copy.deepcopy(recipe)
     small.plan.views = max(1, recipe.plan.views // 4)
     scratch = tempfile.mkdtemp(prefix="artgen-cal-")
-    full_worker, small_worker = ShardWorker(recipe, scratch), ShardWorker(small, scratch)
+    full_worker = ShardWorker(recipe, FolderTarget(Path(scratch)))
+    small_worker = ShardWorker(small, FolderTarget(Path(scratch)))
     measured, skipped, warm = [], [], False
     try:
         for job in candidates(jobs, categories, recipe.seed):
@@ -221,7 +223,8 @@ def calibrate(recipe: Recipe, jobs: list[Job], categories: dict[str, str],
 def _start_worker(recipe: Recipe) -> None:
     """What a build's worker process does before its first variant."""
     from artgen.builder.shard_worker import ShardWorker
-    worker = ShardWorker(recipe, tempfile.gettempdir())
+    from artgen.builder.target import FolderTarget
+    worker = ShardWorker(recipe, FolderTarget(Path(tempfile.gettempdir())))
     worker.renderer()
     worker.measurer()
     worker.bank()
@@ -322,7 +325,7 @@ def expect(plan, workers: int = 1, census_dir: str | None = None,
 
 def timed_plan(recipe: Recipe, out) -> tuple:
     """`plan_build(recipe, out)` and the CPU seconds it took (a build plans too)."""
-    from artgen.builder.plan import plan_build
+    from artgen.builder.jobs import plan_build
     started = cpu_seconds()
     plan = plan_build(recipe, out)
     return plan, cpu_seconds() - started

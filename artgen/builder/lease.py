@@ -1,5 +1,5 @@
 """One build at a time at a URL: a lease object (``.lock``) the build creates, renews
-and releases with conditional writes (`artgen.storage.Remote.create`, ``replace``,
+and releases with conditional writes (`artgen.storage.Store.create`, ``replace``,
 ``delete_tagged``), so that only its holder can renew or release it.
 
 A lease not renewed for `lease_seconds()` (120 s, or ``$ARTGEN_LEASE_S``) belongs to a
@@ -23,7 +23,7 @@ from contextlib import contextmanager
 from typing import Iterator
 
 from artgen.errors import FolderBusy, StorageError, UsageError
-from artgen.storage import Remote
+from artgen.storage import Store
 
 log = logging.getLogger(__name__)
 NAME = ".lock"
@@ -69,17 +69,17 @@ def _named(holder: dict) -> str:
     return f"process {holder.get('pid', '?')} on {holder.get('host', '?')}"
 
 
-def holds(remote: Remote, owner: str) -> bool:
-    """Whether the lease at `remote` is still `owner`'s (what a worker checks before it
+def holds(store: Store, owner: str) -> bool:
+    """Whether the lease at `store` is still `owner`'s (what a worker checks before it
     uploads a shard)."""
-    return holder_of(remote.read_bytes(NAME)).get("owner") == owner
+    return holder_of(store.read_bytes(NAME)).get("owner") == owner
 
 
 class Lease:
-    """The lease of the build at `remote`; use `held()` around the build."""
+    """The lease of the build at `store`; use `held()` around the build."""
 
-    def __init__(self, remote: Remote, seconds: float | None = None):
-        self.remote = remote
+    def __init__(self, store: Store, seconds: float | None = None):
+        self.store = store
         self.seconds = lease_seconds() if seconds is None else seconds
         self.renew_s = self.seconds / 6
         self.owner = uuid.uuid4().hex
@@ -96,12 +96,12 @@ class Lease:
     def acquire(self) -> None:
         """Create the lease, or take over one its holder stopped renewing; a FolderBusy
         naming the holder when it is renewed."""
-        url = self.remote.shown
-        tag = self.remote.create(NAME, self._record())
+        url = self.store.shown
+        tag = self.store.create(NAME, self._record())
         if tag is None:
-            held = self.remote.read_tagged(NAME)
+            held = self.store.read_tagged(NAME)
             if held is None:                      # released in between
-                tag = self.remote.create(NAME, self._record())
+                tag = self.store.create(NAME, self._record())
             else:
                 holder = holder_of(held[0])
                 try:
@@ -113,7 +113,7 @@ class Lease:
                                      f"renewed {age:.0f} s ago)")
                 log.warning("%s: taking over the lease of a build that stopped renewing "
                             "it %.0f s ago (%s)", url, age, _named(holder))
-                tag = self.remote.replace(NAME, self._record(), held[1])
+                tag = self.store.replace(NAME, self._record(), held[1])
             if tag is None:
                 raise FolderBusy(f"{url}: another build took the lease first")
         self.tag, self.renewed = tag, _now()
@@ -124,21 +124,21 @@ class Lease:
         with self._write:
             self.check_held()
             try:
-                tag = self.remote.replace(NAME, self._record(), self.tag)
+                tag = self.store.replace(NAME, self._record(), self.tag)
             except StorageError as exc:
                 unrenewed = _now() - self.renewed
                 if unrenewed < self.seconds:
                     log.warning("%s: the lease was not renewed (%s); trying again",
-                                self.remote.shown, exc)
+                                self.store.shown, exc)
                     return
-                self.lost = (f"{self.remote.shown}: the build's lease could not be renewed "
+                self.lost = (f"{self.store.shown}: the build's lease could not be renewed "
                              f"for {unrenewed:.0f} s ({exc}); the build stops: rerun it "
                              "once the storage is back")
                 raise LeaseLost(self.lost) from exc
             if tag is None:
-                holder = holder_of(self.remote.read_bytes(NAME))
+                holder = holder_of(self.store.read_bytes(NAME))
                 taker = _named(holder) if holder else "nobody (it was deleted)"
-                self.lost = (f"{self.remote.shown}: this build lost its lease to {taker} "
+                self.lost = (f"{self.store.shown}: this build lost its lease to {taker} "
                              f"(it was paused or cut off for longer than {self.seconds:.0f}"
                              " s); it stops and writes nothing more there")
                 raise LeaseLost(self.lost)
@@ -163,12 +163,12 @@ class Lease:
             if self.lost or self.tag is None:
                 return
             try:
-                if not self.remote.delete_tagged(NAME, self.tag):
+                if not self.store.delete_tagged(NAME, self.tag):
                     log.warning("%s: the lease was no longer this build's when it ended",
-                                self.remote.shown)
+                                self.store.shown)
             except StorageError as exc:
                 log.warning("%s: the lease was not released (%s): the next build takes "
-                            "it over after %.0f s", self.remote.shown, exc, self.seconds)
+                            "it over after %.0f s", self.store.shown, exc, self.seconds)
             self.tag = None
 
     def _keep_renewing(self, stop: threading.Event) -> None:
@@ -178,7 +178,7 @@ class Lease:
             except LeaseLost:
                 return                     # the driver stops at its next check
             except Exception as exc:  # noqa: BLE001 - said; the next renewal may succeed
-                log.warning("%s: the lease was not renewed: %s", self.remote.shown, exc)
+                log.warning("%s: the lease was not renewed: %s", self.store.shown, exc)
 
     @contextmanager
     def held(self) -> Iterator["Lease"]:

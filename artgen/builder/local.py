@@ -19,25 +19,24 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Callable
 
-from artgen.builder.plan import Job
+from artgen.builder.jobs import Job
 from artgen.builder.recipe import Recipe
-from artgen.builder.shard_worker import count_lost_attempt, finish_shard
-from artgen.shards.folder import BuildFolder
+from artgen.builder.shard_worker import ShardResult, count_lost_attempt, finish_shard
+from artgen.builder.target import FolderTarget
 from artgen.errors import StorageError, storage_error
 
 Task = tuple[str, list[Job]]
 STARTUP_S = 300.0    # extra time a fresh worker gets before its first variant starts
 
 
-def _worker_main(conn, recipe: Recipe, out: str, log: str, url: str | None,
-                 owner: str | None) -> None:
+def _worker_main(conn, recipe: Recipe, target: FolderTarget, log: str) -> None:
     fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     sys.stdout = open(1, "w", buffering=1, closefd=False)
     sys.stderr = open(2, "w", buffering=1, closefd=False)
     from artgen.builder.shard_worker import ShardWorker
-    worker = ShardWorker(recipe, out, url, owner)
+    worker = ShardWorker(recipe, target)
     try:
         while True:
             task = conn.recv()
@@ -47,7 +46,7 @@ def _worker_main(conn, recipe: Recipe, out: str, log: str, url: str | None,
             try:
                 result = worker.run_shard(shard, jobs, lambda key: conn.send(("start", key)))
             except Exception as exc:
-                full = storage_error(exc, out)
+                full = storage_error(exc, target.folder.path)
                 if full is None:
                     raise
                 conn.send(("storage", str(full)))   # the driver stops the build
@@ -73,21 +72,18 @@ class _Slot:
 @dataclass
 class LocalExecutor:
     recipe: Recipe
-    out: Path
+    target: FolderTarget
     workers: int = 1
     attempts: dict[str, int] = field(default_factory=dict)
-    url: str | None = None          # a build published there (workers upload shards)
-    owner: str | None = None        # under the lease of this owner
 
     def _start(self, slot: _Slot) -> None:
         ctx = mp.get_context("spawn")
         ours, theirs = ctx.Pipe()
-        logs = BuildFolder(self.out).logs_dir()
+        logs = self.target.folder.logs_dir()
         logs.mkdir(parents=True, exist_ok=True)
         slot.log = str(logs / f"worker-{slot.number}.log")
         slot.proc = ctx.Process(target=_worker_main, daemon=True,
-                                args=(theirs, self.recipe, str(self.out), slot.log,
-                                      self.url, self.owner))
+                                args=(theirs, self.recipe, self.target, slot.log))
         slot.proc.start()
         theirs.close()
         slot.conn, slot.task, slot.key = ours, None, None
@@ -99,21 +95,22 @@ class LocalExecutor:
             return ""
 
     def _lost(self, slot: _Slot, why: str, queue: deque,
-              on_result: Callable[[dict], None]) -> None:
+              on_result: Callable[[ShardResult], None]) -> None:
         """The worker hung or died: kill it, count the attempt, requeue the shard (or,
         once every variant of it is recorded as failed, finish it here)."""
         shard, jobs = slot.task
         if slot.proc.is_alive():
             slot.proc.kill()
         slot.proc.join()
-        if count_lost_attempt(BuildFolder(self.out), shard, jobs, slot.key, self.attempts,
+        folder = self.target.folder
+        if count_lost_attempt(folder, shard, jobs, slot.key, self.attempts,
                               self.recipe.render.retries, why, self._log_tail(slot)):
             queue.appendleft(slot.task)
         else:
-            on_result(finish_shard(BuildFolder(self.out), shard, jobs))
+            on_result(finish_shard(folder, shard, jobs))
         self._start(slot)
 
-    def run(self, tasks: list[Task], on_result: Callable[[dict], None],
+    def run(self, tasks: list[Task], on_result: Callable[[ShardResult], None],
             on_start: Callable[[str], None] = lambda key: None,
             on_tick: Callable[[], None] = lambda: None) -> None:
         queue = deque(tasks)

@@ -16,16 +16,14 @@ from __future__ import annotations
 
 import logging
 import time
-import uuid
 from collections import deque
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 from artgen.builder.local import STARTUP_S, Task
 from artgen.builder.recipe import Recipe
-from artgen.builder.shard_worker import count_lost_attempt, finish_shard
-from artgen.shards.folder import BuildFolder
+from artgen.builder.shard_worker import ShardResult, count_lost_attempt, finish_shard
+from artgen.builder.target import FolderTarget
 from artgen.errors import BuildError, StorageError, storage_error
 
 log = logging.getLogger(__name__)
@@ -33,29 +31,18 @@ READY_S = 60.0           # a replacement worker that no node takes in this time 
 
 
 class _ShardActor:
-    def __init__(self, recipe: Recipe, out: str, url: str | None = None,
-                 owner: str | None = None):
-        from artgen.builder.shard_worker import ShardWorker
-        if url:                       # no shared folder: this node's own working copy
-            import ray
-            from artgen.storage import cache_folder
-            out = str(cache_folder(url, "nodes", ray.get_runtime_context().get_node_id()[:16]))
-        self.worker = ShardWorker(recipe, out, url, owner)
-
-    def ready(self, token: str | None) -> str | None:
-        """Answers once the actor has a node and its worker is made: None when this node
-        sees `token` (a file the driver wrote into the output folder) or, for a build at
-        a URL, can write the URL; else the node's address and why."""
+    def __init__(self, recipe: Recipe, target: FolderTarget):
         import ray
-        if self.worker.remote is not None:
-            try:
-                self.worker.remote.check_writable()
-                return None
-            except Exception as exc:  # noqa: BLE001 - said with the node's name
-                return f"{ray.util.get_node_ip_address()} ({exc})"
-        if Path(token).is_file():
-            return None
-        return ray.util.get_node_ip_address()
+        from artgen.builder.shard_worker import ShardWorker
+        self.target = target.for_node(ray.get_runtime_context().get_node_id())
+        self.worker = ShardWorker(recipe, self.target)
+
+    def ready(self, probe: str | None) -> tuple[str, str] | None:
+        """Answers once the actor has a node and its worker is made: None when this node
+        can write the build (`FolderTarget.node_sees`), else its address and why not."""
+        import ray
+        why = self.target.node_sees(probe)
+        return None if why is None else (ray.util.get_node_ip_address(), why)
 
     def run_shard(self, shard, jobs, failed: dict[str, bytes] | None = None):
         """Render a shard; `failed`: its variants' failure records the driver holds
@@ -73,31 +60,20 @@ class _ShardActor:
             full = storage_error(exc, self.worker.folder.path)
             if full is None:
                 raise
-            return {"storage": str(full)}    # the driver stops the build
-        result["rendered"] = started
+            return full                      # the driver stops the build
+        result.rendered = started
         return result
-
-
-def write_token(out: Path) -> Path:
-    """A fresh empty file in the build folder `out` (its partial folder) that every
-    node's worker must see."""
-    token = BuildFolder(out).partial_dir() / f"node-check-{uuid.uuid4().hex}"
-    token.parent.mkdir(parents=True, exist_ok=True)
-    token.write_bytes(b"")
-    return token
 
 
 @dataclass
 class RayExecutor:
     recipe: Recipe
-    out: Path
+    target: FolderTarget
     workers: int = 1
     address: str | None = None
     attempts: dict[str, int] = field(default_factory=dict)
     starting: dict = field(default_factory=dict)    # ready ref -> (replacement, asked at)
-    token: Path | None = None                       # the file every node must see
-    url: str | None = None          # a build published there: no shared folder needed
-    owner: str | None = None        # under the lease of this owner
+    probe: str | None = None                        # what every node must find
 
     def _init(self):
         import ray
@@ -114,7 +90,7 @@ class RayExecutor:
                          log_to_driver=False)
         return ray
 
-    def run(self, tasks: list[Task], on_result: Callable[[dict], None],
+    def run(self, tasks: list[Task], on_result: Callable[[ShardResult], None],
             on_start: Callable[[str], None] = lambda key: None,
             on_tick: Callable[[], None] = lambda: None) -> None:
         ray = self._init()
@@ -126,11 +102,10 @@ class RayExecutor:
             log.warning("ray: %d workers asked for, the cluster has %d CPUs: using %d",
                         self.workers, cpus, cpus)
         n = max(1, min(self.workers, len(tasks), cpus))
-        actors = [actor_cls.remote(self.recipe, str(self.out), self.url, self.owner)
-                  for _ in range(n)]
-        self.token = None if self.url else write_token(self.out)
+        actors = [actor_cls.remote(self.recipe, self.target) for _ in range(n)]
+        self.probe = self.target.node_probe()
         try:
-            self._check_seen(ray.get([a.ready.remote(self._token()) for a in actors],
+            self._check_seen(ray.get([a.ready.remote(self.probe) for a in actors],
                                      timeout=READY_S))
         except ray.exceptions.GetTimeoutError:
             pass                        # a slow start: the workers are taken as they come
@@ -158,9 +133,9 @@ class RayExecutor:
                         self._replace(ray, actor_cls, actor, task, queue, on_result,
                                       f"worker died: {type(exc).__name__}")
                         continue
-                    if "storage" in result:
-                        raise StorageError(result["storage"])
-                    for key in result.pop("rendered"):
+                    if isinstance(result, StorageError):
+                        raise result
+                    for key in result.rendered:
                         on_start(key)
                     on_result(result)
                     idle.append(actor)
@@ -175,26 +150,17 @@ class RayExecutor:
             for actor in [*idle, *(a for a, _, _ in running.values()),
                           *(a for a, _ in self.starting.values())]:
                 ray.kill(actor)
-            if self.token is not None:
-                self.token.unlink(missing_ok=True)
-
-    def _token(self) -> str | None:
-        return None if self.token is None else str(self.token)
+            self.target.end_probe(self.probe)
 
     def _failed(self, shard: str) -> dict[str, bytes]:
         """The failure records the driver's folder holds for `shard`'s variants."""
-        return BuildFolder(self.out).failed_records(shard)
+        return self.target.folder.failed_records(shard)
 
     def _check_seen(self, answers) -> None:
-        unseen = sorted({a for a in answers if a})
-        if unseen and self.url:
-            from artgen.storage import shown
-            raise BuildError(f"{shown(self.url)}: Ray node {', '.join(unseen)} cannot write it; "
-                             "every node uploads its shards there")
+        unseen = sorted({tuple(a) for a in answers if a})
         if unseen:
-            raise BuildError(f"{self.out}: Ray node {', '.join(unseen)} does not see the "
-                             "output folder; every node writes its shards there, so it "
-                             "must be on a filesystem all nodes mount at the same path")
+            nodes = ", ".join(node for node, _ in unseen)
+            raise BuildError(f"{self.target.where}: Ray node {nodes} {unseen[0][1]}")
 
     def _replace(self, ray, actor_cls, actor, task, queue, on_result, why: str) -> None:
         """Kill `actor`, count the attempt, queue the shard again (or finish it here
@@ -202,14 +168,14 @@ class RayExecutor:
         joins the workers once a node has taken it (`_take_started`)."""
         ray.kill(actor)
         shard, jobs = task
-        folder = BuildFolder(self.out)
+        folder = self.target.folder
         if count_lost_attempt(folder, shard, jobs, None, self.attempts,
                               self.recipe.render.retries, why):
             queue.appendleft(task)
         else:
             on_result(finish_shard(folder, shard, jobs))
-        fresh = actor_cls.remote(self.recipe, str(self.out), self.url, self.owner)
-        self.starting[fresh.ready.remote(self._token())] = (fresh, time.monotonic())
+        fresh = actor_cls.remote(self.recipe, self.target)
+        self.starting[fresh.ready.remote(self.probe)] = (fresh, time.monotonic())
 
     def _take_started(self, ray, idle, running, queue) -> None:
         """Replacements that started join `idle`; one that no node takes within

@@ -12,35 +12,46 @@ scene and GL context, or a Blender worker, are expensive to start).
 """
 from __future__ import annotations
 
-import json
 import logging
 import traceback
-from pathlib import Path
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable
 
-from artgen.builder.plan import Job
+from artgen.builder.jobs import Job
 from artgen.builder.recipe import Recipe
 from artgen.contract import Provenance
 from artgen.errors import HelperLost, storage_error
 from artgen.host import check_memory
-from artgen.files import write_json
-from artgen.shards.folder import BuildFolder, FailureRecord, IndexEntry
+from artgen.files import parse_json, write_json
+from artgen.shards.records import FailureRecord, IndexEntry
+from artgen.shards.staging import Staging
 from artgen.shards.tar import ShardError, read_tar, read_whole, sample_sha256, write_tar
 
+if TYPE_CHECKING:
+    from artgen.builder.target import FolderTarget
+
 log = logging.getLogger(__name__)
+
+
+@dataclass(kw_only=True)
+class ShardResult:
+    """What a finished shard gives back to the driver: its index entries and failure
+    records, and the variants rendered for it (the Ray executor reports them late)."""
+
+    shard: str
+    index: list[IndexEntry]
+    failures: list[FailureRecord]
+    rendered: list[str] = field(default_factory=list)
 
 
 class ShardWorker:
     """Renders shards of one recipe; reuses objects, texture bank, renderer and the
     renderer that measures plans (the same one when the backend measures)."""
 
-    def __init__(self, recipe: Recipe, out: str | Path, url: str | None = None,
-                 owner: str | None = None):
-        from artgen.storage import Remote
+    def __init__(self, recipe: Recipe, target: "FolderTarget"):
         self.recipe = recipe
-        self.folder = BuildFolder(out)
-        self.remote = Remote(url) if url else None     # the build is published there,
-        self.owner = owner                             # under this build's lease
+        self.target = target
+        self.folder = target.folder
         self._objects: dict[str, object] = {}
         self._renderer = None
         self._measurer = None
@@ -49,20 +60,12 @@ class ShardWorker:
 
     # -- cached parts -------------------------------------------------------------------
     def obj(self, folder: str):
-        from artgen.builder.plan import load_entry
+        from artgen.builder.jobs import load_entry
         if folder not in self._objects:
             if len(self._objects) >= 4:
                 self._objects.pop(next(iter(self._objects)))
             self._objects[folder] = load_entry(folder, self.recipe)
         return self._objects[folder]
-
-    def object_folder(self, job: Job) -> str:
-        """Where `job`'s object is read: a generated object of a URL build from this
-        worker's copy (fetched from the URL when the copy lacks it)."""
-        if self.remote is None or not job.generated:
-            return job.folder
-        from artgen.builder.publish import fetch_object
-        return str(fetch_object(self.remote, self.folder, Path(job.folder).name))
 
     def bank(self):
         if not self._bank_ready:
@@ -103,7 +106,7 @@ class ShardWorker:
         check_memory(r.plan.variant_bytes, f"{r.plan.total_views} views of "
                      f"{r.plan.camera.width}x{r.plan.camera.height}")
         try:
-            obj = self.obj(self.object_folder(job))
+            obj = self.obj(self.target.object_folder(job))
             stage = "plan"
             variant, plan = draw_variant(obj, job.joint, job.index, r.seed,
                                          r.variants.augment_config(), self.bank(),
@@ -119,12 +122,12 @@ class ShardWorker:
 
     # -- one shard ----------------------------------------------------------------------
     def run_shard(self, shard: str, jobs: list[Job],
-                  on_start: Callable[[str], None] = lambda key: None) -> dict:
-        """Render what is not staged yet, then write the shard; returns the result."""
+                  on_start: Callable[[str], None] = lambda key: None) -> ShardResult:
+        """Render what is not staged yet, then write the shard and ship it to the
+        target; returns the result."""
         folder = self.folder
         folder.partial_dir(shard).mkdir(parents=True, exist_ok=True)
-        if self.remote is not None:      # a written shard that a retry rewrites
-            self.remote.get(shard, folder.shard_path(shard))
+        self.target.fetch_shard(shard)       # a written shard that a retry rewrites
         stage_written(folder, shard, jobs)
         for job in jobs:
             if folder.staged_views(shard, job.key) is not None \
@@ -142,17 +145,11 @@ class ShardWorker:
                 continue
             folder.stage(shard, job.key, members, views)
         result = finish_shard(self.folder, shard, jobs)
-        if self.remote is not None and folder.shard_path(shard).is_file():
-            from artgen.builder.lease import LeaseLost, holds
-            from artgen.builder.publish import publish_shard
-            if not holds(self.remote, self.owner):
-                raise LeaseLost(f"{self.remote.shown}: this build lost its lease; {shard} "
-                                "is not uploaded")
-            publish_shard(self.remote, folder, shard)
+        self.target.ship(shard)
         return result
 
 
-def record_failure(folder: BuildFolder, job: Job, stage: str, error: BaseException | str,
+def record_failure(folder: Staging, job: Job, stage: str, error: BaseException | str,
                    trace: str = "", stderr: str = "", retry: bool | None = None) -> None:
     """Stage `job`'s failure record; ``retry``: the machine's trouble (a helper lost,
     a worker that hung or died), which a rerun tries again (default: whether `error`
@@ -164,7 +161,7 @@ def record_failure(folder: BuildFolder, job: Job, stage: str, error: BaseExcepti
     write_json(folder.failed_path(job.shard, job.key), record.record(), indent=None)
 
 
-def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: str | None,
+def count_lost_attempt(folder: Staging, shard: str, jobs: list[Job], key: str | None,
                        attempts: dict[str, int], retries: int, why: str,
                        stderr: str = "") -> bool:
     """A worker hung or died on `key` (None: on the shard's next unfinished variant, or
@@ -194,7 +191,7 @@ def count_lost_attempt(folder: BuildFolder, shard: str, jobs: list[Job], key: st
     return not all(recorded(j) for j in jobs)
 
 
-def stage_written(folder: BuildFolder, shard: str, jobs: list[Job]) -> None:
+def stage_written(folder: Staging, shard: str, jobs: list[Job]) -> None:
     """Stage the samples a written shard already holds (a rerun that retries one of
     its variants renders only that one; the others keep their bytes and checksums).
     A shard that is not whole (cut short, corrupt, not a tar) gives nothing back: its
@@ -213,13 +210,14 @@ def stage_written(folder: BuildFolder, shard: str, jobs: list[Job]) -> None:
             folder.stage(shard, key, members, len(meta["views"]))
 
 
-def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:
+def finish_shard(folder: Staging, shard: str, jobs: list[Job]) -> ShardResult:
     """Write the shard from its staged samples (all must be staged or failed)."""
     samples, index, failures = [], [], []
     for job in jobs:
         failed = folder.failed_path(shard, job.key)
         if failed.exists():
-            failures.append(json.loads(failed.read_text()))
+            failures.append(FailureRecord.parse(parse_json(failed.read_bytes(), str(failed)),
+                                                str(failed)))
             continue
         members = read_tar(folder.staged_path(shard, job.key))[job.key]
         samples.append((job.key, members))
@@ -229,4 +227,4 @@ def finish_shard(folder: BuildFolder, shard: str, jobs: list[Job]) -> dict:
                                 sha256=sample_sha256(members)))
     if samples:
         write_tar(folder.shard_path(shard), samples)
-    return {"shard": shard, "index": index, "failures": failures}
+    return ShardResult(shard=shard, index=index, failures=failures)

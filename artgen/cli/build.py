@@ -6,7 +6,7 @@ import dataclasses
 import tempfile
 
 from artgen import resources
-from artgen.cli.common import folder, folder_or_url, print_table, whole
+from artgen.cli.common import folder, print_table, whole
 from artgen.host import MEMORY_SHARE, fits_memory, human_bytes, machine
 from artgen.builder.census import OBJECT_SECONDS
 from artgen.errors import UsageError
@@ -67,7 +67,7 @@ def dry_run(recipe, plan, workers: int, scale: int = 1, census_dir: str | None =
     for the time and bytes; `planning_s`: the CPU seconds `plan` took
     (`artgen.builder.estimate`)."""
     from artgen.builder.estimate import Expected, censused, expect, forecast
-    from artgen.builder.plan import check_variant_count
+    from artgen.builder.jobs import check_variant_count
     info = plan.summary()
     check_variant_count(len(plan.jobs) * scale, recipe)
     need, fits = recipe.plan.variant_bytes, fits_memory(recipe.plan.variant_bytes)
@@ -177,7 +177,7 @@ def cmd_demo(args) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("build", help="build a dataset (shards, manifest) from a recipe")
     p.add_argument("recipe", help="a recipe .toml (see asset_specs/demo.toml)")
-    p.add_argument("--out", type=folder_or_url, help="output folder or storage URL "
+    p.add_argument("--out", help="output folder or storage URL "
                    "(s3://bucket/path, gs://, az://; see docs/building.md); a rerun "
                    "resumes it")
     p.add_argument("--workers", type=whole(1, 1024), default=1,

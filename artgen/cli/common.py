@@ -79,10 +79,3 @@ def folder(text: str) -> str:
     if Path(text).exists() and not Path(text).is_dir():
         raise argparse.ArgumentTypeError(f"{text} exists and is not a folder")
     return text
-
-
-def folder_or_url(text: str) -> str:
-    """An output argument: a folder (as `folder`) or a storage URL (s3://, gs://,
-    az://, memory://, ...; checked when it is written)."""
-    from artgen.storage import is_url, local_path
-    return text if is_url(text) else folder(str(local_path(text)))

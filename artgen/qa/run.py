@@ -84,7 +84,7 @@ def run_qa(folder: str | Path, sample: int | None = None, seed: int = 0,
             s["passed" if r["passed"] else "failed"] += 1
             s["worst"] = max(s["worst"], float(r["value"]))
     failing = sorted(k for k, rs in per_sample.items() if not all(r["passed"] for r in rs))
-    build_failures = Counter(f["stage"] for f in build.failures())
+    build_failures = Counter(f.stage for f in build.failures())
     q_bins = np.histogram(stats["q"], bins=10, range=(0, 1))[0].tolist() if stats["q"] else []
     report = {"folder": build.where, "samples_checked": len(per_sample),
               "failing_samples": failing, "summary": summary,

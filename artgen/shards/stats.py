@@ -106,6 +106,6 @@ def stats(folder: str | Path, max_samples: int | None = None) -> dict:
         "shards": len(shards), "bytes": size,
         "bytes_per_sample": size / len(index) if index else 0,
         "splits": {k: v.record() for k, v in sorted(per_split.items())},
-        "failures": dict(Counter(f["stage"] for f in failures)),
+        "failures": dict(Counter(f.stage for f in failures)),
         "complete": bool(manifest and manifest.complete),
     }

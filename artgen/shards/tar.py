@@ -207,9 +207,8 @@ def iter_shard(url: str, want: Want = lambda key, meta: True, on_bad=_raise
     other tars go through webdataset's reader (reading every member)."""
     from webdataset import gopen, tariterators
 
-    from artgen.storage import is_url, register_gopen
-    if is_url(url):
-        register_gopen()
+    from artgen.storage import register_gopen
+    register_gopen()
     started = False
     try:
         with gopen(url, bufsize=1 << 18) as stream:

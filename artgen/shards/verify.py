@@ -9,7 +9,8 @@ from pathlib import Path
 from artgen.contract import META, SUPPORTED_VERSIONS, VIEW_KINDS, member, meta_problems
 from artgen.errors import DataError
 from artgen.files import parse_json
-from artgen.shards.folder import IndexEntry, open_build
+from artgen.shards.folder import open_build
+from artgen.shards.records import IndexEntry
 from artgen.shards.tar import ShardError, sample_sha256
 
 

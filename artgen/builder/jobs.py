@@ -23,7 +23,7 @@ from artgen.assets.partnet_folder import PartNetFolder
 from artgen.builder.recipe import Recipe
 from artgen.contract import name_problem, sample_key, shard_name
 from artgen.errors import SpecError, storage_error
-from artgen.shards.folder import SPLITS
+from artgen.shards.records import SPLITS
 
 MAX_VARIANTS = 5_000_000     # jobs one build plans (each is held in memory)
 
