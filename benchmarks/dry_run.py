@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from artgen.builder import Build, load_recipe  # noqa: E402
-from artgen.builder.estimate import cpu_seconds, expect, forecast, timed_plan  # noqa: E402
+from artgen.builder.cost import cpu_seconds, expect, forecast, timed_plan  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 

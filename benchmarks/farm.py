@@ -5,7 +5,7 @@ planned over the shared real objects (../shared/partnet_mobility), their census 
 target joints can be planned) and the dry run's calibration (`--calibrate` jobs drawn
 across objects and categories, each rendered with the recipe's views on its backend:
 Cycles, 512 px, 64 samples, and a worker started), as ranges over those jobs
-(`artgen.builder.estimate.expect` and `forecast`, as the dry run calls them). Then
+(`artgen.builder.cost.expect` and `forecast`, as the dry run calls them). Then
 the same recipe planned over a PartNet-Mobility-sized root (2,346 folders, object k a
 copy of shared object k mod 12, as benchmarks/plan.py makes it), each copy's jobs as
 likely to plan as its original's, costed at the same rates for a farm of `--farm`
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from artgen import resources  # noqa: E402
 from artgen.assets.partnet_folder import PartNetFolder  # noqa: E402
 from artgen.builder import load_recipe  # noqa: E402
-from artgen.builder.estimate import Estimate, Expected, build_work, expect, forecast, \
+from artgen.builder.cost import Cost, Expected, build_work, expect, forecast, \
     timed_plan  # noqa: E402
 from artgen.files import write_json  # noqa: E402
 from plan import SHARED, synthetic_root  # noqa: E402
@@ -41,7 +41,7 @@ def _over(recipe, root: Path):
                                                                    data_root=str(root)))
 
 
-def _costs(name: str, folders: int, plan, est: Estimate) -> dict:
+def _costs(name: str, folders: int, plan, est: Cost) -> dict:
     objects = {j.object for j in plan.jobs}
     hours = est.core_hours
     return {"root": name, "folders": folders, "objects_in_recipe": len(objects),
@@ -82,7 +82,7 @@ def main() -> None:
         shared = _costs("the shared objects", len(originals), plan, est)
         big_root = synthetic_root(args.objects, Path(tmp) / "root")
         big, big_planning_s = timed_plan(_over(recipe, big_root), Path(tmp) / "big")
-        sized = _costs("PartNet-Mobility-sized", args.objects, big, cal.estimate(build_work(
+        sized = _costs("PartNet-Mobility-sized", args.objects, big, cal.cost(build_work(
             big, _copies(expected, plan, big, originals), args.farm,
             planning_s=big_planning_s)))
     counts = expected.counts

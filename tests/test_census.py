@@ -135,16 +135,17 @@ def test_the_census_command_and_a_dry_run_use_it(partnet_root, tmp_path, capsys)
 def test_long_target_lists_are_folded_so_every_line_reads(census):
     """A keyboard's 115 keys made every census.txt line over 1,000 characters wide: the
     list is counted and cut, in the text and in index.html."""
-    from artgen.builder.census import Census, format_table, html_report
+    from artgen.builder.census import Census
+    from artgen.qa.census_report import census_page, census_table
     census = census[0]
     row = dict(census.rows[0], id="keyboard-with-a-long-name-" * 3, targets=[
         f"joint_{k}" for k in range(115)],
         plans=[{"joint": f"joint_{k}", "ok": k % 2 == 0, "why": "hidden", "held": {}}
                for k in range(115)])
-    text = format_table(Census(census.rows + [row], census.categories))
+    text = census_table(Census(census.rows + [row], census.categories))
     assert "115 joints: joint_0, joint_1, joint_2, ..." in text
     assert max(len(line) for line in text.splitlines()) < 300
-    page = html_report(Census([row], census.categories), "root")
+    page = census_page(Census([row], census.categories), "root")
     assert "<summary>115 joints, 58 plannable</summary>" in page
 
 
@@ -153,7 +154,7 @@ def test_an_object_of_many_small_parts_is_bounded_in_time(remote_folder, tmp_pat
     it runs out are listed as unchecked, in the row, the table and the totals (1 ms:
     none is checked). A kept row is reused by a census with the same or a tighter
     bound only."""
-    from artgen.builder.census import format_table
+    from artgen.qa.census_report import census_table
     root = tmp_path / "root"
     root.mkdir()
     (root / remote_folder.name).symlink_to(remote_folder)
@@ -162,8 +163,8 @@ def test_an_object_of_many_small_parts_is_bounded_in_time(remote_folder, tmp_pat
     row = result.rows[0]
     assert row["plans"] == [] and row["unchecked"] == row["targets"]
     assert len(row["targets"]) == 57 and result.categories["all"]["unchecked"] == 57
-    assert "0/0 (57 unchecked)" in format_table(result)
-    assert "--object-seconds" in format_table(result)
+    assert "0/0 (57 unchecked)" in census_table(result)
+    assert "--object-seconds" in census_table(result)
     from artgen.builder import census as module
     assert module._reusable(row, 0.001, 1) and module._reusable(row, 0.0005, 1)
     assert not module._reusable(row, 5.0, 1) and not module._reusable(row, None, 1)
@@ -270,7 +271,7 @@ def test_a_job_the_plan_refuses_is_skipped_by_the_calibration(partnet_root, remo
     """The dry run calibrated on the first job and stopped when the plan refused it (a
     remote's button): now it is said, and the next object's job measured instead."""
     from artgen.builder import load_recipe, plan_build
-    from artgen.builder.estimate import SHARD_TAIL_BYTES, Work, calibrate
+    from artgen.builder.cost import SHARD_TAIL_BYTES, Work, calibrate
     jobs, categories = [], {}
     for root, pid in ((remote_folder.parent, remote_folder.name), (partnet_root, "40147")):
         path = tmp_path / f"{pid}.toml"
@@ -289,7 +290,7 @@ def test_a_job_the_plan_refuses_is_skipped_by_the_calibration(partnet_root, remo
     assert m.view_s > 0 and m.bytes_per_view > 0 and m.cpu_view_s > 0
     # a worker's start is measured by starting one, as a build does
     assert 0 < cal.startup_s and 0 < cal.cpu_startup_s
-    est = cal.estimate(Work(loads=2, variants=10, views_per_variant=4, workers=3, shards=2,
+    est = cal.cost(Work(loads=2, variants=10, views_per_variant=4, workers=3, shards=2,
                             other_s=5.0))
     assert est.seconds.low <= est.seconds.mean <= est.seconds.high and est.jobs == 1
     assert est.bytes.mean == pytest.approx(40 * m.bytes_per_view + 2 * SHARD_TAIL_BYTES)
@@ -302,7 +303,7 @@ def test_the_bytes_a_dry_run_counts_are_what_a_shard_stores(tmp_path):
     stores a 512-byte header per member and pads each to 512 bytes."""
     import tarfile
 
-    from artgen.builder.estimate import SHARD_TAIL_BYTES
+    from artgen.builder.cost import SHARD_TAIL_BYTES
     from artgen.shards.tar import tar_bytes, write_tar
     rng = np.random.default_rng(0)
     samples = [(f"s{k}", {f"{v:04d}.rgb.png": rng.bytes(int(rng.integers(1, 3000)))
@@ -319,7 +320,7 @@ def test_cpu_time_counts_a_helper_that_is_still_running():
     import subprocess
     import sys
 
-    from artgen.builder.estimate import cpu_seconds
+    from artgen.builder.cost import cpu_seconds
     before = cpu_seconds()
     helper = subprocess.Popen([sys.executable, "-c", "import time\nt = time.process_time()\n"
                                "while time.process_time() - t < 1.0: pass\n"

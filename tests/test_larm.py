@@ -344,9 +344,9 @@ def test_tiny_model_raises_target_psnr_by_8_db(build, tmp_path):
     trainer = Trainer(config, tmp_path / "run")
     batch = next(trainer.batches())
     trainer.epoch, trainer.consumed = 0, 0
-    before = trainer.evaluate(batch)
+    before = trainer.heldout_psnr(batch)
     trainer.run()
-    after = trainer.evaluate(batch)
+    after = trainer.heldout_psnr(batch)
     print(f"target PSNR {before:.2f} -> {after:.2f} dB")
     assert after - before >= 8.0, (before, after)
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
@@ -501,8 +501,8 @@ def test_calibration_finds_the_threshold_that_separates_an_inflated_part(paired)
 def test_heldout_scores_every_non_input_view_in_its_group(paired):
     from artgen.shards.folder import BuildFolder
     from artgen.scoring.baselines import MEAN, NEAREST, SILHOUETTE, nearest_input
-    from artgen.scoring.heldout import evaluate, sample_views
-    result = evaluate({"oracle": Oracle()}, str(paired), "train", samples=1)
+    from artgen.scoring.heldout import score_models, sample_views
+    result = score_models({"oracle": Oracle()}, str(paired), "train", samples=1)
     meta = BuildFolder(paired).sample(BuildFolder(paired).index()[0].key)[0]
     qs = [v["q"] for v in meta["views"]]
     ends = sum(q in (0.0, 1.0) for q in qs)
@@ -536,13 +536,13 @@ def test_heldout_scores_every_non_input_view_in_its_group(paired):
 
 def test_part_psnr_sees_a_wrong_state_that_whole_image_psnr_averages_away(paired):
     from artgen.shards.folder import BuildFolder
-    from artgen.scoring.heldout import evaluate, format_table, sample_views, scores
+    from artgen.scoring.heldout import score_models, format_table, sample_views, scores
 
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
             return super().__call__(given, cameras, [0.0] * len(qs))
 
-    between = evaluate({"frozen": Frozen()}, str(paired), "train", samples=1)[
+    between = score_models({"frozen": Frozen()}, str(paired), "train", samples=1)[
         "groups"]["intermediate"]["frozen"]
     # right everywhere but where the part has moved: a few dB off over the whole image,
     # much more on the part's own pixels
@@ -565,7 +565,7 @@ def test_the_counterfactual_test_tells_a_model_that_renders_q_from_one_that_igno
         format_counterfactual,
         recovered_error,
     )
-    from artgen.scoring.heldout import evaluate, sample_views
+    from artgen.scoring.heldout import score_models, sample_views
     from artgen.shards.folder import BuildFolder
 
     class Frozen(Oracle):
@@ -574,7 +574,7 @@ def test_the_counterfactual_test_tells_a_model_that_renders_q_from_one_that_igno
     grid = np.linspace(0, 1, 11)
     assert recovered_error(np.array([3.0, 1.0, 1.0, 2.0]), np.array([0, 0.2, 0.4, 0.6]),
                            0.25) == pytest.approx(0.1)      # a tie: the mean of 0.05, 0.15
-    result = evaluate({"oracle": Oracle(), "frozen": Frozen()}, str(paired), "train")
+    result = score_models({"oracle": Oracle(), "frozen": Frozen()}, str(paired), "train")
     cf = result["counterfactual"]
     near, frozen = cf["oracle"], cf["frozen"]
     assert near["targets"] == frozen["targets"] == result["groups"]["intermediate"]["targets"]
@@ -599,7 +599,7 @@ def test_the_counterfactual_test_tells_a_model_that_renders_q_from_one_that_igno
 def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_object(
         paired):
     from artgen.scoring.baselines import BASELINES
-    from artgen.scoring.heldout import evaluate, format_paired, paired_difference
+    from artgen.scoring.heldout import score_models, format_paired, paired_difference
 
     # two objects, two targets each: differences 1, 1 and 3, 3 -> 2 ± 1 (the standard
     # error of the mean of two object means 1 and 3)
@@ -616,7 +616,7 @@ def test_paired_difference_is_the_tables_difference_with_an_error_clustered_by_o
     class Frozen(Oracle):          # the truth at q = 0, whatever q is asked
         def __call__(self, given, cameras, qs):
             return super().__call__(given, cameras, [0.0] * len(qs))
-    result = evaluate({"oracle": Oracle(), "frozen": Frozen()}, str(paired), "train")
+    result = score_models({"oracle": Oracle(), "frozen": Frozen()}, str(paired), "train")
     groups, by = result["groups"]["intermediate"], result["paired"]["intermediate"]
     assert list(by) == ["oracle - frozen", *(f"{a} - {b}" for a in ("oracle", "frozen")
                                              for b in BASELINES)]

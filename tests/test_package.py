@@ -213,3 +213,67 @@ def test_the_contracts_file_names_are_spelled_once():
         spelled = {str(p.relative_to(REPO)) for p in (REPO / "artgen").rglob("*.py")
                    if re.search(rf"[\"']{re.escape(name)}[\"']", p.read_text())}
         assert spelled <= allowed, (name, sorted(spelled - allowed))
+
+
+def _code_lines(path: Path, node) -> int:
+    """Lines of code of a class: blank lines, comments and docstrings aside."""
+    import ast
+    text = path.read_text().splitlines()
+    docs: set[int] = set()
+    for n in ast.walk(node):
+        body = getattr(n, "body", None)
+        if isinstance(n, (ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body \
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+                and isinstance(body[0].value.value, str):
+            docs |= set(range(body[0].lineno, body[0].end_lineno + 1))
+    return sum(1 for i in range(node.lineno, node.end_lineno + 1) if i not in docs
+               and text[i - 1].strip() and not text[i - 1].strip().startswith("#"))
+
+
+def test_no_class_of_the_builder_or_the_shards_grows_past_150_lines():
+    """`Build` (257 lines) and `BuildFolder` (240, 35 methods) did: a class that does
+    several jobs is split by job (target, bookkeeping; layout, staging, reading)."""
+    import ast
+    large = {}
+    for folder in ("builder", "shards"):
+        for path in (REPO / "artgen" / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ClassDef) and _code_lines(path, node) > 150:
+                    large[f"{path.name}:{node.name}"] = _code_lines(path, node)
+    assert not large
+
+
+def test_a_folder_or_a_url_is_told_apart_in_one_place():
+    """`artgen.storage.locate` alone asks whether a text is a URL; the builder's driver,
+    workers and executors receive a target (`artgen.builder.target`) and never ask."""
+    asking = {str(p.relative_to(REPO)) for p in (REPO / "artgen").rglob("*.py")
+              if "is_url" in p.read_text()}
+    assert asking == {"artgen/storage.py"}
+    import ast
+    for name in ("run.py", "shard_worker.py", "local.py", "ray_executor.py"):
+        tree = ast.parse((REPO / "artgen" / "builder" / name).read_text())
+        names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} | \
+            {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)} | \
+            {n.arg for n in ast.walk(tree) if isinstance(n, ast.arg)}
+        modules = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert "artgen.storage" not in modules, name
+        assert not {n for n in names if "url" in n.lower() or n == "store"}, name
+
+
+def test_each_word_means_one_thing():
+    """The names that crossed rooms are gone: builder/plan.py beside render/plan.py,
+    builder/estimate.py beside recon's joint estimates, the viewer's scene.py beside
+    render/scene.py, view/picture.py beside pictures.py, storage.Remote beside Ray's
+    .remote(), three functions called `evaluate` (recon's evaluation keeps the word)."""
+    import ast
+    for gone in ("builder/plan.py", "builder/estimate.py", "view/scene.py",
+                 "view/picture.py"):
+        assert not (REPO / "artgen" / gone).exists(), gone
+    defined = {}
+    for path in (REPO / "artgen").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.ClassDef, ast.FunctionDef)):
+                defined.setdefault(node.name, set()).add(
+                    str(path.relative_to(REPO / "artgen")))
+    assert "Remote" not in defined and "Estimate" not in defined
+    assert {p for p in defined.get("evaluate", ()) if not p.startswith("recon/")} == set()

@@ -17,7 +17,7 @@ from artgen.contract import decode, member
 from artgen.errors import DataError, UsageError
 from artgen.shards.folder import BuildFolder
 from artgen.shards.tar import read_tar, write_tar
-from artgen.view.scene import PART_COLOUR, rotate, sample_scene, scene_of
+from artgen.view.glyphs import PART_COLOUR, rotate, sample_scene, scene_of
 from shared_builds import shared_build
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -106,9 +106,9 @@ def test_the_picture_draws_the_scene(paired, tmp_path):
     import pyrender
     from PIL import Image
 
-    from artgen.render.pyrender_backend import offscreen
+    from artgen.render.gl import offscreen
     _, key, meta, members = the_sample(paired)
-    before = offscreen(pyrender, 32, 32)
+    before = offscreen(32, 32)
     out = tmp_path / "scene.png"
     assert main(["view", str(paired), key, "--screenshot", str(out), "--q", "1"]) == 0
     image = np.asarray(Image.open(out).convert("RGB"))
@@ -116,7 +116,7 @@ def test_the_picture_draws_the_scene(paired, tmp_path):
     assert drawn.mean() > 0.01                              # not a blank page
     red = (np.abs(image.astype(int) - PART_COLOUR) < 30).all(-1)
     assert red.sum() > 50                                   # the part, in red
-    assert offscreen(pyrender, 32, 32) is before
+    assert offscreen(32, 32) is before
     probe = pyrender.Scene()                                # still a working context
     probe.add(pyrender.PerspectiveCamera(yfov=1.0))
     before.render(probe)

@@ -1,3 +1,3 @@
 """The ``artgen`` command: a subcommand per stage, one module per group (assets, build,
-data, larm, recon) and `main` that puts them together. Nothing in the library imports
+data, larm, recon, view) and `main` that puts them together. Nothing in the library imports
 this package."""

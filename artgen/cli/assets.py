@@ -112,7 +112,8 @@ def _generate_infinigen(args) -> int:
 def cmd_census(args) -> int:
     """What a recipe would make of every object under a dataset root."""
     from artgen.builder import load_recipe
-    from artgen.builder.census import format_table, run_census
+    from artgen.builder.census import run_census
+    from artgen.qa.census_report import census_table
     from artgen.builder.recipe import Recipe
     if args.recipe:
         recipe = load_recipe(args.recipe, data_root=args.root)
@@ -126,7 +127,7 @@ def cmd_census(args) -> int:
     if args.json:
         print(json.dumps(census.record(), indent=1))
     else:
-        print(format_table(census))
+        print(census_table(census))
     if args.out:
         print(f"\nwrote census.json, census.txt and index.html to {args.out}")
     return 0

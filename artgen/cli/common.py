@@ -18,10 +18,8 @@ def fmt(v, digits: int = 3) -> str:
 
 def print_table(rows: list[dict], columns: list[tuple[str, str]]) -> None:
     """`rows` as aligned columns; `columns` are (key, title) pairs."""
-    widths = [max(len(title), *(len(str(r[key])) for r in rows)) for key, title in columns]
-    print("  ".join(t.ljust(w) for (_, t), w in zip(columns, widths)))
-    for r in rows:
-        print("  ".join(str(r[k]).ljust(w) for (k, _), w in zip(columns, widths)))
+    from artgen.text import table
+    print(table(rows, columns))
 
 
 def setting(text: str) -> tuple[str, object]:

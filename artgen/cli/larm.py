@@ -134,7 +134,7 @@ def cmd_test(args) -> int:
 
     from artgen.files import write_bytes, write_json
     from artgen.scoring.counterfactual import format_counterfactual
-    from artgen.scoring.heldout import evaluate, format_paired, format_table
+    from artgen.scoring.heldout import score_models, format_paired, format_table
     from artgen.scoring.measures import paired_scores
     from artgen.scoring.paired import paired_keys
     from artgen.scoring.regions import format_regions
@@ -144,7 +144,7 @@ def cmd_test(args) -> int:
     models: dict = {}
     for path in args.checkpoints:
         models[_label(path, set(models))] = Predictor(path, args.device)
-    result = evaluate(models, args.build, args.split, args.samples, args.seed,
+    result = score_models(models, args.build, args.split, args.samples, args.seed,
                       grid=tuple(np.linspace(0.0, 1.0, args.grid).round(6)),
                       counterfactual_targets=args.grid_targets)
     result["checkpoints"] = {label: {"path": str(path), "step": p.state["step"],

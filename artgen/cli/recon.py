@@ -57,7 +57,7 @@ def cmd_eval(args) -> int:
     )
     from artgen.recon.fusion import FusionConfig
     from artgen.recon.sources import OracleSource, model_source
-    from artgen.render.pyrender_backend import PyrenderRenderer
+    from artgen.render import get_renderer
     out = Path(args.out)
     lpips = None
     if args.lpips_backbone or args.lpips_linear:
@@ -73,7 +73,7 @@ def cmd_eval(args) -> int:
     if args.checkpoint:              # loaded once for every object and part
         from artgen.larm.infer import Predictor
         predictor = Predictor(args.checkpoint)
-    renderer = PyrenderRenderer()
+    renderer = get_renderer("pyrender")
     rows = []
     for path in args.objects:
         obj = load(path)

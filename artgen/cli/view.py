@@ -18,7 +18,8 @@ draws the same scene headless instead (no browser, no server)."""
 
 
 def _is_object(path: Path) -> bool:
-    return (path / "mobility.urdf").is_file()
+    from artgen.assets.partnet_folder import PartNetFolder
+    return PartNetFolder(path).is_object()
 
 
 def cmd_view(args) -> int:
@@ -29,8 +30,8 @@ def cmd_view(args) -> int:
         from PIL import Image
 
         from artgen.shards.folder import BuildFolder
-        from artgen.view.picture import picture
-        from artgen.view.scene import scene_of
+        from artgen.view.screenshot import picture
+        from artgen.view.glyphs import scene_of
         if _is_object(source):
             raise UsageError("--screenshot draws a build's sample: give a build folder")
         shot = Path(args.screenshot)

@@ -225,7 +225,7 @@ class Trainer:
         return loss, terms, pred, truth
 
     @torch.no_grad()
-    def evaluate(self, batch: dict) -> float:
+    def heldout_psnr(self, batch: dict) -> float:
         """Target-view PSNR (dB) of the current model on a batch."""
         self.model.eval()
         _, _, pred, truth = self.forward(batch, self.model)
@@ -298,7 +298,7 @@ class Trainer:
         while self.step < steps:
             record = self.train_step(next(batches))
             if heldout and self.step % c.eval_every == 0:
-                record["heldout_psnr"] = float(np.mean([self.evaluate(b) for b in heldout]))
+                record["heldout_psnr"] = float(np.mean([self.heldout_psnr(b) for b in heldout]))
             if bar:
                 bar.update(1)
                 bar.set_postfix(loss=f"{record['loss']:.4f}", psnr=f"{record['psnr']:.2f}")

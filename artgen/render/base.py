@@ -66,11 +66,13 @@ class RenderSettings:
 class Renderer:
     """Base class: subclasses set `name`, `Settings`, and implement `_draw`; a backend
     that can measure plans (coverage and part visibility from a label pass) sets
-    `measures` and implements `measure` and `occlusion` (it is a :class:`Measurer`)."""
+    `measures` and implements `measure` and `occlusion` (it is a :class:`Measurer`);
+    `needs_gpu`: it renders on a GPU only (its cost is GPU time, not CPU time)."""
 
     name = "base"
     Settings = RenderSettings
     measures = False
+    needs_gpu = False
 
     def __init__(self, settings: RenderSettings | None = None, **overrides):
         self.settings = settings or self.Settings(**overrides)

@@ -16,19 +16,17 @@ hidden from the colour pass.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Sequence
 
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from artgen.cameras import CV_TO_GL, Camera  # noqa: E402
-from artgen.contract import OBJECT_RADIUS  # noqa: E402
-from artgen.render.base import BackendUnavailable, Renderer, RenderSettings  # noqa: E402
-from artgen.render.plan import View  # noqa: E402
-from artgen.render.scene import Scene, ScenePart, concatenate  # noqa: E402
+from artgen.cameras import CV_TO_GL, Camera
+from artgen.contract import OBJECT_RADIUS
+from artgen.render.base import BackendUnavailable, Renderer, RenderSettings
+from artgen.render.gl import offscreen
+from artgen.render.plan import View
+from artgen.render.scene import Scene, ScenePart, concatenate
 
 
 @dataclass
@@ -62,23 +60,7 @@ def two_sided(vertices: np.ndarray, faces: np.ndarray, *attributes: np.ndarray |
     return (positions.astype(np.float32), normals.astype(np.float32), *extra)
 
 
-_OFFSCREEN = None
 LOOK_AT_MARGIN = 0.25       # beyond the object's sphere: where the look-at jitter can aim
-
-
-def offscreen(pyrender, width: int, height: int):
-    """The process's one offscreen GL context, resized on demand.
-
-    One per process because pyrender's EGL teardown calls eglTerminate, which destroys
-    every other context on the display too: a second renderer's close would break the
-    first. Uploaded buffers follow the scene being drawn (pyrender syncs per render).
-    """
-    global _OFFSCREEN
-    if _OFFSCREEN is None:
-        _OFFSCREEN = pyrender.OffscreenRenderer(width, height)
-    elif (_OFFSCREEN.viewport_width, _OFFSCREEN.viewport_height) != (width, height):
-        _OFFSCREEN.viewport_width, _OFFSCREEN.viewport_height = width, height
-    return _OFFSCREEN
 
 
 class _OrderedNodes(dict):
@@ -169,7 +151,7 @@ class PyrenderRenderer(Renderer):
         return prs, nodes, labels
 
     def _target(self, width: int, height: int):
-        return offscreen(self._pr, width, height)
+        return offscreen(width, height)
 
     def _place(self, prs, nodes, scene: Scene, camera: Camera, q: float, poses: dict):
         if q not in poses:

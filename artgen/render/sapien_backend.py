@@ -42,6 +42,7 @@ class SapienSettings(RenderSettings):
 class SapienRenderer(Renderer):
     name = "sapien"
     Settings = SapienSettings
+    needs_gpu = True                  # Vulkan: there is no CPU path to time
 
     def __init__(self, settings: SapienSettings | None = None, **overrides):
         super().__init__(settings, **overrides)

@@ -74,7 +74,7 @@ def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
     return given, targets
 
 
-def evaluate(models: dict[str, Predictor], build: str, split: str = "test",
+def score_models(models: dict[str, Predictor], build: str, split: str = "test",
              samples: int | None = None, seed: int = 0, grid=GRID,
              counterfactual_targets: int | None = None) -> dict:
     """Per group, the mean of every metric for each model (label -> predictor; none:
@@ -153,7 +153,7 @@ def _plus_minus(cell: dict) -> str:
 
 
 def format_paired(result: dict) -> str:
-    """The paired differences of :func:`evaluate` as text: model minus each later
+    """The paired differences of :func:`score_models` as text: model minus each later
     source, per group and metric, as diff±se (se clustered by object)."""
     pairs = [(g, pair, row) for g, by in result.get("paired", {}).items()
              for pair, row in by.items()]
@@ -182,7 +182,7 @@ def label_width(names) -> int:
 
 
 def format_table(result: dict) -> str:
-    """The result of :func:`evaluate` as a text table, a line per group and source."""
+    """The result of :func:`score_models` as a text table, a line per group and source."""
     w = label_width(who for values in result["groups"].values() for who in values
                if who != "targets")
     lines = [f"{result['build']} (split {result['split']}, {result['samples']} samples)",

@@ -2,9 +2,10 @@
 
 viser (a Python-driven three.js viewer) serves its whole client from its wheel and
 fetches nothing at run time; the scene is built from Python, so what it shows is the
-:class:`~artgen.view.scene.SampleScene` the tests check and the offline picture
-draws. The server binds 127.0.0.1 unless told otherwise, refuses a port that is in
-use (one line), and stops when asked (its port freed).
+:class:`~artgen.view.glyphs.SampleScene` the tests check and the headless screenshot
+(`artgen.view.screenshot`) draws. The server binds 127.0.0.1 unless ``--host`` names
+another address, refuses a port that is in use (one line), and stops when asked (its
+port freed).
 
 Shown: every camera as a frustum with its RGB view (red: a camera that sees none of
 the object); the depth of every view lifted into points in the world frame (coloured
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from artgen.errors import ArtgenError, UsageError
-from artgen.view.scene import (
+from artgen.view.glyphs import (
     AXIS_COLOUR,
     BLIND_COLOUR,
     CAMERA_COLOUR,

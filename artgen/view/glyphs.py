@@ -2,7 +2,7 @@
 its depth lifted into a coloured point cloud in the world frame, the target joint's
 axis and range, and what QA would flag (points outside the object's sphere, cameras
 that see nothing). The viewer (`artgen.view.server`) and the offline picture
-(`artgen.view.picture`) draw the same :class:`SampleScene`."""
+(`artgen.view.screenshot`) draw the same :class:`SampleScene`."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,4 +1,4 @@
-"""An offline picture of a :class:`~artgen.view.scene.SampleScene`: the viewer's scene
+"""An offline picture of a :class:`~artgen.view.glyphs.SampleScene`: the viewer's scene
 (frusta, points, joint axis and path) drawn headless by pyrender on EGL, for docs and
 for machines with no browser (`artgen view ... --screenshot FILE.png`)."""
 from __future__ import annotations
@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from artgen.cameras import CV_TO_GL, look_at
-from artgen.render.pyrender_backend import offscreen   # sets PYOPENGL_PLATFORM=egl first
-from artgen.view import scene as glyphs
-from artgen.view.scene import SampleScene
+from artgen.render.gl import offscreen    # sets PYOPENGL_PLATFORM=egl first
+from artgen.view import glyphs
+from artgen.view.glyphs import SampleScene
 
 
 def frustum_lines(scene: SampleScene, scale: float = 0.12) -> tuple[np.ndarray, np.ndarray]:
@@ -61,7 +61,7 @@ def picture(scene: SampleScene, q: float | None = None, size: tuple[int, int] = 
         world.add(_lines(pyrender, np.stack([path[:-1], path[1:]], 1), glyphs.PATH_COLOUR))
     pose = look_at(eye, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) @ CV_TO_GL
     world.add(pyrender.PerspectiveCamera(yfov=np.radians(38.0), aspectRatio=w / h), pose=pose)
-    renderer = offscreen(pyrender, w, h)     # the process's one GL context (see there)
+    renderer = offscreen(w, h)     # the process's one GL context (see there)
     renderer.point_size = 3.0
     try:
         rgb, _ = renderer.render(world, flags=pyrender.RenderFlags.FLAT)

@@ -13,7 +13,7 @@ refuses (a part too small to see) is skipped and said, never the end of the dry 
 
 `forecast` puts it together with what the census expects of every job
 (`Expected`): each job's chance of being planned, and the time a build spends on the
-plans it refuses. The estimate is a range over the measured jobs, in wall time on
+plans it refuses. The cost is a range over the measured jobs, in wall time on
 this machine and in CPU time (this process and all its helpers), which is what a farm
 pays and what a build on a shared machine is fairly compared with.
 """
@@ -100,7 +100,7 @@ class Span:
 
 
 @dataclass(frozen=True)
-class Estimate:
+class Cost:
     """What a build costs at the rates of every calibrated job (each a `Span`)."""
     variants: float
     views: float
@@ -142,18 +142,18 @@ class Calibration:
     startup_s: float = 0.0             # a worker process's start: wall seconds
     cpu_startup_s: float = 0.0         # and CPU seconds
 
-    def estimate(self, work: Work) -> Estimate:
+    def cost(self, work: Work) -> Cost:
         """`work`'s cost at each measured job's rates (the other seconds are of one
         thread: wall and CPU alike)."""
-        def cost(m: Measured, cpu: bool) -> float:
+        def price(m: Measured, cpu: bool) -> float:
             start = self.cpu_startup_s if cpu else self.startup_s
             return (m.seconds(work.loads, work.variants, work.views_per_variant, cpu)
                     + work.workers * start + work.other_s)
         views = work.variants * work.views_per_variant
-        return Estimate(
+        return Cost(
             work.variants, views, work.shards,
-            Span.of([cost(m, False) for m in self.measured]),
-            Span.of([cost(m, True) for m in self.measured]),
+            Span.of([price(m, False) for m in self.measured]),
+            Span.of([price(m, True) for m in self.measured]),
             Span.of([m.bytes_per_view * views + work.shards * SHARD_TAIL_BYTES
                      for m in self.measured]), len(self.measured))
 
@@ -245,9 +245,9 @@ def _measure(job: Job, full, small, warm: bool) -> Measured:
     render by each that starts its renderer and draws its texture bank, then the timed
     renders at a quarter and at all of its views."""
     t, c = time.perf_counter(), cpu_seconds()
-    small.obj(small.object_folder(job))
+    small.obj(job.folder)
     load, cpu_load = time.perf_counter() - t, cpu_seconds() - c
-    full.obj(full.object_folder(job))
+    full.obj(job.folder)
     if not warm:
         small.render_job(job)
         full.render_job(job)
@@ -349,11 +349,11 @@ def build_work(plan, expected: Expected, workers: int, scale: int = 1,
 
 def forecast(plan, expected: Expected, workers: int, scale: int = 1,
              planning_s: float = 0.0, jobs: int = CALIBRATION_JOBS
-             ) -> tuple[Calibration, Estimate | None]:
-    """The dry run's calibration and estimate of building `plan` with `workers`
+             ) -> tuple[Calibration, Cost | None]:
+    """The dry run's calibration and cost of building `plan` with `workers`
     workers (None when no job could be measured); see `build_work`."""
     categories = {o.name: o.category for o in plan.objects}
     cal = calibrate(plan.recipe, expected.measurable, categories, jobs)
     if not cal.measured:
         return cal, None
-    return cal, cal.estimate(build_work(plan, expected, workers, scale, planning_s))
+    return cal, cal.cost(build_work(plan, expected, workers, scale, planning_s))
