@@ -15,8 +15,10 @@ builds asset_specs/larm_paired.toml at a small size (a procedural table, 32 came
   (3 + 3 inputs, one target), in float64 and in float32, and every output is
   compared (rgb, part and fg logits, depth in metres; input and target views);
 * **loss**: ``model/loss_mask.py``'s terms on that prediction against artgen's
-  ``larm_loss`` under ``configs/larm_official.toml``'s loss (perceptual off: the
-  official term needs a .mat VGG file);
+  ``larm_loss`` under ``configs/larm_official.toml``'s loss, the perceptual term
+  included: both read one MatConvNet .mat file of random VGG-19 weights (written as
+  MatConvNet lays them out, ``tests/helpers.matconvnet_file``), LARM's with its own
+  ``PerceptualLoss``, artgen's with ``loss.perceptual_net = "larm"``;
 * **data**: ``data/data_mask.py`` reads ``artgen export --format larm`` of the build;
   its item's images, masks, depth (/5 units), c2w, fxfycxcy and q against artgen's
   decoding of the same views.
@@ -132,15 +134,32 @@ def float64_faithful(official) -> None:
     official.model.patchify = patchify
 
 
-def official_loss(official, dtype):
-    """LARM's Loss without its perceptual network (which needs a .mat file)."""
+def vgg_file(tmp: Path) -> Path:
+    """A MatConvNet VGG-19 .mat of random weights (seeded), as LARM's loss reads it."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from helpers import matconvnet_file
+
+    from artgen.larm.perceptual import Perceptual
+    net = Perceptual(net="larm")
+    g = torch.Generator().manual_seed(7)
+    for m in net.features:
+        if isinstance(m, torch.nn.Conv2d):
+            m.weight.data.mul_(1 + 0.1 * torch.randn(m.weight.shape, generator=g))
+            m.bias.data.normal_(0, 0.05, generator=g)
+    path = tmp / "imagenet-vgg-verydeep-19.mat"
+    matconvnet_file(path, net.features)
+    return path
+
+
+def official_loss(official, dtype, vgg: Path):
+    """LARM's Loss, its perceptual network reading the .mat file `vgg`."""
     loss = official.loss.Loss.__new__(official.loss.Loss)
     torch.nn.Module.__init__(loss)
     loss.rgb_weight, loss.depth_weight, loss.device = 0.1, 2.0, "cpu"
     loss.mse = torch.nn.MSELoss(reduction="none")
     loss.mae = torch.nn.L1Loss(reduction="none")
     loss.mse_pm = torch.nn.MSELoss(reduction="none")
-    loss.perceptual_loss_fn = lambda a, b: torch.zeros((), dtype=dtype)
+    loss.perceptual_loss_fn = official.loss.PerceptualLoss(weight_file=str(vgg)).to(dtype)
     return loss
 
 
@@ -148,6 +167,7 @@ def compare_model(official, size: str, dtype, build: Path, tmp: Path) -> dict:
     from artgen.larm import official as converter
     from artgen.larm.checkpoint import load_model
     from artgen.larm.losses import balanced_bce, bbox_region, larm_loss, plain_bce
+    from artgen.larm.perceptual import Perceptual
     s, p = SIZES[size], 8
     torch.manual_seed(0)
     theirs = official.model.LARM(s["hidden"], s["layers"], 9 * p * p + 1, 6 * p * p + 1, p,
@@ -173,25 +193,30 @@ def compare_model(official, size: str, dtype, build: Path, tmp: Path) -> dict:
             diffs[f"{where}_{k}"] = float((pred[where][k] - v[:, cut]).abs().max())
     # the loss, official terms against artgen's under the official config's weights
     weights = converter.official_config().loss
-    weights.perceptual = 0.0
+    vgg = vgg_file(tmp)
     gt = {k: torch.cat([truth["input"][k], truth["target"][k]], 1) for k in truth["input"]}
     masks = torch.cat([gt["part"], gt["fg"]], 2)
-    terms, _ = official_loss(official, dtype)(
+    terms, _ = official_loss(official, dtype, vgg)(
         out, truth["target"]["rgb"], masks, gt["depth"] / converter.DEPTH_SCALE,
         batch["fxfycxcy"], batch["c2w"])
-    total, ours_terms = larm_loss(pred, truth, weights, (0.0, converter.DEPTH_SCALE))
+    total, ours_terms = larm_loss(pred, truth, weights, (0.0, converter.DEPTH_SCALE),
+                                  Perceptual(vgg, weights.perceptual_net).to(dtype))
     both = {k: torch.cat([pred["input"][k], pred["target"][k]], 1) for k in ("part",)}
     part = balanced_bce(both["part"], gt["part"])
     box = plain_bce(both["part"], gt["part"], bbox_region(gt["part"] > 0))
     pairs = {"mse": (ours_terms["mse"], terms["mse_loss"]),
+             "perceptual": (ours_terms["perceptual"], terms["perceptual_loss"]),
              "fg": (ours_terms["fg"], terms["fg_mask_loss"]),
              "depth": (ours_terms["depth"], terms["depth_mae_loss"]),
              "part": (part, terms["part_mask_loss"]),
              "part_box": (box, terms["bbox_part_mask_loss"]),
              "total": (total, terms["loss"])}
-    losses = {k: {"artgen": float(a), "official": float(b), "diff": float(abs(a - b))}
+    losses = {k: {"artgen": float(a), "official": float(b), "diff": float(abs(a - b)),
+                  "relative": float(abs(a - b) / max(abs(float(b)), 1e-12))}
               for k, (a, b) in pairs.items()}
-    worst = max(max(diffs.values()), max(v["diff"] for v in losses.values()))
+    # outputs in absolute terms; losses relative to their size (the perceptual term and
+    # the total are sums of many float32 terms, a few units large)
+    worst = max(max(diffs.values()), max(v["relative"] for v in losses.values()))
     return {"size": size, "dtype": str(dtype).replace("torch.", ""),
             "width": s["hidden"], "layers": s["layers"], "mlp": s["linear"],
             "parameters": sum(q.numel() for q in ours.parameters()),

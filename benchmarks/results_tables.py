@@ -313,14 +313,16 @@ def larm_official_table() -> list[str]:
     rows = [[x["size"], f"{x['width']} x {x['layers']}, MLP {x['mlp']}", f"{x['parameters']:,}",
              x["dtype"]] + [f"{x['outputs'][f'{w}_{k}']:.1e}" for w in ("target", "input")
                             for k in ("rgb", "depth", "fg", "part")]
-            + [f"{max(v['diff'] for v in x['losses'].values()):.1e}",
+            + [f"{max(v['relative'] for v in x['losses'].values()):.1e}",
                f"{x['tolerance']:g}", "yes" if x["within"] else "NO"] for x in r["rows"]]
     d = r["data"]
     return _table(["model", "size", "parameters", "dtype", "target rgb", "depth", "fg",
                    "part", "input rgb", "depth", "fg", "part", "loss terms", "bar",
                    "within"], rows) + [
         "", f"Largest absolute difference of each output (depth in scene units, masks as "
-        f"logits) and of any loss term (MSE, fg, depth, part, part box, total), LARM "
+        f"logits) and largest relative difference of any loss term (MSE, perceptual on "
+        f"LARM's VGG-19 with one MatConvNet weights file, fg, depth, part, part box, "
+        f"total), LARM "
         f"{r['larm_commit']} against artgen at {r['image_size']} px. Data: "
         f"`data/data_mask.py` on `artgen export --format larm` gives the same masks "
         f"(difference {max(d['part'], d['fg']):g}), depth in /5 units on the "

@@ -145,3 +145,24 @@ def tiny_recipe(path, specs=("table",), per_joint=1, *, name="tiny", seed=1, vie
                     f"width = {size}\nheight = {size}\n[shards]\n"
                     f"samples_per_shard = {per_shard}\n{split}{extra}")
     return path
+
+
+def matconvnet_file(path, features) -> None:
+    """Write the convolutions of a VGG-19 `features` stack as MatConvNet's
+    ``imagenet-vgg-verydeep-19.mat`` stores them: ``layers``, a cell per layer, each
+    conv a struct (name, type, weights {W (H, W, in, out), b (out, 1)}, size, pad,
+    stride) at the index its module has in `features`."""
+    import numpy as np
+    import scipy.io
+    from torch import nn
+    layers = np.empty((1, len(features)), dtype=object)
+    for i, module in enumerate(features):
+        if isinstance(module, nn.Conv2d):
+            weights = np.empty((1, 2), dtype=object)
+            weights[0, 0] = module.weight.detach().permute(2, 3, 1, 0).numpy()
+            weights[0, 1] = module.bias.detach().numpy().reshape(-1, 1)
+            layers[0, i] = {"name": f"conv{i}", "type": "conv", "weights": weights,
+                            "size": np.array(weights[0, 0].shape), "pad": 1, "stride": 1}
+        else:
+            layers[0, i] = {"name": f"layer{i}", "type": type(module).__name__.lower()}
+    scipy.io.savemat(str(path), {"layers": layers})

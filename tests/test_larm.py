@@ -27,7 +27,7 @@ from artgen.larm.batch import plucker_rays  # noqa: E402
 from artgen.larm.config import LossConfig, ModelConfig, parse_config  # noqa: E402
 from artgen.larm.losses import balanced_bce, bbox_region, depth_l1, larm_loss, view_psnr  # noqa: E402,E501
 from artgen.larm.model import LARM, Views, patchify, unpatchify  # noqa: E402
-from artgen.larm.perceptual import OFFLINE, VGG19, Perceptual  # noqa: E402
+from artgen.larm.perceptual import OFFLINE, VGG16, VGG19, Perceptual, vgg_features  # noqa: E402
 from shared_builds import shared_build  # noqa: E402
 
 # the published constants, written out so that a wrong value in the modules fails
@@ -285,7 +285,7 @@ def vgg_reference(pred, target, state):
 
 def test_perceptual_loads_torchvision_weights_and_matches_a_functional_reference(tmp_path):
     offline = Perceptual()
-    assert offline.name == OFFLINE
+    assert OFFLINE in offline.name
     g = torch.Generator().manual_seed(3)
     state = {f"features.{k}": v + 0.01 * torch.randn(v.shape, generator=g)
              for k, v in offline.features.state_dict().items()}
@@ -301,6 +301,70 @@ def test_perceptual_loads_torchvision_weights_and_matches_a_functional_reference
     torch.save({"features.0.weight": torch.zeros(64, 3, 3, 3)}, tmp_path / "bad.pth")
     with pytest.raises(DataError, match="not VGG-19 weights"):
         Perceptual(tmp_path / "bad.pth")
+
+
+def larm_reference(pred, target, state):
+    """LARM's perceptual term (model/loss_mask.py) from a raw features.N state dict with
+    functional ops only: average pooling, taps after pool1..pool4 and relu5_4 weighted
+    1, 1/2.6, 1/4.8, 1/3.7, 10/1.5, the pixels' L1, on 0-255 inputs less the mean, / 255."""
+    mean = torch.tensor([123.68, 116.779, 103.939]).view(1, 3, 1, 1)
+    weights = (1.0, 1 / 2.6, 1 / 4.8, 1 / 3.7, 10 / 1.5)
+
+    def taps(x):
+        out, index = [], 0
+        for v in VGG19:
+            if v == "M":
+                x, index = F.avg_pool2d(x, 2), index + 1
+                if len(out) < 4:
+                    out.append(x)
+                continue
+            x = F.relu(F.conv2d(x, state[f"features.{index}.weight"],
+                                state[f"features.{index}.bias"], padding=1))
+            index += 2
+            if index == 36:                      # relu5_4
+                out.append(x)
+                return out
+    a, b = pred * 255 - mean, target * 255 - mean
+    terms = sum(w * (fa - fb).abs().mean() for w, fa, fb in zip(weights, taps(a), taps(b)))
+    return (terms + (a - b).abs().mean()) / 255
+
+
+def test_larms_perceptual_network_reads_matconvnet_weights_and_matches_its_formula(tmp_path):
+    """`loss.perceptual_net = "larm"`: LARM's VGG-19 (average pooling) on the weights of
+    a MatConvNet .mat file equals LARM's term written out; a torchvision file on that
+    network is named as mapped onto it; a .mat of another network is refused."""
+    from helpers import matconvnet_file
+    offline = Perceptual(net="larm")
+    assert OFFLINE in offline.name and "LARM" in offline.name
+    g = torch.Generator().manual_seed(5)
+    for m in offline.features:
+        if isinstance(m, torch.nn.Conv2d):
+            m.weight.data.add_(0.01 * torch.randn(m.weight.shape, generator=g))
+            m.bias.data.normal_(0, 0.05, generator=g)
+    path = tmp_path / "imagenet-vgg-verydeep-19.mat"
+    matconvnet_file(path, offline.features)
+    loaded = Perceptual(path, net="larm")
+    assert "MatConvNet" in loaded.name and str(path) in loaded.name
+    state = {f"features.{k}": v for k, v in offline.features.state_dict().items()}
+    x, y = torch.rand(2, 3, 32, 32, generator=g), torch.rand(2, 3, 32, 32, generator=g)
+    assert float(loaded(x, x)) == 0.0
+    expected = float(larm_reference(x, y, state))
+    assert float(loaded(x, y)) == pytest.approx(expected, rel=1e-5)
+    crn = Perceptual(net="crn")                  # the other network: another number
+    assert abs(float(crn(x, y)) - expected) > 1e-3 * expected
+    torch.save(state, tmp_path / "vgg19.pth")
+    assert "mapped onto it" in Perceptual(tmp_path / "vgg19.pth", net="larm").name
+    matconvnet_file(tmp_path / "vgg16.mat", vgg_features(VGG16, 30))
+    with pytest.raises(DataError, match="vgg16.mat: not MatConvNet VGG-19 weights"):
+        Perceptual(tmp_path / "vgg16.mat", net="larm")
+    (tmp_path / "junk.mat").write_bytes(b"MATLAB 5.0 no" * 20)
+    with pytest.raises(DataError, match="junk.mat: not MatConvNet VGG-19 weights"):
+        Perceptual(tmp_path / "junk.mat", net="larm")
+    with pytest.raises(DataError, match="perceptual network 'vgg'"):
+        Perceptual(net="vgg")
+    from artgen.larm.config import PERCEPTUAL_NETS
+    from artgen.larm.perceptual import NETWORKS
+    assert set(PERCEPTUAL_NETS) == set(NETWORKS)     # what a config may name is built
 
 
 # -- stages ----------------------------------------------------------------------------
@@ -361,7 +425,7 @@ def test_resume_reproduces_the_next_steps_exactly(build, tmp_path):
     first = Trainer(config, tmp_path / "a")
     losses = {r["step"]: r["loss"] for r in first.run()}
     run = json.loads((tmp_path / "a" / "run.json").read_text())
-    assert run["perceptual"] == OFFLINE and run["world_size"] == 1
+    assert OFFLINE in run["perceptual"] and run["world_size"] == 1
     assert (tmp_path / "a" / "samples" / "step_00000003.png").is_file()
     # a crash after step 3's checkpoint: the copy keeps it, its log runs to step 6
     shutil.copytree(tmp_path / "a", tmp_path / "b")

@@ -19,6 +19,7 @@ ATTENTION = ("full", "shared")
 STATE_ENCODINGS = ("token", "pixel")
 INITS = ("artgen", "official")
 PART_BOX = ("balanced", "plain")
+PERCEPTUAL_NETS = ("crn", "larm")     # artgen.larm.perceptual.NETWORKS
 
 
 @dataclass
@@ -87,7 +88,11 @@ class LossConfig:
     depth: float = 2.0
     fg: float = 1.0
     part: float = 1.0
-    vgg_weights: str = ""         # torchvision's vgg19 .pth; "" = the offline substitute
+    vgg_weights: str = ""         # torchvision's vgg19 .pth or MatConvNet's .mat; "" = the
+                                  # offline substitute
+    # the perceptual network: "crn" (artgen's: max pooling, conv1_2..conv5_2) or "larm"
+    # (LARM's loss_mask.py: average pooling, pool1..pool4 and relu5_4, pixel L1)
+    perceptual_net: str = "crn"
     # the perceptual term counts from this step on (0 = from the start, as the paper);
     # on a CPU it is most of a small model's step, so short runs may add it late
     perceptual_from: int = 0
@@ -204,6 +209,9 @@ def _check(path: str, c: TrainConfig) -> None:
         bad("optim.grad_clip", f"{o.grad_clip}: must be a finite number > 0")
     if not 0 <= o.min_lr_ratio <= 1:
         bad("optim.min_lr_ratio", "must lie in [0, 1]")
+    if c.loss.perceptual_net not in PERCEPTUAL_NETS:
+        bad("loss.perceptual_net", f"'{c.loss.perceptual_net}': expected one of "
+            f"{', '.join(PERCEPTUAL_NETS)}")
     if c.loss.part_box not in PART_BOX:
         bad("loss.part_box", f"'{c.loss.part_box}': expected one of {', '.join(PART_BOX)}")
     for name, value in dataclasses.asdict(c.loss).items():

@@ -70,8 +70,8 @@ def official_config(model: ModelConfig | None = None, size: int = 512) -> TrainC
     return TrainConfig(
         name="larm-official", model=model or official_model(),
         data=DataConfig(mode="larm", inputs=3, targets=1, size=size),
-        loss=LossConfig(mse=10.0, perceptual=1.0, depth=2.0, fg=1.0, part=1.0,
-                        fg_balanced=False, part_box="plain"),
+        loss=LossConfig(mse=10.0, perceptual=1.0, perceptual_net="larm", depth=2.0, fg=1.0,
+                        part=1.0, fg_balanced=False, part_box="plain"),
         optim=OptimConfig(lr=1e-4, betas=(0.9, 0.95), weight_decay=0.05,
                           warmup_steps=2500, steps=200_000, grad_clip=1.0, batch_size=2),
         log=LogConfig(every=20, samples_every=1000, checkpoint_every=2000))

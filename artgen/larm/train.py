@@ -117,7 +117,8 @@ class Trainer:
         o = config.optim
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, warmup_cosine(o.warmup_steps, o.steps, o.min_lr_ratio))
-        self.perceptual = (Perceptual(config.loss.vgg_weights or None).to(self.device)
+        self.perceptual = (Perceptual(config.loss.vgg_weights or None,
+                                      config.loss.perceptual_net).to(self.device)
                            if config.loss.perceptual > 0 else None)
         d = config.data
         self.dataset = LarmShards(d.build, d.split, d.inputs, d.targets, d.size,
