@@ -19,6 +19,9 @@ builds asset_specs/larm_paired.toml at a small size (a procedural table, 32 came
   included: both read one MatConvNet .mat file of random VGG-19 weights (written as
   MatConvNet lays them out, ``tests/helpers.matconvnet_file``), LARM's with its own
   ``PerceptualLoss``, artgen's with ``loss.perceptual_net = "larm"``;
+* **back**: ``artgen larm convert --to larm`` of the converted checkpoint, loaded by
+  LARM's own model with ``strict=True`` (as its ``inference/inference.py`` loads),
+  computes what the original computed (``back_to_larm``, the largest difference);
 * **data**: ``data/data_mask.py`` reads ``artgen export --format larm`` of the build;
   its item's images, masks, depth (/5 units), c2w, fxfycxcy and q against artgen's
   decoding of the same views.
@@ -185,12 +188,25 @@ def compare_model(official, size: str, dtype, build: Path, tmp: Path) -> dict:
         out = theirs(batch["fxfycxcy"], batch["c2w"][:, :6], batch["c2w"][:, 6:], image,
                      qpos_in=inputs.q, qpos_out=targets.q).permute(0, 1, 4, 2, 3)
         pred = ours(inputs, targets)
+    # the way back: `convert --to larm` of the converted checkpoint, loaded strict by
+    # LARM's own model (as its inference.py loads), computes what the original did
+    back = tmp / f"{size}_back.pth"
+    converter.to_larm(converted, back, overwrite=True)
+    returned = official.model.LARM(s["hidden"], s["layers"], 9 * p * p + 1, 6 * p * p + 1,
+                                   p, s["linear"], SIZE, 1, 6, 1)
+    returned.load_state_dict({k[len("module."):]: v for k, v in
+                              torch.load(back, weights_only=True).items()}, strict=True)
+    with torch.no_grad():
+        again = returned.eval().to(dtype)(
+            batch["fxfycxcy"], batch["c2w"][:, :6], batch["c2w"][:, 6:], image,
+            qpos_in=inputs.q, qpos_out=targets.q).permute(0, 1, 4, 2, 3)
     theirs_views = {"rgb": out[:, :, :3], "part": out[:, :, 3:4], "fg": out[:, :, 4:5],
                     "depth": out[:, :, 5:6] * converter.DEPTH_SCALE}
     diffs = {}
     for where, cut in (("input", slice(0, 6)), ("target", slice(6, 7))):
         for k, v in theirs_views.items():
             diffs[f"{where}_{k}"] = float((pred[where][k] - v[:, cut]).abs().max())
+    diffs["back_to_larm"] = float((again - out).abs().max())
     # the loss, official terms against artgen's under the official config's weights
     weights = converter.official_config().loss
     vgg = vgg_file(tmp)

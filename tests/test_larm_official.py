@@ -331,3 +331,50 @@ samples_every = 0
     start = checkpoint.load(out)["model"]["input_tokenizer.weight"]
     assert first.shape == start.shape and not torch.equal(first, start)
     assert np.isfinite(float(first.sum()))
+
+
+def test_a_checkpoint_goes_back_to_larms_layout_with_its_xyz_branch(tmp_path, capsys):
+    """`convert --to larm`: the converted (or fine-tuned) model back as LARM's state
+    dict, every tensor of the source file in place (the xyz branch kept aside on the way
+    in), or, from a model that never had one, the branch as LARM initialises it."""
+    from artgen.cli.main import main
+    state = official_state()
+    state.update(official.xyz_branch(official.official_model(W, LAYERS, P, MLP)))
+    state = {("module." + k if not k.startswith("module.") else k): v
+             for k, v in state.items()}
+    source, out = converted(tmp_path, state, "larm_v2_model_198000.pth")
+    assert checkpoint.load(out)["provenance"]["source_step"] == 198000
+    back = tmp_path / "back.pth"
+    assert main(["larm", "convert", str(out), "--to", "larm", "--out", str(back)]) == 0
+    assert "converted from" in capsys.readouterr().out
+    written = torch.load(back, weights_only=True)
+    assert set(written) == set(state) and all(torch.equal(written[k], v)
+                                             for k, v in state.items())
+    # a model of LARM's shape that never had the branch gets one, said, of LARM's shapes
+    model, loaded = checkpoint.load_model(out)
+    checkpoint.save(tmp_path / "bare.pt", {k: v for k, v in loaded.items()
+                                            if k != "official_extra"})
+    assert main(["larm", "convert", str(tmp_path / "bare.pt"), "--to", "larm", "--out",
+                 str(tmp_path / "fresh.pth")]) == 0
+    assert "made as LARM initialises it" in capsys.readouterr().out
+    fresh = torch.load(tmp_path / "fresh.pth", weights_only=True)
+    assert {k: v.shape for k, v in fresh.items()} == {k: v.shape for k, v in state.items()}
+    # --like takes the branch from a file; a model of another shape is refused
+    assert main(["larm", "convert", str(tmp_path / "bare.pt"), "--to", "larm", "--like",
+                 str(source), "--out", str(tmp_path / "like.pth")]) == 0
+    liked = torch.load(tmp_path / "like.pth", weights_only=True)
+    assert all(torch.equal(liked[k], state[k]) for k in state if "xyz" in k)
+    other = dict(loaded, config={**loaded["config"],
+                                 "model": {**loaded["config"]["model"], "qk_eps": 0.0}})
+    checkpoint.save(tmp_path / "other.pt", {k: v for k, v in other.items()
+                                             if k not in ("official_extra", "sha256")})
+    assert main(["larm", "convert", str(tmp_path / "other.pt"), "--to", "larm", "--out",
+                 str(tmp_path / "no.pth")]) == 2
+    assert "qk_eps" in capsys.readouterr().err
+
+
+def test_the_step_comes_from_the_files_own_record_else_its_last_number(tmp_path):
+    from pathlib import Path as P_
+    assert official.source_step({"step": 12}, P_("model_5.pth")) == 12
+    assert official.source_step({}, P_("larm_v2_model_198000.pth")) == 198000
+    assert official.source_step({}, P_("model.pth")) is None

@@ -182,14 +182,28 @@ CONVERT_HELP = """Convert LARM's released checkpoint (model_198000.pth: the stat
 github sylviayuan-sy/LARM's model, with or without 'module.' and the xyz branch) into an
 artgen checkpoint that `larm infer`, `larm test`, `artgen eval --checkpoint` and `larm
 train --init-from` take. The file is read as data (tensors only, no pickled code); its
-SHA-256 and the tensors dropped are recorded in the new checkpoint's provenance."""
+SHA-256 is recorded in the new checkpoint's provenance, and the xyz branch (unused by
+artgen) is kept aside in it. With --to larm, the way back: an artgen checkpoint of
+LARM's shape (converted, or fine-tuned from one) as the state dict LARM's own
+inference.py loads strict, the xyz branch from --like, else the one kept aside, else
+made as LARM initialises it (and said)."""
 
 
 def cmd_convert(args) -> int:
+    if args.to == "larm":
+        from artgen.larm.official import to_larm
+        record = to_larm(args.source, args.out, args.like, args.overwrite)
+        print(f"{args.out}: LARM's state dict ({record['tensors']} tensors, step "
+              f"{record['step']}), with {record['xyz']}; LARM's inference/inference.py "
+              "loads it")
+        return 0
+    if args.like:
+        raise UsageError("--like names the official file whose xyz branch goes back: "
+                         "only with --to larm")
     from artgen.larm.official import convert
     record = convert(args.source, args.out, args.size, args.overwrite)
     print(f"{args.out}: LARM {record['tensors']} tensors converted "
-          f"({len(record['dropped'])} of the xyz branch dropped), sha256 "
+          f"({len(record['dropped'])} of the xyz branch kept aside), sha256 "
           f"{record['sha256'][:16]}...; config: configs/larm_official.toml at {args.size} px")
     return 0
 
@@ -280,10 +294,17 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", type=folder, required=True)
     p.set_defaults(func=cmd_test)
 
-    p = lsub.add_parser("convert", help="an artgen checkpoint from LARM's released one",
-                        description=CONVERT_HELP)
-    p.add_argument("source", help="the official .pth (e.g. weight/larm/model_198000.pth)")
-    p.add_argument("--out", required=True, help="the artgen checkpoint to write")
+    p = lsub.add_parser("convert", help="an artgen checkpoint from LARM's released one "
+                        "(or, --to larm, back)", description=CONVERT_HELP)
+    p.add_argument("source", help="the official .pth (e.g. weight/larm/model_198000.pth); "
+                   "with --to larm, an artgen checkpoint")
+    p.add_argument("--out", required=True, help="the file to write")
+    p.add_argument("--to", choices=["artgen", "larm"], default="artgen",
+                   help="artgen (default): an artgen checkpoint of an official file; larm: "
+                   "the official state dict of an artgen checkpoint of LARM's shape")
+    p.add_argument("--like", help="with --to larm: the official file whose xyz branch is "
+                   "put back (default: the one the checkpoint was converted from, else one "
+                   "made as LARM initialises it)")
     p.add_argument("--size", type=whole(8, 8192), default=512,
                    help="image size the checkpoint's users resize to (default 512, as it "
                    "was trained)")

@@ -1,4 +1,5 @@
-"""LARM's released checkpoints as artgen checkpoints (and back): `artgen larm convert`.
+"""LARM's released checkpoints as artgen checkpoints (and back): `artgen larm convert`
+(`convert`) and `artgen larm convert --to larm` (`to_larm`).
 
 LARM's code (github sylviayuan-sy/LARM, ``model/transformer_mask.py``) saves the state
 dict of its DDP-wrapped model (``model_198000.pth``: ``module.decoder.*``, 125 tensors):
@@ -10,7 +11,9 @@ dict of its DDP-wrapped model (``model_198000.pth``: ``module.decoder.*``, 125 t
     model.N.in_linear, model.N.out_linear     the MLP
     output_linear                    the head, (6 p², width)
     output_xyz_linear, xyz_net.*     a point-map branch that feeds only a loss term
-                                     weighted 0: dropped (and named) on conversion
+                                     weighted 0: kept aside on conversion (the artgen
+                                     checkpoint's ``official_extra``), and put back on
+                                     the way to LARM, whose own loader is strict
 
 Layouts differ in two places. A patch's features are ordered (ph, pw, c) there and
 (c, ph, pw) here, so tokenizer columns are permuted (the joint state q stays last).
@@ -22,6 +25,7 @@ a sigmoid in units of depth / 5 (here ``depth_range = [0, 5]``).
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import re
 from pathlib import Path
@@ -30,6 +34,7 @@ import numpy as np
 import torch
 
 from artgen.errors import DataError, UsageError
+from artgen.files import write_bytes
 from artgen.larm import checkpoint
 from artgen.larm.config import (
     DataConfig,
@@ -52,6 +57,9 @@ BLOCK = {"norm_1": "norm1", "norm_2": "norm2", "self_attention.qkv": "qkv",
 TOP = {"input_linear": "input_tokenizer", "target_linear": "target_tokenizer",
        "norm_1": "token_norm", "norm_2": "head_norm", "output_linear": "head"}
 DROPPED = ("output_xyz_linear.", "xyz_net.")
+#: the model settings that change the function LARM's code computes (not how it trains)
+FUNCTION = ("heads", "qk_eps", "aux_heads", "state_encoding", "state_scale", "attention",
+            "depth_range")
 
 
 def official_model(width: int = 768, layers: int = 12, patch: int = 8,
@@ -263,16 +271,98 @@ def convert(source: str | Path, out: str | Path, size: int = 512,
     source, out = Path(source), Path(out)
     if out.exists() and not overwrite:
         raise UsageError(f"{out}: exists (pass --overwrite to replace it)")
-    tensors = _unwrap(checkpoint.read_torch_file(source, "LARM checkpoint"), str(source))
+    loaded = checkpoint.read_torch_file(source, "LARM checkpoint")
+    tensors = _unwrap(loaded, str(source))
     config = infer_model(tensors, str(source))
     if size % config.patch:
         raise UsageError(f"--size {size}: not a multiple of the patch size {config.patch}")
     state, dropped = to_artgen(tensors, config, str(source))
-    match = re.search(r"(\d+)", source.stem)
     provenance = {"source": str(source.resolve()), "sha256": file_sha256(source),
                   "layout": "LARM official state dict (model/transformer_mask.py)",
                   "tensors": len(tensors), "dropped": dropped,
-                  "source_step": int(match.group(1)) if match else None}
+                  "source_step": source_step(loaded, source)}
     checkpoint.save(out, {"model": state, "config": official_config(config, size).record(),
-                          "step": 0, "provenance": provenance})
+                          "step": 0, "provenance": provenance,
+                          "official_extra": {k: tensors[k[len(PREFIX):]] for k in dropped}})
     return provenance
+
+
+def source_step(loaded, path: Path) -> int | None:
+    """The training step of an official file: its own record (a wrapped file's
+    ``step``, ``iteration`` or ``global_step``), else the last number of its name
+    (``larm_v2_model_198000.pth``: 198000)."""
+    if isinstance(loaded, dict):
+        for key in ("step", "iteration", "global_step"):
+            value = loaded.get(key)
+            if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
+                return value
+    numbers = re.findall(r"\d+", path.stem)
+    return int(numbers[-1]) if numbers else None
+
+
+def xyz_branch(config: ModelConfig, seed: int = 0) -> dict:
+    """The official point-map branch (``output_xyz_linear``, ``xyz_net``) as LARM's
+    code initialises it (PyTorch's default layer init; batch norms at 1, 0 and fresh
+    statistics), drawn from `seed`: what a model trained without it is handed back
+    with, so that LARM's strict loader takes the file (its output feeds only a loss
+    term weighted 0)."""
+    from torch import nn
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        head = nn.Linear(config.width, 3 * config.patch ** 2, bias=False)
+        net = nn.Sequential(nn.Conv2d(3, 32, 3, padding=1), nn.BatchNorm2d(32), nn.ReLU(),
+                            nn.Conv2d(32, 64, 3, padding=1), nn.BatchNorm2d(64), nn.ReLU(),
+                            nn.ConvTranspose2d(64, 32, 3, padding=1), nn.BatchNorm2d(32),
+                            nn.ReLU(), nn.ConvTranspose2d(32, 3, 3, padding=1))
+    out = {f"{PREFIX}output_xyz_linear.weight": head.weight.detach()}
+    out.update({f"{PREFIX}xyz_net.conv_layers.{k}": v.detach()
+                for k, v in net.state_dict().items()})
+    return out
+
+
+def to_larm(source: str | Path, out: str | Path, like: str | Path | None = None,
+            overwrite: bool = False) -> dict:
+    """Write artgen checkpoint `source` as the state dict LARM's own code loads strict
+    (``inference/inference.py``: ``module.decoder.*``, the xyz branch included) to
+    `out`; the xyz branch from the official file `like`, else from the one `source`
+    was converted from (its ``official_extra``), else made as LARM initialises it.
+    Returns a record of what was written and where the branch came from."""
+    source, out = Path(source), Path(out)
+    if out.exists() and not overwrite:
+        raise UsageError(f"{out}: exists (pass --overwrite to replace it)")
+    model, state = checkpoint.load_model(source)
+    config = model.config
+    shaped = official_model(config.width, config.layers, config.patch, config.hidden,
+                            config.joint_state)
+    def value(c: ModelConfig, k: str):
+        v = getattr(c, k)
+        return tuple(map(float, v)) if k == "depth_range" else v
+    differ = [k for k in FUNCTION if value(config, k) != value(shaped, k)]
+    if config.hidden != shaped.hidden:
+        differ.insert(0, "mlp_width")
+    if differ:
+        raise UsageError(f"{source}: not a model of LARM's shape ({', '.join(differ[:3])} "
+                         "differ from configs/larm_official.toml's): LARM's code cannot "
+                         "load it")
+    tensors = to_official(model.state_dict(), config)
+    if like is not None:
+        like = Path(like)
+        found = _unwrap(checkpoint.read_torch_file(like, "LARM checkpoint"), str(like))
+        extra = {PREFIX + k: v for k, v in found.items() if k.startswith(DROPPED)}
+        origin = f"the xyz branch of {like}"
+    elif state.get("official_extra"):
+        extra, origin = dict(state["official_extra"]), "the xyz branch of the file it was " \
+            "converted from"
+    else:
+        extra, origin = xyz_branch(config), "the xyz branch made as LARM initialises it " \
+            "(seed 0): this model never had one"
+    expected = {k: v.shape for k, v in xyz_branch(config).items()}
+    wrong = sorted(k for k in expected if k not in extra or extra[k].shape != expected[k])
+    if wrong:
+        raise DataError(f"{like or source}: its xyz branch does not fit this model "
+                        f"({wrong[0]})")
+    tensors.update({"module." + k: v.contiguous() for k, v in extra.items()})
+    buffer = io.BytesIO()
+    torch.save(tensors, buffer)
+    write_bytes(out, buffer.getvalue())
+    return {"tensors": len(tensors), "xyz": origin, "step": state.get("step", 0)}
