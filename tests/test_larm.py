@@ -763,6 +763,57 @@ def test_region_psnr_puts_a_frozen_objects_error_where_the_part_sweeps(paired):
     assert "still_fg" in lines[1] and len(lines) == 2 + 3 * 2     # 3 models x 2 groups
 
 
+def test_larm_test_caps_targets_shows_progress_and_stops_at_its_budget(paired, tmp_path,
+                                                                       capsys, monkeypatch):
+    """A released-size model takes minutes a target on a CPU: `--targets` caps each
+    sample's targets (spread over its views), the bar counts predictions as they are
+    made with the time left, and `--max-minutes` stops before the next prediction, the
+    samples finished whole scored and the stop recorded."""
+    from artgen.cli.main import main
+    from artgen.larm.train import Trainer
+    from artgen.scoring import heldout
+    config = train_config(paired, data={"keys": []}, loss={"perceptual": 0.0},
+                          optim={"steps": 1})
+    Trainer(config, tmp_path / "tiny").run()
+    ckpt = str(tmp_path / "tiny" / "checkpoints" / "step_00000001.pt")
+    out = tmp_path / "capped"
+    assert main(["larm", "test", ckpt, "--build", str(paired), "--split", "train",
+                 "--targets", "3", "--grid", "2", "--grid-targets", "1", "--samples", "2",
+                 "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    result = json.loads((out / "heldout.json").read_text())
+    assert result["caps"] == {"targets_per_sample": 3, "grid": 2, "counterfactual_targets": 1,
+                              "max_minutes": None, "samples_planned": 2}
+    assert result["stopped"] is None and result["samples"] == 2
+    targets = sum(g["targets"] for g in result["groups"].values())
+    assert targets == 2 * 3                                  # 3 of each sample's views
+    # the bar: every prediction counted (3 targets + 1 counterfactual target x 2 q)
+    assert "larm test" in captured.err and "10/10" in captured.err
+    assert "3 targets each" in captured.out
+    # a budget that runs out while the second sample is read (a clock of the test's
+    # own: an hour passes there): one sample scored, the stop said
+    from artgen.larm.infer import Predictor
+    now, real, reads = [0.0], heldout.sample_views, []
+
+    def reading(*args, **kw):
+        reads.append(1)
+        if len(reads) == 2:
+            now[0] += 3600.0
+        return real(*args, **kw)
+    monkeypatch.setattr(heldout.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(heldout, "sample_views", reading)
+    result = heldout.score_models({"tiny": Predictor(ckpt)}, str(paired), "train", samples=2,
+                                  targets_per_sample=2, grid=(0.0, 1.0), max_minutes=30)
+    assert result["samples"] == 1 and "ran out after 1 of 2 samples" in result["stopped"]
+    assert sum(g["targets"] for g in result["groups"].values()) == 2
+    cf = result["counterfactual"]["tiny"]["targets"]
+    assert cf <= 2                                           # the first sample's alone
+    reads[:] = [1]                            # the first sample's reading takes the hour
+    with pytest.raises(DataError, match="no sample was scored within --max-minutes"):
+        heldout.score_models({"tiny": Predictor(ckpt)}, str(paired), "train", samples=1,
+                             max_minutes=30)
+
+
 def test_larm_test_cli_prints_the_table_writes_json_and_strips(paired, tmp_path, capsys):
     from PIL import Image
 

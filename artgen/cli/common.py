@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -57,6 +58,18 @@ def seconds(text: str) -> float:
         return check_timeout(text, "")
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc).strip()) from None
+
+
+def minutes(text: str) -> float:
+    """An argparse type: a finite number of minutes > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}': expected minutes, a number > 0") \
+            from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"'{text}': expected a finite number of minutes > 0")
+    return value
 
 
 @contextmanager

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from artgen.cli.common import folder, whole
+from artgen.cli.common import folder, minutes, whole
 from artgen.errors import UsageError
 
 INFER_HELP = """Predict views of an object from 6 posed inputs: a build sample (--build,
@@ -145,8 +145,12 @@ def cmd_test(args) -> int:
     for path in args.checkpoints:
         models[_label(path, set(models))] = Predictor(path, args.device)
     result = score_models(models, args.build, args.split, args.samples, args.seed,
-                      grid=tuple(np.linspace(0.0, 1.0, args.grid).round(6)),
-                      counterfactual_targets=args.grid_targets)
+                          grid=tuple(np.linspace(0.0, 1.0, args.grid).round(6)),
+                          counterfactual_targets=args.grid_targets,
+                          targets_per_sample=args.targets, max_minutes=args.max_minutes,
+                          progress=not args.no_progress)
+    if result["stopped"]:
+        print(f"stopped: {result['stopped']}; the table scores those")
     result["checkpoints"] = {label: {"path": str(path), "step": p.state["step"],
                                      "thresholds": p.thresholds}
                              for (label, p), path in zip(models.items(), args.checkpoints)}
@@ -285,6 +289,15 @@ def add_parsers(sub) -> None:
     p.add_argument("--grid-targets", type=whole(1), metavar="N",
                    help="counterfactual test on N intermediate targets per sample, spread "
                    "over its views (default: all; each costs a prediction per grid q)")
+    p.add_argument("--targets", type=whole(1), metavar="N",
+                   help="score N targets per sample, spread over its views (default all; "
+                   "recorded in heldout.json): a released-size model on a CPU takes "
+                   "minutes per target")
+    p.add_argument("--max-minutes", type=minutes, metavar="M",
+                   help="stop before a prediction that would start after M minutes; the "
+                   "table scores the samples finished whole (recorded as 'stopped')")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (predictions made, time left)")
     p.add_argument("--strips", type=whole(0, 1000), default=0, metavar="N",
                    help="pictures of N paired samples: inputs, predictions at q = 0, "
                    "0.25, 0.5, 0.75, 1 and the truth")

@@ -58,11 +58,13 @@ class Counterfactual:
         k = len(self.grid)
         cameras = [targets[n].camera for n in mid for _ in range(k)]
         qs = [float(q) for _ in mid for q in self.grid]
+        made = {}                # every model's rows first: a sample counts whole or not
         for label, predictor in self.models.items():
             items = predictor(given, cameras, qs)
-            for j, n in enumerate(mid):
-                self.rows[label].append(self._row(targets[n], at_truth[label][n],
-                                                  items[j * k:(j + 1) * k]))
+            made[label] = [self._row(targets[n], at_truth[label][n], items[j * k:(j + 1) * k])
+                           for j, n in enumerate(mid)]
+        for label, rows in made.items():
+            self.rows[label] += rows
 
     def _row(self, t, true: dict, at_grid: list[dict]) -> dict:
         wrong = np.abs(self.grid - t.q) >= self.wrong_by

@@ -13,6 +13,7 @@ target's q, as it is.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,16 +75,51 @@ def sample_views(build: str, key: str, inputs: int = 3, seed: int = 0,
     return given, targets
 
 
+class OutOfTime(Exception):
+    """The test's time budget ran out before the next prediction."""
+
+
+class _Watched:
+    """A predictor that predicts one target at a time, each counted on `bar`, and
+    refuses to start one past `deadline` (a time.monotonic() value, or None)."""
+
+    def __init__(self, predictor: Predictor, bar, deadline: float | None):
+        self.predictor, self.bar, self.deadline = predictor, bar, deadline
+        self.state = predictor.state
+
+    def __call__(self, given, cameras, qs) -> list[dict]:
+        out = []
+        for camera, q in zip(cameras, qs):
+            if self.deadline is not None and time.monotonic() > self.deadline:
+                raise OutOfTime
+            out += self.predictor(given, [camera], [q])
+            self.bar.update(1)
+        return out
+
+
+def capped(targets: list, cap: int | None) -> list:
+    """`cap` of a sample's targets spread evenly over its views (all when None)."""
+    if cap is None or len(targets) <= cap:
+        return targets
+    return [targets[k] for k in np.linspace(0, len(targets) - 1, cap).round().astype(int)]
+
+
 def score_models(models: dict[str, Predictor], build: str, split: str = "test",
-             samples: int | None = None, seed: int = 0, grid=GRID,
-             counterfactual_targets: int | None = None) -> dict:
+                 samples: int | None = None, seed: int = 0, grid=GRID,
+                 counterfactual_targets: int | None = None,
+                 targets_per_sample: int | None = None, max_minutes: float | None = None,
+                 progress: bool = False) -> dict:
     """Per group, the mean of every metric for each model (label -> predictor; none:
     only the baselines) and for each of :data:`~artgen.scoring.baselines.BASELINES`,
     and the number of targets; under "paired", per group, each model minus every source
     after it (the models listed later, then the baselines) as :func:`paired_difference`
     per metric; under "counterfactual", the models' counterfactual state test over the
     q values of `grid` (on `counterfactual_targets` intermediate targets per sample, or
-    all)."""
+    all). `targets_per_sample` caps each sample's targets (spread over its views);
+    `max_minutes` stops the test before a prediction that would start later, with the
+    samples scored whole so far (the one under way is left out); both are recorded
+    under "caps" and "stopped". `progress`: a bar of predictions made and time left."""
+    from tqdm import tqdm
     entries = BuildFolder(build).index(split)
     if not entries:
         raise DataError(f"{build}: no samples in split '{split}'")
@@ -92,29 +128,45 @@ def score_models(models: dict[str, Predictor], build: str, split: str = "test",
     if len(sizes) > 1:
         raise DataError(f"the checkpoints were trained at different sizes {sorted(sizes)}")
     size = sizes.pop() if sizes else None
+    deadline = None if max_minutes is None else time.monotonic() + 60 * max_minutes
+    bar = tqdm(total=0, unit="prediction", desc="larm test", disable=not progress or
+               not models, smoothing=0.3)
+    watched = {label: _Watched(p, bar, deadline) for label, p in models.items()}
     rows = {g: {who: [] for who in [*models, *BASELINES]} for g in GROUPS}
-    counterfactual = Counterfactual(models, grid, per_sample=counterfactual_targets)
+    counterfactual = Counterfactual(watched, grid, per_sample=counterfactual_targets)
     objects: dict[str, list[str]] = {g: [] for g in GROUPS}   # each target's object
-    for entry in entries:
-        given, targets = sample_views(build, entry.key, seed=seed, size=size)
-        for t in targets:
-            objects[group_of(t.q)].append(entry.object)
-        predicted = {label: predictor(given, [t.camera for t in targets],
-                                      [t.q for t in targets])
-                     for label, predictor in models.items()}
-        for label, items in predicted.items():
-            for t, item in zip(targets, items):
-                rows[group_of(t.q)][label].append(scores(
-                    item["rgb"], item["depth"], item["fg_mask"], item["part_mask"], t))
-        counterfactual.add(given, targets, predicted)
-        baselines = Baselines(given)
-        for t in targets:
-            for name in BASELINES:
-                item = baselines.predict(name, t)
-                rows[group_of(t.q)][name].append(scores(
-                    item["rgb"], item["depth"], item["fg_mask"], item["part_mask"], t))
-    out = {"build": str(build), "split": split, "samples": len(entries), "seed": seed,
-           "groups": {}, "paired": {}}
+    scored, stopped = 0, None
+    try:
+        for n, entry in enumerate(entries):
+            given, targets = sample_views(build, entry.key, seed=seed, size=size)
+            targets = capped(targets, targets_per_sample)
+            mid = sum(0.0 < t.q < 1.0 for t in targets)
+            per_sample = len(models) * (len(targets) + len(grid) * min(
+                mid, counterfactual_targets if counterfactual_targets else mid))
+            bar.total = bar.n + per_sample * (len(entries) - n)     # samples are alike
+            bar.refresh()
+            try:
+                kept = _score_sample(watched, given, targets, counterfactual)
+            except OutOfTime:
+                stopped = (f"the budget of {max_minutes:g} min ran out after {scored} of "
+                           f"{len(entries)} samples")
+                break
+            for g, who, row in kept:
+                rows[g][who].append(row)
+            for t in targets:
+                objects[group_of(t.q)].append(entry.object)
+            scored += 1
+    finally:
+        bar.close()
+    if not scored:
+        raise DataError(f"{build}: no sample was scored within --max-minutes {max_minutes:g} "
+                        "(one sample's predictions take longer: raise it, or cap "
+                        "--targets and --grid)")
+    out = {"build": str(build), "split": split, "samples": scored, "seed": seed,
+           "caps": {"targets_per_sample": targets_per_sample, "grid": len(grid),
+                    "counterfactual_targets": counterfactual_targets,
+                    "max_minutes": max_minutes, "samples_planned": len(entries)},
+           "stopped": stopped, "groups": {}, "paired": {}}
     if models:
         out["counterfactual"] = counterfactual.result()
     for g, by in rows.items():
@@ -129,6 +181,26 @@ def score_models(models: dict[str, Predictor], build: str, split: str = "test",
                                for m in METRICS}
                 for i, a in enumerate(sources) for b in sources[i + 1:] if a in models}
     return out
+
+
+def _score_sample(models: dict, given, targets: list, counterfactual: Counterfactual
+                  ) -> list[tuple[str, str, dict]]:
+    """(group, source, scores) of every target of one sample for every model and
+    baseline; the counterfactual test takes the sample only once all of it is made."""
+    predicted = {label: predictor(given, [t.camera for t in targets],
+                                  [t.q for t in targets])
+                 for label, predictor in models.items()}
+    kept = [(group_of(t.q), label, scores(item["rgb"], item["depth"], item["fg_mask"],
+                                          item["part_mask"], t))
+            for label, items in predicted.items() for t, item in zip(targets, items)]
+    counterfactual.add(given, targets, predicted)
+    baselines = Baselines(given)
+    for t in targets:
+        for name in BASELINES:
+            item = baselines.predict(name, t)
+            kept.append((group_of(t.q), name, scores(item["rgb"], item["depth"],
+                                                     item["fg_mask"], item["part_mask"], t)))
+    return kept
 
 
 def paired_difference(a: list[float], b: list[float], objects: list[str]) -> dict | None:
@@ -185,7 +257,12 @@ def format_table(result: dict) -> str:
     """The result of :func:`score_models` as a text table, a line per group and source."""
     w = label_width(who for values in result["groups"].values() for who in values
                if who != "targets")
-    lines = [f"{result['build']} (split {result['split']}, {result['samples']} samples)",
+    caps = result.get("caps") or {}
+    capped_by = [f"{caps['targets_per_sample']} targets each"] \
+        if caps.get("targets_per_sample") else []
+    capped_by += [result["stopped"]] if result.get("stopped") else []
+    lines = [f"{result['build']} (split {result['split']}, {result['samples']} samples"
+             + "".join(f"; {c}" for c in capped_by) + ")",
              f"{'group':<13s} {'targets':>7s} {'source':<{w}s} " +
              " ".join(f"{m:>9s}" for m in METRICS)]
     for g, values in result["groups"].items():
