@@ -268,17 +268,21 @@ def compare_data(official, build: Path, tmp: Path) -> dict:
     for i, v in enumerate(meta["views"]):
         states.setdefault(f"{v['q']:.2f}", []).append(i)
     views = [states[tag][ii] for tag, ii in chosen]
-    ours = decode_sample(members, views, (SIZE, SIZE), meta=meta)
+    ours = decode_sample(members, views, (SIZE, SIZE), meta=meta, rgb="fg_on_white")
+    stored = decode_sample(members, views, (SIZE, SIZE), meta=meta)     # artgen's default
     fg = ours["fg"].numpy()
     masks = item["mask"].numpy().reshape(len(views), 2, SIZE, SIZE)     # part, fg
     depth_ours = ours["depth"].numpy() / 5.0
     depth_theirs = item["depth"].numpy().reshape(depth_ours.shape)
     image = np.abs(ours["rgb"].numpy() / 255.0 - item["image"].numpy()).max(1, keepdims=True)
-    outside = ~fg & (ours["rgb"].numpy() < 255).any(1, keepdims=True)  # not plain white
+    as_stored = np.abs(stored["rgb"].numpy() / 255.0 - item["image"].numpy()).max(1,
+                                                                                 keepdims=True)
+    outside = ~fg & (stored["rgb"].numpy() < 255).any(1, keepdims=True)  # not plain white
     return {"views": [f"{t}/{i:02d}" for t, i in chosen],
             "image_fg": float(image[fg].max()),
             "image_background": float(image[~fg & ~outside].max()),
             "image_fringe": float(image[outside].max(initial=0)),
+            "image_fringe_stored": float(as_stored[outside].max(initial=0)),
             "fringe_pixels": int(outside.sum()), "pixels": int(fg.size),
             "part": float(np.abs(ours["part"].numpy() - masks[:, :1]).max()),
             "fg": float(np.abs(fg - masks[:, 1:]).max()),

@@ -331,11 +331,13 @@ def larm_official_table() -> list[str]:
         f"(difference {max(d['part'], d['fg']):g}), depth in /5 units on the "
         f"foreground ({d['depth_fg']:g}; background {d['depth_background'][0]:g} there, "
         f"0 here, both masked out), c2w ({d['c2w']:.0e}), fxfycxcy ({d['fxfycxcy']:g}) "
-        f"and q ({d['q']:g}) for {len(d['views'])} views, and the same RGB on the "
-        f"foreground ({d['image_fg']:.0e}) and background ({d['image_background']:g}); "
-        f"it turns the {d['fringe_pixels']} anti-aliased fringe pixels outside the "
-        f"foreground mask ({d['fringe_pixels'] / d['pixels']:.1%} of the pixels) white "
-        f"(up to {d['image_fringe']:.2f})."]
+        f"and q ({d['q']:g}) for {len(d['views'])} views, and, under the official "
+        f"config's `data.rgb = \"fg_on_white\"`, the same RGB on the foreground "
+        f"({d['image_fg']:.0e}), the background ({d['image_background']:g}) and the "
+        f"{d['fringe_pixels']} anti-aliased fringe pixels outside the foreground mask "
+        f"({d['fringe_pixels'] / d['pixels']:.1%} of the pixels; {d['image_fringe']:g}), "
+        f"which its loader turns white; artgen's default (`\"stored\"`) keeps them (up to "
+        f"{d['image_fringe_stored']:.2f} apart)."]
 
 
 LARM_DOC = ROOT / "docs" / "larm.md"

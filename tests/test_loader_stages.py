@@ -158,3 +158,32 @@ def test_decoding_checks_the_meta_then_decodes_only_the_chosen_views(shards):
     broken = {**meta, "views": meta["views"][:1] + [{"q": 0.5}]}
     with pytest.raises(DataError):
         views_for(key, broken, 2, 1, 3, 4)
+
+
+def test_larms_batch_pastes_the_foreground_on_white_and_draws_targets_from_every_view(
+        shards):
+    """The official config's data switches: `rgb = "fg_on_white"` gives the stored RGB on
+    the foreground and white off it (the anti-aliased fringe, kept by default, gone);
+    `targets_from = "all"` draws targets from every view, an input view included as
+    often as chance has it, where the default never does."""
+    url = sorted(shards)[0]
+    key, members = sorted(read_tar(url).items())[0]
+    meta = json.loads(members[META])
+    views = list(range(len(meta["views"])))
+    stored = decode_sample(members, views, meta=meta)
+    white = decode_sample(members, views, meta=meta, rgb="fg_on_white")
+    fg = stored["fg"].numpy()[:, 0]
+    a, b = stored["rgb"].numpy(), white["rgb"].numpy()
+    assert (a.transpose(1, 0, 2, 3)[:, fg] == b.transpose(1, 0, 2, 3)[:, fg]).all()
+    assert (b.transpose(1, 0, 2, 3)[:, ~fg] == 255).all()
+    assert (a.transpose(1, 0, 2, 3)[:, ~fg] < 255).any()     # a fringe there to remove
+    qs = [0.0] * 4 + [1.0] * 4 + [0.5] * 4
+    shares = {}
+    for where in ("others", "all"):
+        hits = 0
+        for seed in range(600):
+            chosen = choose_views(qs, 3, 1, np.random.default_rng(seed), targets_from=where)
+            hits += chosen[-1] in chosen[:6]
+        shares[where] = hits / 600
+    assert shares["others"] == 0.0
+    assert abs(shares["all"] - 6 / 12) < 0.07               # 6 of the 12 views are inputs

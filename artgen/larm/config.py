@@ -77,6 +77,12 @@ class DataConfig:
     keys: list = field(default_factory=list)   # train on these samples only ([] = all)
     shuffle_buffer: int = SHUFFLE_BUFFER   # samples mixed across shards per reader (1: none)
     balance: str = "pad"          # equal samples per DDP rank: pad (repeat) | drop
+    # the RGB given: "stored" (on its background, the anti-aliased fringe kept) or
+    # "fg_on_white" (LARM's loader: the foreground pasted on white by the binary mask)
+    rgb: str = "stored"
+    # targets drawn from the views that are not inputs ("others") or from all of them,
+    # an input view included ("all": LARM's loader)
+    targets_from: str = "others"
 
 
 @dataclass
@@ -196,6 +202,10 @@ def _check(path: str, c: TrainConfig) -> None:
         bad("data.shuffle_buffer", f"{d.shuffle_buffer}: must lie in [1, 1000000]")
     if d.balance not in ("pad", "drop"):
         bad("data.balance", f"'{d.balance}': expected pad or drop")
+    if d.rgb not in ("stored", "fg_on_white"):
+        bad("data.rgb", f"'{d.rgb}': expected stored or fg_on_white")
+    if d.targets_from not in ("others", "all"):
+        bad("data.targets_from", f"'{d.targets_from}': expected others or all")
     o = c.optim
     if not (math.isfinite(o.lr) and 0 < o.lr <= 10):
         bad("optim.lr", f"{o.lr}: must be a finite number in (0, 10]")

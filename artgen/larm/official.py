@@ -77,7 +77,8 @@ def official_config(model: ModelConfig | None = None, size: int = 512) -> TrainC
     sequence, 10 MSE + perceptual + plain fg BCE + part + plain box BCE + 2 depth."""
     return TrainConfig(
         name="larm-official", model=model or official_model(),
-        data=DataConfig(mode="larm", inputs=3, targets=1, size=size),
+        data=DataConfig(mode="larm", inputs=3, targets=1, size=size, rgb="fg_on_white",
+                        targets_from="all"),
         loss=LossConfig(mse=10.0, perceptual=1.0, perceptual_net="larm", depth=2.0, fg=1.0,
                         part=1.0, fg_balanced=False, part_box="plain"),
         optim=OptimConfig(lr=1e-4, betas=(0.9, 0.95), weight_decay=0.05,

@@ -124,7 +124,8 @@ class Trainer:
         self.dataset = LarmShards(d.build, d.split, d.inputs, d.targets, d.size,
                                   seed=config.seed, rank=self.rank, world_size=self.world,
                                   mode=d.mode, keys=d.keys or None,
-                                  shuffle_buffer=d.shuffle_buffer, balance=d.balance)
+                                  shuffle_buffer=d.shuffle_buffer, balance=d.balance,
+                                  rgb=d.rgb, targets_from=d.targets_from)
         self.n_inputs = input_count(d.mode, d.inputs)
         self.step, self.epoch, self.consumed = 0, 0, 0
         self.ckpt_dir = self.out / "checkpoints"
@@ -242,7 +243,7 @@ class Trainer:
         try:
             data = LarmShards(d.build, c.eval_split, d.inputs, d.targets, d.size,
                               shuffle=False, seed=self.config.seed, rank=0, world_size=1,
-                              mode=d.mode)
+                              mode=d.mode, rgb=d.rgb, targets_from=d.targets_from)
         except DataError as exc:
             log.warning("no held-out PSNR: %s", exc)
             return []

@@ -19,11 +19,20 @@ from artgen.contract import META, decode, meta_problems
 from artgen.errors import DataError
 
 
+#: where the targets are drawn from: the views that are not inputs (artgen's default),
+#: or all of them, an input view included (LARM's data_mask.py)
+TARGETS_FROM = ("others", "all")
+#: the RGB given: as stored (composited on the background, its anti-aliased fringe
+#: kept), or LARM's: the foreground pasted on white with the binary mask as alpha
+RGB = ("stored", "fg_on_white")
+
+
 def choose_views(qs: Sequence[float], inputs: int, targets: int,
-                 rng: np.random.Generator, pretrain: bool = False) -> list[int]:
-    """`inputs` views at q=0, `inputs` at q=1, then `targets` from the rest; with
-    `pretrain` (static objects, the paper's first stage) `inputs` views then `targets`,
-    any state."""
+                 rng: np.random.Generator, pretrain: bool = False,
+                 targets_from: str = "others") -> list[int]:
+    """`inputs` views at q=0, `inputs` at q=1, then `targets` from the rest (or, with
+    `targets_from` "all", from every view); with `pretrain` (static objects, the
+    paper's first stage) `inputs` views then `targets`, any state."""
     qs = np.asarray(qs)
     if pretrain:
         if len(qs) < inputs + targets:
@@ -35,7 +44,8 @@ def choose_views(qs: Sequence[float], inputs: int, targets: int,
                          f"{inputs} of each are needed")
     a = rng.choice(zero, inputs, replace=False)
     b = rng.choice(one, inputs, replace=False)
-    rest = np.setdiff1d(np.arange(len(qs)), np.concatenate([a, b]))
+    rest = np.arange(len(qs)) if targets_from == "all" else \
+        np.setdiff1d(np.arange(len(qs)), np.concatenate([a, b]))
     if len(rest) < targets:
         raise DataError(f"a sample has {len(rest)} views left for {targets} targets")
     return [int(i) for i in np.concatenate([a, b, rng.choice(rest, targets, replace=False)])]
@@ -62,30 +72,31 @@ def view_rng(seed: int, epoch: int, key: str) -> np.random.Generator:
 
 
 def views_for(key: str, meta: dict, inputs: int, targets: int, seed: int, epoch: int,
-              pretrain: bool = False) -> list[int]:
+              pretrain: bool = False, targets_from: str = "others") -> list[int]:
     """The views of sample `key` in `epoch`, after checking its meta.json (a DataError
     naming what is wrong with either)."""
     problems = meta_problems(meta)
     if problems:
         raise DataError("; ".join(problems))
     return choose_views([v["q"] for v in meta["views"]], inputs, targets,
-                        view_rng(seed, epoch, key), pretrain=pretrain)
+                        view_rng(seed, epoch, key), pretrain=pretrain,
+                        targets_from=targets_from)
 
 
 def decode_sample(members: dict[str, bytes], views: list[int],
                   size: tuple[int, int] | None = None, with_plucker: bool = False,
-                  meta: dict | None = None, read=None) -> dict:
+                  meta: dict | None = None, read=None, rgb: str = "stored") -> dict:
     """The tensors of the chosen views of one shard sample (see the module docstring);
     `meta` is the parsed meta.json when the caller has it already; `read(i, kind)`
     gives a view's array as `contract.decode` does (default: decoded from
-    `members`)."""
+    `members`); `rgb`: see `RGB` (the mask applied after resizing, as nearest)."""
     meta = meta if meta is not None else json.loads(members[META])
     read = read or (lambda i, kind: decode(members, i, kind))
     first = meta["views"][views[0]]
     h, w = size or (first["height"], first["width"])
     n = len(views)
     # decoded straight into the output buffers: copies dominate the cost at 512 px
-    rgb = np.empty((n, 3, h, w), np.uint8)
+    rgb_out = np.empty((n, 3, h, w), np.uint8)
     depth = np.empty((n, 1, h, w), np.float32)
     fg = np.empty((n, 1, h, w), bool)
     part = np.empty((n, 1, h, w), bool)
@@ -93,10 +104,12 @@ def decode_sample(members: dict[str, bytes], views: list[int],
     for k, i in enumerate(views):
         record = meta["views"][i]
         cam = Camera.from_record(record).scaled(w, h)
-        rgb[k] = _resize(read(i, "rgb"), (h, w), False).transpose(2, 0, 1)
+        rgb_out[k] = _resize(read(i, "rgb"), (h, w), False).transpose(2, 0, 1)
         depth[k, 0] = _resize(read(i, "depth"), (h, w), True)
         np.greater(_resize(read(i, "fg"), (h, w), True), 0, out=fg[k, 0])
         np.greater(_resize(read(i, "part"), (h, w), True), 0, out=part[k, 0])
+        if rgb == "fg_on_white":
+            rgb_out[k][:, ~fg[k, 0]] = 255
         c2w.append(cam.c2w)
         intr.append(cam.fxfycxcy)
         q.append(record["q"])
@@ -105,7 +118,7 @@ def decode_sample(members: dict[str, bytes], views: list[int],
     joint = meta["target_joint"]
     out = {
         "key": meta["key"],
-        "rgb": torch.from_numpy(rgb),
+        "rgb": torch.from_numpy(rgb_out),
         "depth": torch.from_numpy(depth),
         "fg": torch.from_numpy(fg),
         "part": torch.from_numpy(part),

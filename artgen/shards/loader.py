@@ -42,7 +42,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from artgen.errors import DataError, UsageError
 from artgen.shards.assign import Assignment, assign, check_rank, ddp_identity, worker_part
 from artgen.shards.balance import BALANCE, exactly, rank_quotas, shard_counts
-from artgen.shards.decode import decode_sample, views_for
+from artgen.shards.decode import RGB, TARGETS_FROM, decode_sample, views_for
 from artgen.shards.folder import BuildFolder, names_a_build, open_build
 from artgen.shards.read import read_items
 from artgen.shards.shuffle import buffer_seed, shard_order, shuffled
@@ -141,7 +141,7 @@ class LarmShards(IterableDataset):
                  epoch: int = 0, rank: int | None = None, world_size: int | None = None,
                  mode: str = "larm", keys: Sequence[str] | None = None,
                  on_error: str = "raise", shuffle_buffer: int = SHUFFLE_BUFFER,
-                 balance: str = "pad"):
+                 balance: str = "pad", rgb: str = "stored", targets_from: str = "others"):
         self.keys = set(keys) if keys else None       # the samples read (None: all)
         self.counts: dict[str, int] | None = None     # samples per shard, when known
         if names_a_build(source):
@@ -159,6 +159,12 @@ class LarmShards(IterableDataset):
             raise UsageError(f"mode '{mode}': expected 'larm' or 'pretrain'")
         if on_error not in ON_ERROR:
             raise UsageError(f"on_error '{on_error}': expected one of {', '.join(ON_ERROR)}")
+        if rgb not in RGB:
+            raise UsageError(f"rgb '{rgb}': expected one of {', '.join(RGB)}")
+        if targets_from not in TARGETS_FROM:
+            raise UsageError(f"targets_from '{targets_from}': expected one of "
+                             f"{', '.join(TARGETS_FROM)}")
+        self.rgb, self.targets_from = rgb, targets_from
         if balance not in BALANCE:
             raise UsageError(f"balance '{balance}': expected one of {', '.join(BALANCE)}")
         if isinstance(shuffle_buffer, bool) or not isinstance(shuffle_buffer, int) \
@@ -238,7 +244,8 @@ class LarmShards(IterableDataset):
             items = exactly(items, shares[reader], lambda: self._read(mine))
         for url, key, meta, members, views in itertools.islice(items, to_skip, None):
             try:
-                yield decode_sample(members, views, self.size, self.with_plucker, meta)
+                yield decode_sample(members, views, self.size, self.with_plucker, meta,
+                                    rgb=self.rgb)
             except Exception as exc:  # noqa: BLE001 - a member that will not decode
                 self._bad(f"{url}: sample {key}: {type(exc).__name__}: {exc}", exc)
 
@@ -246,7 +253,8 @@ class LarmShards(IterableDataset):
         """The samples `mine` keeps, with their views chosen for this epoch."""
         def choose(key: str, meta: dict) -> list[int]:
             return views_for(key, meta, self.inputs, self.targets, self.seed, self.epoch,
-                             pretrain=self.mode == "pretrain")
+                             pretrain=self.mode == "pretrain",
+                             targets_from=self.targets_from)
         return read_items(mine, choose, self._bad, self.keys)
 
     def _bad(self, message: str, exc: Exception) -> None:
