@@ -340,8 +340,24 @@ def larm_official_table() -> list[str]:
         f"{d['image_fringe_stored']:.2f} apart)."]
 
 
+def larm_released_test_table() -> list[str]:
+    r = _load("larm_released_test")
+    if r is None:
+        return _missing("larm_released_test.py")
+    return _table(["model", "image", "tokens per target", "predictions", "per prediction",
+                   "whole test", "samples scored", "stopped"],
+                  [[f"released shape, {r['parameters']:,} parameters",
+                    f"{r['image_size']} px", f"{r['tokens_per_target']:,}",
+                    r["predictions"], f"{r['seconds_per_prediction']:.0f} s",
+                    f"{r['test_seconds'] / 60:.1f} min", r["samples"],
+                    r["stopped"] or "no"]]) + [
+        "", f"`{r['command']}` on {r['machine']} (`benchmarks/larm_released_test.py`; the "
+        f"bar's last line: `{r['progress_last']}`)."]
+
+
 LARM_DOC = ROOT / "docs" / "larm.md"
-LARM_TABLES = {"larm_official": larm_official_table}
+LARM_TABLES = {"larm_official": larm_official_table,
+               "larm_released_test": larm_released_test_table}
 README = ROOT / "README.md"
 README_TABLES = {"mixed_readme": mixed_readme, "farm_readme": farm_readme}
 DOCS = ((DOC, TABLES), (README, README_TABLES), (LARM_DOC, LARM_TABLES))
