@@ -74,9 +74,9 @@ def import_official(repo: Path):
                                  transformer=transformer_mask)
 
 
-def make_build(tmp: Path) -> Path:
+def make_build(tmp: Path, size: int = SIZE, test_share: float = 0.0) -> Path:
     """asset_specs/larm_paired.toml (the LARM layout) shrunk: one procedural table,
-    3 states, 64 px, pyrender."""
+    3 states, `size` px, pyrender; its split `test_share` (0: train, 1: test)."""
     from artgen.builder import Build
     from artgen.builder.recipe import parse_recipe
     from artgen.tomlconfig import read_toml
@@ -85,9 +85,9 @@ def make_build(tmp: Path) -> Path:
     table["objects"] = {"source": "procedural", "specs": ["table"]}
     table["variants"] = {"per_joint": 1}
     table["plan"].update(views=FRAMES, states=[0.0, 0.5, 1.0])
-    table["plan"]["camera"].update(width=SIZE, height=SIZE)
+    table["plan"]["camera"].update(width=size, height=size)
     table["render"] = {"backend": "pyrender"}
-    table["split"] = {"test_share": 0.0}
+    table["split"] = {"test_share": test_share}
     Build(parse_recipe(table, str(path)), tmp / "build").run(progress=False)
     return tmp / "build"
 

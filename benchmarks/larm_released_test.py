@@ -25,25 +25,12 @@ from pathlib import Path
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from larm_official import make_build  # noqa: E402   (the same shrunk recipe)
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "larm_released_test.json"
-SIZE, FRAMES, BUDGET_MIN = 512, 32, 30
-
-
-def make_build(out: Path) -> Path:
-    from artgen.builder import Build
-    from artgen.builder.recipe import parse_recipe
-    from artgen.tomlconfig import read_toml
-    path = ROOT / "asset_specs" / "larm_paired.toml"
-    table = read_toml(path, "recipe")
-    table["objects"] = {"source": "procedural", "specs": ["table"]}
-    table["variants"] = {"per_joint": 1}
-    table["plan"].update(views=FRAMES, states=[0.0, 0.5, 1.0])
-    table["plan"]["camera"].update(width=SIZE, height=SIZE)
-    table["render"] = {"backend": "pyrender"}
-    table["split"] = {"test_share": 1.0}
-    Build(parse_recipe(table, str(path)), out).run(progress=False)
-    return out
+SIZE, BUDGET_MIN = 512, 30
 
 
 def make_checkpoint(path: Path) -> int:
@@ -63,7 +50,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         started = time.perf_counter()
-        build = make_build(tmp / "build")
+        build = make_build(tmp, SIZE, test_share=1.0)
         build_s = time.perf_counter() - started
         parameters = make_checkpoint(tmp / "released.pt")
         command = [sys.executable, "-m", "artgen.cli", "larm", "test", str(tmp / "released.pt"),
