@@ -94,34 +94,34 @@ ORACLE_CASES = [("7128", "joint_0"), ("7128", "joint_1"), ("microwave", "joint_0
 class S3Server:
     """A real S3 API (moto in server mode) on 127.0.0.1, started and stopped by a test:
     `env` is what a client (or an artgen subprocess) needs to reach it; `stop()` takes
-    the storage away in the middle of whatever uses it."""
+    the storage away in the middle of whatever uses it. The server picks its own port
+    and says it (a port picked here and handed over could be taken by another test's
+    server in between, which this one would then be mistaken for)."""
 
     def __init__(self, **server_env: str):
         import os
-        import socket
+        import re
         import subprocess
         import sys
+        import tempfile
         import time
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.port = s.getsockname()[1]
+        from pathlib import Path
+        self.log = tempfile.NamedTemporaryFile(prefix="moto-", suffix=".log")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(self.port)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            env={**os.environ, **server_env})
+            [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", "0"],
+            stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, **server_env})
+        deadline = time.monotonic() + 30
+        while not (said := re.search(rb"Running on http://127\.0\.0\.1:(\d+)",
+                                     Path(self.log.name).read_bytes())):
+            if time.monotonic() > deadline or self.process.poll() is not None:
+                self.stop()
+                raise RuntimeError("moto did not start: "
+                                   + Path(self.log.name).read_text(errors="replace"))
+            time.sleep(0.2)
+        self.port = int(said[1])
         self.env = {"AWS_ENDPOINT_URL": f"http://127.0.0.1:{self.port}",
                     "AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
                     "AWS_DEFAULT_REGION": "us-east-1", "AWS_EC2_METADATA_DISABLED": "true"}
-        deadline = time.monotonic() + 30
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
-                return
-            except OSError:
-                if time.monotonic() > deadline or self.process.poll() is not None:
-                    self.stop()
-                    raise
-                time.sleep(0.2)
 
     def filesystem(self):
         """An s3fs client of this server (the environment must be `env`)."""
@@ -132,6 +132,7 @@ class S3Server:
     def stop(self) -> None:
         self.process.terminate()
         self.process.wait(10)
+        self.log.close()
 
 
 def tiny_recipe(path, specs=("table",), per_joint=1, *, name="tiny", seed=1, views=2,
