@@ -66,11 +66,11 @@ def recipe_for(case: str, size: str, backend: str, root: Path):
 
 
 def predict(recipe, out: Path, census_dir: Path) -> dict:
-    """The dry run's figures, as `artgen build --dry-run --workers 2 --object-seconds 0`
+    """The dry run's figures, as `artgen build --dry-run --workers 2 --object-passes 0`
     computes them (every joint checked: the views can be exact)."""
     t = time.perf_counter()
     plan, planning_s = timed_plan(recipe, out)
-    _, expected = expect(plan, WORKERS, str(census_dir), seconds=None)
+    _, expected = expect(plan, WORKERS, str(census_dir), passes=None)
     cal, est = forecast(plan, expected, WORKERS, planning_s=planning_s)
     return {"variants": round(est.variants, 1), "views": round(est.views),
             "shards": round(est.shards, 1),

@@ -88,13 +88,14 @@ def census_table() -> list[str]:
     rows = []
     for run in r["runs"]:
         t = run["per_object_seconds"]
-        bound = run["object_seconds_bound"]
-        rows.append([f"{bound:g} s" if bound else "none", run["objects"], run["wall_seconds"],
-                     t["median"], t["p95"], t["max"],
+        bound = run["object_passes_bound"]
+        rows.append([f"{bound} passes" if bound else "none", run["objects"],
+                     run["wall_seconds"], t["median"], t["p95"], t["max"],
+                     max(x["label_passes"] for x in run["rows"]),
                      sum(x["checked"] for x in run["rows"]),
                      sum(x["unchecked"] for x in run["rows"])])
     return _table(["bound per object", "objects", "wall s", "median s", "p95 s", "max s",
-                   "joints checked", "left unchecked"], rows)
+                   "most passes", "joints checked", "left unchecked"], rows)
 
 
 def ray_table() -> list[str]:

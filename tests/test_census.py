@@ -149,27 +149,28 @@ def test_long_target_lists_are_folded_so_every_line_reads(census):
     assert "<summary>115 joints, 58 plannable</summary>" in page
 
 
-def test_an_object_of_many_small_parts_is_bounded_in_time(remote_folder, tmp_path):
-    """The remote's 57 buttons took 339 s to census; under a bound the joints left when
-    it runs out are listed as unchecked, in the row, the table and the totals (1 ms:
-    none is checked). A kept row is reused by a census with the same or a tighter
-    bound only."""
+def test_an_object_of_many_small_parts_is_bounded_in_work(remote_folder, tmp_path):
+    """The census's bound is label passes, not seconds: under a bound of 1 the first
+    of the remote's 57 buttons is checked and the rest are listed as unchecked, in the
+    row, the table and the totals, whatever the machine's load. A kept row is reused
+    by a census with the same or a tighter bound only."""
     from artgen.qa.census_report import census_table
     root = tmp_path / "root"
     root.mkdir()
     (root / remote_folder.name).symlink_to(remote_folder)
     recipe = parse_recipe(SMALL, "small.toml")
-    result = run_census(root, recipe, tmp_path / "out", seconds=0.001)
+    result = run_census(root, recipe, tmp_path / "out", passes=1)
     row = result.rows[0]
-    assert row["plans"] == [] and row["unchecked"] == row["targets"]
-    assert len(row["targets"]) == 57 and result.categories["all"]["unchecked"] == 57
-    assert "0/0 (57 unchecked)" in census_table(result)
-    assert "--object-seconds" in census_table(result)
+    assert [p["joint"] for p in row["plans"]] == row["targets"][:1]
+    assert row["unchecked"] == row["targets"][1:] and row["label_passes"] >= 1
+    assert len(row["targets"]) == 57 and result.categories["all"]["unchecked"] == 56
+    assert "(56 unchecked)" in census_table(result)
+    assert "--object-passes" in census_table(result)
     from artgen.builder import census as module
-    assert module._reusable(row, 0.001, 1) and module._reusable(row, 0.0005, 1)
-    assert not module._reusable(row, 5.0, 1) and not module._reusable(row, None, 1)
+    assert module._reusable(row, 1, 1) and not module._reusable(row, 2, 1)
+    assert not module._reusable(row, None, 1)
     # a row that checked one variant of each joint does not answer for a census of two
-    assert not module._reusable(row, 0.001, 2)
+    assert not module._reusable(row, 1, 2)
 
 
 def test_a_part_too_small_for_any_view_is_refused_before_any_redraw(remote_folder):
@@ -251,7 +252,7 @@ def test_unchecked_joints_are_estimated_from_the_checked_ones_and_the_counts_add
     assert (counts.variants_checked, counts.variants_refused) == (1, 1)
     assert counts.sentence().startswith(
         "13 target joints: 3 can be planned, 3 are refused (a build records them as plan "
-        "failures), 7 were not checked in time, of which about 2 can be planned")
+        "failures), 7 were not checked within the bound, of which about 2 can be planned")
     assert counts.sentence().endswith("; of 1 further variants checked, 1 are refused")
     # per job: a checked variant as found; another variant of a checked joint at its
     # checked variants' share; an unchecked joint at its estimate

@@ -34,7 +34,7 @@ STATUSES = ("loads", "repaired", "fatal")
 @dataclass(frozen=True)
 class JointCounts:
     """What a census says of a recipe's target joints, in counts that add up:
-    `plannable` + `refused` were checked (variant 0), `unchecked` were not (the time
+    `plannable` + `refused` were checked (variant 0), `unchecked` were not (the work
     bound), and of those about `expected` are plannable (`Census.expected_plannable`);
     `variants_refused` of the `variants_checked` other variants were refused (a
     variant's own draws, its scale above all, decide whether its part can be seen)."""
@@ -53,7 +53,7 @@ class JointCounts:
         text = (f"{self.targets} target joints: {self.plannable} can be planned, "
                 f"{self.refused} are refused (a build records them as plan failures)")
         if self.unchecked:
-            text += (f", {self.unchecked} were not checked in time, of which about "
+            text += (f", {self.unchecked} were not checked within the bound, of which about "
                      f"{self.expected:.0f} can be planned (estimated from the checked "
                      "joints of the same object and type, else of the same type)")
         if self.variants_checked:
@@ -77,7 +77,7 @@ class Census:
 
     def plannable(self) -> tuple[set, set]:
         """(object id, joint) pairs: those whose plan was found, and those not checked
-        within the census's time bound (a build plans them or records the failure)."""
+        within the census's work bound (a build plans them or records the failure)."""
         ok = {(r["id"], p["joint"]) for r in self.rows for p in r["plans"] if p["ok"]}
         unchecked = {(r["id"], j) for r in self.rows for j in r.get("unchecked", [])}
         return ok, unchecked
@@ -117,7 +117,7 @@ class Census:
         expected to spend on the plans it refuses. A job whose variant the census
         checked: as the census found it (and as long as its try took). Another variant
         of a checked joint: the share of that joint's checked variants that planned
-        (and their refusals' mean time). A joint not checked in time: its chance from
+        (and their refusals' mean time). A joint not checked within the bound: from
         `expected_plannable` (and the mean of every refusal)."""
         tries: dict[tuple, dict[int, dict]] = {}
         for r in self.rows:
@@ -176,21 +176,24 @@ def _well_formed(row) -> bool:
             and isinstance(p.get("ok"), bool) for p in row["plans"])
 
 
-#: seconds of plan checks per object before its other target joints are left unchecked
-OBJECT_SECONDS = 60.0
+#: label passes of plan checks per object before its other target joints are left
+#: unchecked: a bound in work, so what a census checks is the same on an idle and a
+#: loaded machine (a joint the visibility map refuses costs none; a plan of 8 views
+#: at 64 px about 8 to 30)
+OBJECT_PASSES = 5000
 
 
 def census_object(folder: Path, recipe: Recipe, measurer=None,
-                  seconds: float | None = OBJECT_SECONDS, variants: int = 1) -> dict:
+                  passes: int | None = OBJECT_PASSES, variants: int = 1) -> dict:
     """One object's row; with a `measurer` (a renderer that measures), a plan is drawn
-    for variant 0 of every target joint, until `seconds` have gone on the object
-    (None: no bound); the joints left are listed under "unchecked". With `variants` >
-    1, variants 1 to `variants` - 1 of each joint are then checked too, in the time
-    left ("more_variants")."""
+    for variant 0 of every target joint, until the measurer has drawn `passes` label
+    passes on the object (None: no bound); the joints left are listed under
+    "unchecked". With `variants` > 1, variants 1 to `variants` - 1 of each joint are
+    then checked too, within the same bound ("more_variants")."""
     started = time.perf_counter()
     row = {"id": folder.name, "category": "", "source": "", "status": "fatal", "error": "",
            "repairs": [], "joints": {t: 0 for t in JOINT_TYPES}, "targets": [],
-           "plans": [], "unchecked": [], "kinds": {}, "seconds_bound": seconds,
+           "plans": [], "unchecked": [], "kinds": {}, "passes_bound": passes,
            "more_variants": [], "variants_checked": variants,
            "faces": 0, "textures": 0}
     row["bytes"], row["files"] = disk_files(folder)
@@ -214,8 +217,10 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
     row["untargeted"] = untargeted(obj, recipe)
     row["kinds"] = {j: obj.joints[j].type for j in row["targets"]}
     if measurer is not None:
+        first = measurer.passes
+
         def late() -> bool:
-            return seconds is not None and time.perf_counter() - started > seconds
+            return passes is not None and measurer.passes - first >= passes
         for j in row["targets"]:
             if late():
                 row["unchecked"].append(j)
@@ -227,6 +232,7 @@ def census_object(folder: Path, recipe: Recipe, measurer=None,
                     row["more_variants"].append({"joint": j, "variant": v,
                                                  **_timed(obj, j, v, recipe, measurer)})
     row["seconds"] = time.perf_counter() - started
+    row["label_passes"] = 0 if measurer is None else measurer.passes - first
     return row
 
 
@@ -255,26 +261,26 @@ def _plannable(obj, joint: str, index: int, recipe: Recipe, measurer) -> dict:
 _WORKER: dict = {}
 
 
-def _start_worker(recipe: Recipe, plan: bool, seconds: float | None, variants: int) -> None:
+def _start_worker(recipe: Recipe, plan: bool, passes: int | None, variants: int) -> None:
     from artgen.render import get_renderer
-    _WORKER.update(recipe=recipe, seconds=seconds, variants=variants,
+    _WORKER.update(recipe=recipe, passes=passes, variants=variants,
                    measurer=get_renderer("pyrender") if plan else None)
 
 
 def _work(folder: str) -> dict:
     return census_object(Path(folder), _WORKER["recipe"], _WORKER["measurer"],
-                         _WORKER["seconds"], _WORKER["variants"])
+                         _WORKER["passes"], _WORKER["variants"])
 
 
-def _reusable(row: dict, seconds: float | None, variants: int) -> bool:
+def _reusable(row: dict, passes: int | None, variants: int) -> bool:
     """A kept row answers for this census unless it checked fewer variants, or left
     joints unchecked under a tighter bound than this one's."""
     if row.get("variants_checked", 1) < variants:
         return False
     if not row.get("unchecked"):
         return True
-    bound = row.get("seconds_bound")
-    return seconds is not None and bound is not None and bound >= seconds
+    bound = row.get("passes_bound")
+    return passes is not None and bound is not None and bound >= passes
 
 
 #: the recipe's parts a census row depends on: what loads, which joints are targets and
@@ -296,10 +302,10 @@ def _recipe_hash(recipe: Recipe, plan: bool) -> str:
 def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
                workers: int = 1, plan: bool = True, progress: bool = False,
                folders: list[Path] | None = None,
-               seconds: float | None = OBJECT_SECONDS, variants: int = 1) -> Census:
+               passes: int | None = OBJECT_PASSES, variants: int = 1) -> Census:
     """The census of every object under `root` (or of `folders`), resumed from
     `out`/census.jsonl when it was made for the same recipe; writes census.json,
-    census.txt and index.html to `out` when given. `seconds` bounds each object's
+    census.txt and index.html to `out` when given. `passes` bounds each object's
     plan checks (None: every target joint is checked); `variants`: how many variants
     of each joint are checked (see `census_object`)."""
     from tqdm import tqdm
@@ -315,7 +321,7 @@ def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
         done = {r["id"]: r for r in read_jsonl(log, repair=True)
                 if _well_formed(r) and r.get("tag") == tag and r["id"] in present
                 and r["files"] == disk_files(present[r["id"]])[1]
-                and _reusable(r, seconds, variants)}
+                and _reusable(r, passes, variants)}
     todo = [str(f) for f in folders if f.name not in done]
     bar = tqdm(total=len(folders), initial=len(folders) - len(todo), unit="object",
                desc="census", disable=not progress)
@@ -331,11 +337,11 @@ def run_census(root: str | Path, recipe: Recipe, out: str | Path | None = None,
         if workers > 1 and len(todo) > 1:
             ctx = mp.get_context("spawn")
             with ctx.Pool(min(workers, len(todo)), _start_worker,
-                          (recipe, plan, seconds, variants)) as pool:   # no idle renderers
+                          (recipe, plan, passes, variants)) as pool:   # no idle renderers
                 for row in pool.imap_unordered(_work, todo):
                     keep(row)
         else:
-            _start_worker(recipe, plan, seconds, variants)
+            _start_worker(recipe, plan, passes, variants)
             for folder in todo:
                 keep(_work(folder))
     finally:

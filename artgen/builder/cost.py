@@ -304,11 +304,11 @@ def censused(plan) -> list:
 
 
 def expect(plan, workers: int = 1, census_dir: str | None = None,
-           seconds: float | None = None, progress: bool = False
+           passes: int | None = None, progress: bool = False
            ) -> tuple[Census | None, Expected]:
     """The census of `plan`'s objects (every job's plan checked when the plan has at
-    most CHECK_EVERY_JOB jobs, else variant 0 of every target joint, `seconds` at most
-    an object) and what it says the build will make; no census without objects to
+    most CHECK_EVERY_JOB jobs, else variant 0 of every target joint, `passes` label
+    passes at most an object) and what it says the build will make; no census without objects to
     check."""
     from artgen.builder.census import run_census
     objects = censused(plan)
@@ -317,7 +317,7 @@ def expect(plan, workers: int = 1, census_dir: str | None = None,
     recipe = plan.recipe
     census = run_census(recipe.objects.data_root, recipe, census_dir, workers=workers,
                         folders=[o.folder for o in objects], progress=progress,
-                        seconds=seconds,
+                        passes=passes,
                         variants=recipe.variants.per_joint
                         if len(plan.jobs) <= CHECK_EVERY_JOB else 1)
     return census, Expected.of(plan.jobs, census)

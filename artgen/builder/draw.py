@@ -21,4 +21,4 @@ def draw_variant(obj, joint: str, index: int, seed: int, augment: AugmentConfig 
     if others == "reveal" and joint != STATIC:
         return reveal(obj, joint, index, seed, augment, bank, config, measurer)
     variant = make_variant(obj, joint, index, seed, augment, bank, others=others)
-    return variant, plan_views(variant, config, measurer)
+    return variant, plan_views(variant, config, measurer, source=obj)

@@ -147,11 +147,11 @@ def probe_of(recipe: Recipe) -> tuple[Recipe, int]:
 
 
 def dry_run(recipe: Recipe, workers: int = 1, census_dir: str | None = None,
-            object_seconds: float | None = None, calibration_jobs: int = CALIBRATION_JOBS,
+            object_passes: int | None = None, calibration_jobs: int = CALIBRATION_JOBS,
             progress: bool = True) -> DryRun:
     """The dry run of `recipe` with `workers` workers. `census_dir`: a census folder
     (`artgen assets census --out`) whose rows are reused when they were made with the
-    same plan settings, and where new rows are kept; `object_seconds` bounds each
+    same plan settings, and where new rows are kept; `object_passes` bounds each
     object's census (the joints left unchecked are estimated from the checked ones);
     `calibration_jobs`: jobs measured for the time and bytes. Generated objects go to a
     temporary folder, removed afterwards."""
@@ -160,7 +160,7 @@ def dry_run(recipe: Recipe, workers: int = 1, census_dir: str | None = None,
         plan, planning_s = timed_plan(probe, tmp)
         check_variant_count(len(plan.jobs) * scale, recipe)
         fits = fits_memory(recipe.plan.variant_bytes)
-        census, expected = expect(plan, workers, census_dir, object_seconds, progress) \
+        census, expected = expect(plan, workers, census_dir, object_passes, progress) \
             if fits and censused(plan) else (None, Expected.of(plan.jobs))
         run = DryRun(recipe=recipe, plan=plan, workers=workers, scale=scale, fits=fits,
                      census=census, census_dir=census_dir, expected=expected)

@@ -53,7 +53,7 @@ def reveal(obj, joint: str, index: int, seed: int, augment: AugmentConfig | None
     (the smallest of q = 0.1, 0.2, ..., 1 that lets the plan see the part)."""
     variant = make_variant(obj, joint, index, seed, augment, bank, others="reveal")
     try:
-        return variant, plan_views(variant, config, measurer)
+        return variant, plan_views(variant, config, measurer, source=obj)
     except PartHiddenError as exc:
         first = exc
     loose = dataclasses.replace(config, camera=dataclasses.replace(

@@ -13,6 +13,7 @@ scene and GL context, or a Blender worker, are expensive to start).
 from __future__ import annotations
 
 import logging
+import time
 import traceback
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
@@ -134,6 +135,7 @@ class ShardWorker:
                     or folder.failed_path(shard, job.key).exists():
                 continue
             on_start(job.key)
+            cpu = time.process_time()
             try:
                 members, views = self.render_job(job)
             except Exception as exc:
@@ -141,7 +143,8 @@ class ShardWorker:
                 if full:                 # the machine's problem, not the variant's
                     raise full from exc
                 record_failure(folder, job, getattr(exc, "stage", "render"), exc,
-                               traceback.format_exc())
+                               traceback.format_exc(),
+                               cpu_seconds=time.process_time() - cpu)
                 continue
             folder.stage(shard, job.key, members, views)
         result = finish_shard(self.folder, shard, jobs)
@@ -150,13 +153,14 @@ class ShardWorker:
 
 
 def record_failure(folder: Staging, job: Job, stage: str, error: BaseException | str,
-                   trace: str = "", stderr: str = "", retry: bool | None = None) -> None:
+                   trace: str = "", stderr: str = "", retry: bool | None = None,
+                   cpu_seconds: float = 0.0) -> None:
     """Stage `job`'s failure record; ``retry``: the machine's trouble (a helper lost,
     a worker that hung or died), which a rerun tries again (default: whether `error`
-    is a HelperLost)."""
+    is a HelperLost); `cpu_seconds`: what the worker spent on the variant."""
     record = FailureRecord.of(
         key=job.key, object=job.object, joint=job.joint, shard=job.shard, stage=stage,
-        error=error, trace=trace, stderr=stderr,
+        error=error, trace=trace, stderr=stderr, cpu_seconds=cpu_seconds,
         retry=isinstance(error, HelperLost) if retry is None else retry)
     write_json(folder.failed_path(job.shard, job.key), record.record(), indent=None)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from artgen.cli.common import fmt, folder, print_table, seconds, setting, whole, writing
 from artgen.assets.infinigen import TIMEOUT_S as INFINIGEN_TIMEOUT_S
-from artgen.builder.census import OBJECT_SECONDS
+from artgen.builder.census import OBJECT_PASSES
 from artgen.errors import UsageError
 
 
@@ -123,7 +123,7 @@ def cmd_census(args) -> int:
     with writing(args.out):
         census = run_census(args.root, recipe, args.out, args.workers, not args.no_plan,
                             progress=not args.no_progress,
-                            seconds=args.object_seconds or None)
+                            passes=args.object_passes or None)
     if args.json:
         print(json.dumps(census.record(), indent=1))
     else:
@@ -228,9 +228,10 @@ def add_parsers(sub) -> None:
                    help="worker processes (1..1024; default: one per core)")
     p.add_argument("--no-plan", action="store_true", help="skip the plan of every target "
                    "joint (only load and count)")
-    p.add_argument("--object-seconds", type=whole(0), default=int(OBJECT_SECONDS),
-                   help="seconds of plan checks per object before its other target joints "
-                   "are listed as unchecked (0: check them all; default %(default)s)")
+    p.add_argument("--object-passes", type=whole(0), default=OBJECT_PASSES,
+                   help="label passes of plan checks per object before its other target "
+                   "joints are listed as unchecked: a bound in work, the same on any "
+                   "machine (0: check them all; default %(default)s)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_census)

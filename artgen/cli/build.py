@@ -5,7 +5,7 @@ import argparse
 
 from artgen import resources
 from artgen.cli.common import folder, whole
-from artgen.builder.census import OBJECT_SECONDS
+from artgen.builder.census import OBJECT_PASSES
 from artgen.errors import UsageError
 from artgen.shards.folder import BuildFolder
 
@@ -18,7 +18,7 @@ def cmd_build(args) -> int:
         raise UsageError("build needs --out DIR (or --dry-run)")
     if args.dry_run:
         from artgen.builder.dry_run import dry_run
-        print(dry_run(recipe, args.workers, args.census, args.object_seconds or None,
+        print(dry_run(recipe, args.workers, args.census, args.object_passes or None,
                       args.calibrate).report())
         return 0
     summary = Build(recipe, args.out).run(args.workers, args.executor, args.ray_address,
@@ -81,9 +81,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--census", type=folder, metavar="DIR",
                    help="--dry-run of a partnet recipe: reuse (and keep) the census rows "
                    "in DIR made with the same plan settings")
-    p.add_argument("--object-seconds", type=whole(0), default=int(OBJECT_SECONDS),
-                   help="--dry-run of a partnet recipe: seconds of census plan checks per "
-                   "object (0: no bound; default %(default)s)")
+    p.add_argument("--object-passes", type=whole(0), default=OBJECT_PASSES,
+                   help="--dry-run of a partnet recipe: label passes of census plan checks "
+                   "per object (0: no bound; default %(default)s)")
     p.add_argument("--calibrate", type=whole(1, 64), default=4, metavar="N",
                    help="--dry-run: jobs rendered to measure time and bytes, drawn across "
                    "objects and categories (default %(default)s)")

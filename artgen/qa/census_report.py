@@ -24,8 +24,8 @@ def _note(row: dict) -> str:
               for p in row["plans"] if p["ok"] and p.get("held")]
     repairs = f"{len(row['repairs'])} repairs" if row["repairs"] else ""
     left = row.get("unchecked", [])
-    late = (f"{len(left)} joints not checked within the object's {row['seconds_bound']:g} s "
-            "(--object-seconds)" if left else "")
+    late = (f"{len(left)} joints not checked within the object's {row['passes_bound']} "
+            "label passes (--object-passes)" if left else "")
     return "; ".join([x for x in [repairs, late, row.get("untargeted", "")] if x]
                      + opened + bad)
 

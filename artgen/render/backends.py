@@ -11,6 +11,7 @@ import importlib
 
 from artgen.render.base import Renderer, RenderError
 from artgen.render.plan import Plan, PlanConfig, make_plan
+from artgen.render.visibility import part_screen
 
 #: backend name -> (module, class)
 BACKENDS = {
@@ -46,14 +47,44 @@ def measurer_for(renderer: Renderer | None = None) -> Renderer:
 
 
 def plan_views(variant, config: PlanConfig | None = None,
-               renderer: Renderer | None = None) -> Plan:
+               renderer: Renderer | None = None, source=None) -> Plan:
     """A validated plan for `variant`, measured by `renderer` when it measures (its
     scene is kept for the views that follow), else by a pyrender renderer started for
-    this plan and closed."""
+    this plan and closed. `source`, the object the variant was drawn from, lets a plan
+    whose search for its part grows long screen its redraws by that object's
+    visibility map (`Screens`)."""
+    config = config or PlanConfig()
     measurer = measurer_for(renderer)
     try:
         scene = measurer.scene(variant)
-        return make_plan(variant, config, lambda cams, qs: measurer.measure(scene, cams, qs))
+        screens = None if source is None else Screens(measurer, source, variant, config)
+        return make_plan(variant, config, lambda cams, qs: measurer.measure(scene, cams, qs),
+                         screens)
     finally:
         if measurer is not renderer:
             measurer.close()
+
+
+#: redraws a plan measures before its object's visibility map is surveyed for it
+SURVEY_AFTER = 16
+
+
+class Screens:
+    """A plan's screens: the object's visibility map once its measurer holds one
+    (another variant of the object surveyed it) or once the plan has measured
+    SURVEY_AFTER redraws (a survey costs a few CPU seconds: most plans see their part
+    in a few draws and never pay it)."""
+
+    def __init__(self, measurer: Renderer, source, variant, config: PlanConfig):
+        self.measurer, self.source, self.variant = measurer, source, variant
+        self.states = tuple(config.states) if config.mode == "paired" else ()
+        self.screen = None
+        self.asked = False
+
+    def __call__(self, measured: int):
+        if not self.asked and (measured >= SURVEY_AFTER or self.measurer.holds_map(
+                self.source, self.states)):
+            self.asked = True
+            self.screen = part_screen(self.measurer.visibility_map(self.source, self.states),
+                                      self.variant)
+        return self.screen

@@ -17,6 +17,7 @@ from artgen.render.edges import EdgeCaster, settle_edges
 from artgen.render.plan import Plan, View
 from artgen.render.scene import LightingConfig, Scene, build_scene
 from artgen.render.viewset import ViewSet, assemble
+from artgen.render.visibility import VisibilityMap, survey
 
 
 class RenderError(ArtgenError):
@@ -34,7 +35,10 @@ class BackendUnavailable(RenderError):
 class Measurer(Protocol):
     """What plans and reveals need of a renderer: the variant's scene, and from its
     label pass the pixel shares the object and part cover per (camera, q)
-    (`measure`), and the part's pixels hidden by each link (`occlusion`)."""
+    (`measure`), the part's pixels hidden by each link (`occlusion`), and how many
+    label passes it has drawn (`passes`, a census's unit of work)."""
+
+    passes: int
 
     def scene(self, variant) -> Scene: ...
 
@@ -80,6 +84,8 @@ class Renderer:
             raise TypeError("pass either a settings object or keyword settings, not both")
         self._last: tuple[object, Scene] | None = None   # (variant, its scene)
         self._caster: EdgeCaster | None = None            # of the last scene rendered
+        self._map: tuple | None = None                    # (object, states, its map)
+        self.passes = 0                                   # label passes drawn so far
 
     # -- what backends provide ----------------------------------------------------------
     def version(self) -> str:
@@ -113,6 +119,18 @@ class Renderer:
                                                self.settings.background))
         return self._last[1]
 
+    def visibility_map(self, obj, states=()) -> VisibilityMap:
+        """`obj`'s visibility map at `states` (see :mod:`artgen.render.visibility`);
+        the last one is kept, so the variants of one object share it."""
+        if not self.holds_map(obj, states):
+            self._map = (obj, tuple(map(float, states)), survey(obj, states))
+        return self._map[2]
+
+    def holds_map(self, obj, states=()) -> bool:
+        """Whether `obj`'s map at `states` is the one kept."""
+        return (self._map is not None and self._map[0] is obj
+                and self._map[1] == tuple(map(float, states)))
+
     def render(self, variant, plan: Plan, scene: Scene | None = None,
                provenance: Provenance | None = None) -> ViewSet:
         """The views of `plan`; a build passes its samples' `provenance` for meta.json."""
@@ -124,13 +142,20 @@ class Renderer:
                               f"(got {sorted(sizes)})")
         scene = scene or self.scene(variant)
         rgb, depth, ids = self._draw(scene, plan.views)
-        if self.settings.edge_rays:
-            if self._caster is None or self._caster.scene is not scene:
-                self._caster = EdgeCaster(scene)
-            settle_edges(self._caster, [v.camera for v in plan.views],
-                         [v.q for v in plan.views], depth, ids)
+        self.settle(scene, [v.camera for v in plan.views], [v.q for v in plan.views],
+                    depth, ids)
         return assemble(rgb, depth, ids,
                         sample_meta(variant, scene, plan, self.info(), provenance))
+
+    def settle(self, scene: Scene, cameras, states, depth: np.ndarray,
+               ids: np.ndarray) -> None:
+        """Ray cast the edge pixels of (N, H, W) `depth` and `ids` in place, when the
+        settings say so: what a render stores, and so what a plan measures."""
+        if not self.settings.edge_rays:
+            return
+        if self._caster is None or self._caster.scene is not scene:
+            self._caster = EdgeCaster(scene)
+        settle_edges(self._caster, cameras, states, depth, ids)
 
     def __enter__(self):
         return self

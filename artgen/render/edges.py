@@ -19,10 +19,9 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
-import trimesh
 
 from artgen.cameras import Camera, rays_through
-from artgen.render.scene import Scene
+from artgen.render.scene import Scene, posed_mesh
 
 KINK = 0.01       # normalized units: a depth second difference above it marks an edge
 GRAZING = 1e-6    # |cos| between a ray and its triangle's normal below which it grazes
@@ -64,20 +63,8 @@ class EdgeCaster:
 
     def _group(self, rest: np.ndarray, links: list[int], moves: bool):
         """(mesh of `links` posed at q = 0, face -> link index, moves) or None if empty."""
-        obj, names = self.scene.object, self.scene.link_names
-        vertices, faces, face_link, offset = [], [], [], 0
-        for k in links:
-            for part in obj.links[names[k]].parts:
-                if not len(part.mesh.faces):
-                    continue
-                vertices.append(trimesh.transform_points(part.mesh.vertices, rest[k]))
-                faces.append(np.asarray(part.mesh.faces) + offset)
-                face_link.append(np.full(len(part.mesh.faces), k))
-                offset += len(part.mesh.vertices)
-        if not faces:
-            return None
-        mesh = trimesh.Trimesh(np.concatenate(vertices), np.concatenate(faces), process=False)
-        return mesh, np.concatenate(face_link), moves
+        mesh, face_link = posed_mesh(self.scene.object, self.scene.link_names, rest, links)
+        return None if mesh is None else (mesh, face_link, moves)
 
     def motion(self, q: float) -> np.ndarray:
         """The rigid motion (4x4, world) of the moved links from q = 0 to q."""

@@ -4,11 +4,14 @@ A plan is a list of (camera, q) views drawn from the variant's seed, child ``"vi
 per view, so any view re-draws from the metadata alone. Validity has two layers:
 geometric (the whole swept object projects inside the image, checked here) and
 visual (coverage and part visibility, which need occlusion, measured by a renderer's
-label pass: :func:`artgen.render.plan_views` passes one that `measures`). This module
+label pass: :func:`artgen.render.plan_views` passes one that `measures`). A `screen`
+(from the object's visibility map, :mod:`artgen.render.visibility`) passes over the
+draws that cannot show the part before any label pass is drawn for them. This module
 imports nothing of ``render/``: it is seeded camera geometry and the drawing loop.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Sequence
@@ -41,6 +44,12 @@ class PartHiddenError(PlanError):
 
 
 MAX_SIZE = 16384          # pixels per side: the largest image GL renderers draw
+#: a screened draw is passed over when it can show under this share of min_part_pixels
+SCREEN_SLACK = 0.5
+#: how part visibility is searched: "map" screens redraws by the object's visibility
+#: map (the draws are those of "search", minus those the map passes over), "search"
+#: measures every draw (artgen before plan version 2)
+VISIBILITY = ("map", "search")
 MAX_VIEWS = 10_000        # views of one variant
 BYTES_PER_PIXEL = 20      # a renderer's arrays (rgb, depth, ids, masks) and encoded files
 
@@ -175,10 +184,14 @@ class PlanConfig:
     endpoint_share: float = 0.25
     states: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    visibility: str = "map"       # see VISIBILITY
 
     def validate(self) -> None:
         if self.mode not in ("mixed", "paired"):
             raise PlanError(f"plan.mode '{self.mode}': expected 'mixed' or 'paired'")
+        if self.visibility not in VISIBILITY:
+            raise PlanError(f"plan.visibility '{self.visibility}': expected one of "
+                            f"{', '.join(VISIBILITY)}")
         if self.views < 1:
             raise PlanError(f"plan.views must be at least 1 (got {self.views})")
         if not 0 <= self.endpoint_share <= 0.5:
@@ -239,6 +252,13 @@ class Plan:
 #: measure(cameras, states) -> (fg_share, part_share), arrays of the views' pixel
 #: shares covered by the object and by the moving part.
 Measure = Callable[[Sequence[Camera], Sequence[float]], tuple[np.ndarray, np.ndarray]]
+#: screen(cameras, states) -> the most pixels of the moving part each view can show
+#: (an upper estimate; inf where nothing is known).
+Screen = Callable[[Sequence[Camera], Sequence[float]], np.ndarray]
+#: screens(measured) -> a Screen, or None to measure every draw; asked before each
+#: redraw with how many redraws the plan has measured so far (a screen that costs a
+#: survey is worth it only to a search that is already long).
+Screens = Callable[[int], "Screen | None"]
 
 
 def _states(config: PlanConfig, rng: np.random.Generator) -> list[float]:
@@ -250,7 +270,7 @@ def _states(config: PlanConfig, rng: np.random.Generator) -> list[float]:
 
 
 def make_plan(variant, config: PlanConfig | None = None,
-              measure: Measure | None = None) -> Plan:
+              measure: Measure | None = None, screens: Screens | None = None) -> Plan:
     """Draw a valid plan for `variant` (see the module docstring for validity).
 
     Each camera slot i draws from ``seed_sequence(seed, object, joint, index, "view",
@@ -259,11 +279,17 @@ def make_plan(variant, config: PlanConfig | None = None,
     (bounded); then, with ``small_parts = "aim"``, as many of them as are missing are
     drawn as cameras aimed at the part (at once when the part is too small for any
     whole-object view to show `min_part_pixels` of it); else, or when that fails too,
-    a PartHiddenError.
+    a PartHiddenError. With ``visibility = "map"`` and `screens`, the redrawn and
+    aimed draws a screen says cannot show SCREEN_SLACK of `min_part_pixels` use up
+    their draw without being measured; when a screen is at hand from the start (the
+    object's map is held), a part that too few slots' draws could show is refused
+    before any label pass.
     """
     config = config or PlanConfig()
     config.validate()
-    slots = _Slots(variant, config, measure)
+    slots = _Slots(variant, config, measure,
+                   screens if config.visibility == "map" else None)
+    slots.refuse_unseeable()
     slots.cover()
     slots.show_part()
     return slots.plan()
@@ -273,8 +299,11 @@ class _Slots:
     """The camera slots of one plan while they are drawn: each slot's random stream,
     states, camera so far, draws used and whether it sees the part."""
 
-    def __init__(self, variant, config: PlanConfig, measure: Measure | None):
-        self.variant, self.config, self.measure = variant, config, measure
+    def __init__(self, variant, config: PlanConfig, measure: Measure | None,
+                 screens: Screens | None = None):
+        self.variant, self.config, self.measure, self.screens = (variant, config, measure,
+                                                                 screens)
+        self.redrawn = 0                        # redraws measured
         self.cam = cam = config.camera
         obj = variant.object
         seed_path = (variant.seed, obj.name, variant.joint, variant.index)
@@ -313,20 +342,69 @@ class _Slots:
         return (np.array([x.min() for x in np.split(np.asarray(fg), splits)]),
                 np.array([x.min() for x in np.split(np.asarray(part), splits)]))
 
-    def draw(self, slots, aim=None) -> list[tuple[int, Camera]]:
+    def draw(self, slots, aim=None, screen: Screen | None = None
+             ) -> list[tuple[int, Camera]]:
         """The next in-frame camera of each slot that has draws left (with `aim`, a
-        camera aimed at the part: (centre, radius, its swept points))."""
-        out = []
+        camera aimed at the part: (centre, radius, its swept points)), passing over
+        those `screen` says cannot show the part."""
+        out, least = [], SCREEN_SLACK * self.cam.min_part_pixels
         for i in slots:
             while self.attempts[i] < self.cam.max_attempts:
                 self.attempts[i] += 1
                 cam = sample_camera(self.rngs[i], self.cam, self.shared,
                                     None if aim is None else aim[:2])
                 points = self.swept if aim is None else aim[2]
-                if in_frame(cam, points, margin=self.cam.frame_margin):
-                    out.append((i, cam))
-                    break
+                if not in_frame(cam, points, margin=self.cam.frame_margin):
+                    continue
+                qs = self.states[i]
+                if screen is not None and screen([cam] * len(qs), qs).min() < least:
+                    continue
+                out.append((i, cam))
+                break
         return out
+
+    def part_points(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The part's swept points, their centre and radius (what aimed cameras see)."""
+        points = self.variant.object.sweep_points(self.variant.joint, held=self.held,
+                                                  moved_only=True)
+        centre = 0.5 * (points.min(0) + points.max(0))
+        return points, centre, max(float(np.linalg.norm(points - centre, axis=1).max()), 1e-3)
+
+    def refuse_unseeable(self) -> None:
+        """0) With a screen at hand, count the slots whose draws (each slot's own
+        stream, copied: whole-object draws, then aimed ones with "aim") include one
+        the screen lets through; fewer than are required: a PartHiddenError now."""
+        screen = None if self.screens is None or not self.need_part else self.screens(0)
+        if screen is None:
+            return
+        cam, least = self.cam, SCREEN_SLACK * self.cam.min_part_pixels
+        points, centre, radius = self.part_points()
+        aims = [None] + ([(centre, radius)] if cam.small_parts == "aim" else [])
+        can = 0
+        for i, rng in enumerate(self.rngs):
+            rng, qs = copy.deepcopy(rng), self.states[i]
+            for aim in aims:
+                for _ in range(cam.max_attempts):
+                    c = sample_camera(rng, cam, self.shared, aim)
+                    if in_frame(c, self.swept if aim is None else points,
+                                margin=cam.frame_margin) and \
+                            screen([c] * len(qs), qs).min() >= least:
+                        can += 1
+                        break
+                else:
+                    continue
+                break
+        if can < self.need_part:
+            n = self.config.views
+            raise PartHiddenError(
+                f"the moving part is visible in at most {can} of {n} camera slots after "
+                f"{cam.max_attempts} draws each (judged by the object's visibility map); "
+                f"{self.need_part} are required (part_visible_share="
+                f"{cam.part_visible_share})" + (
+                    "; cameras aimed at it would not see it either (hidden by another "
+                    "part? see joints.others = \"reveal\")" if len(aims) > 1 else
+                    "; for small parts (knobs, buttons) set plan.camera.small_parts = "
+                    "\"aim\""), self.variant.key, can, n, self.need_part)
 
     def cover(self) -> None:
         """1) Every slot gets a camera that covers `min_coverage` of the image."""
@@ -354,9 +432,11 @@ class _Slots:
     def redraw_for_part(self, slots, aim=None) -> None:
         """Draw `slots` again until each sees the part or runs out of draws."""
         while self.part_seen.sum() < self.need_part:
-            drawn = self.draw([i for i in slots if not self.part_seen[i]], aim)
+            screen = None if self.screens is None else self.screens(self.redrawn)
+            drawn = self.draw([i for i in slots if not self.part_seen[i]], aim, screen)
             if not drawn:
                 return
+            self.redrawn += len(drawn)
             fg, part = self.measured(drawn)
             for (i, c), f, p in zip(drawn, fg, part):
                 if f >= self.cam.min_coverage and p >= self.part_min:
@@ -369,10 +449,7 @@ class _Slots:
         cam, n = self.cam, self.config.views
         if self.part_seen.sum() >= self.need_part:
             return
-        part_points = self.variant.object.sweep_points(self.variant.joint, held=self.held,
-                                                       moved_only=True)
-        centre = 0.5 * (part_points.min(0) + part_points.max(0))
-        radius = max(float(np.linalg.norm(part_points - centre, axis=1).max()), 1e-3)
+        part_points, centre, radius = self.part_points()
         aim = cam.small_parts == "aim"
         most = largest_part_pixels(cam, radius)
         if not aim and 2 * most < cam.min_part_pixels:     # no draw can show it: say so now

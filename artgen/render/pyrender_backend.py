@@ -184,6 +184,7 @@ class PyrenderRenderer(Renderer):
         finally:
             for node, _ in labels:
                 node.mesh.is_visible = False
+        self.passes += 1
         ids = colour[..., 0].astype(np.uint16)
         if len(labels) > 254:                     # ids past 255 continue in green
             ids |= colour[..., 1].astype(np.uint16) << 8
@@ -203,18 +204,18 @@ class PyrenderRenderer(Renderer):
             ids[i], depth[i] = self.labels(prs, labels, w, h)
         return rgb, depth, ids
 
-    def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
-                size: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float]
+                ) -> tuple[np.ndarray, np.ndarray]:
         """Pixel shares covered by the object and by the part, from label passes at the
-        cameras' resolution up to `size` (small parts need the real resolution)."""
+        cameras' own resolution with their edges settled as a render settles them: a
+        plan counts a part's pixels by the rule QA counts the stored masks."""
         prs, nodes, labels = self._upload(scene)
         part_ids = np.asarray(scene.part_links) + 1
         fg, part, poses = [], [], {}
         for cam, q in zip(cameras, states):
-            s = min(1.0, size / max(cam.width, cam.height))
-            small = cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
-            self._place(prs, nodes, scene, small, q, poses)
-            ids, _ = self.labels(prs, labels, small.width, small.height)
+            self._place(prs, nodes, scene, cam, q, poses)
+            ids, depth = self.labels(prs, labels, cam.width, cam.height)
+            self.settle(scene, [cam], [q], depth[None], ids[None])
             fg.append(float((ids > 0).mean()))
             part.append(float(np.isin(ids, part_ids).mean()))
         return np.array(fg), np.array(part)

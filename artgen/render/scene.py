@@ -155,6 +155,25 @@ def concatenate(meshes: list[tuple[np.ndarray, np.ndarray]]):
             np.concatenate([f + o for (_, f), o in zip(meshes, offsets)]).astype(np.int32))
 
 
+def posed_mesh(obj, names: list[str], poses, links=None):
+    """(one trimesh of the links `links` (indices into `names`; default all) of `obj`,
+    each placed by its pose in `poses` (indexed as `names`), face -> link index), or
+    (None, None) when they have no faces: what ray casts are made against."""
+    vertices, faces, face_link, offset = [], [], [], 0
+    for k in range(len(names)) if links is None else links:
+        for part in obj.links[names[k]].parts:
+            if not len(part.mesh.faces):
+                continue
+            vertices.append(trimesh.transform_points(part.mesh.vertices, poses[k]))
+            faces.append(np.asarray(part.mesh.faces) + offset)
+            face_link.append(np.full(len(part.mesh.faces), k))
+            offset += len(part.mesh.vertices)
+    if not faces:
+        return None, None
+    return (trimesh.Trimesh(np.concatenate(vertices), np.concatenate(faces), process=False),
+            np.concatenate(face_link))
+
+
 def build_scene(variant, lighting: LightingConfig | None = None,
                 background: tuple[int, int, int] = (255, 255, 255)) -> Scene:
     obj = variant.object

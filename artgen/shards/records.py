@@ -73,17 +73,19 @@ class FailureRecord:
     traceback_tail: str = ""
     stderr_tail: str = ""
     retry: bool = False
+    cpu_seconds: float = 0.0   # the worker's CPU spent on the variant before it failed
 
     @classmethod
     def of(cls, *, key: str, object: str, joint: str, shard: str, stage: str,
            error: BaseException | str, trace: str = "", stderr: str = "",
-           retry: bool = False) -> "FailureRecord":
+           retry: bool = False, cpu_seconds: float = 0.0) -> "FailureRecord":
         """The record of `error` (its first line, its last 2000 characters) and the
         tails of its traceback and of the worker's stderr."""
         text = str(error)
         return cls(key=key, object=object, joint=joint, shard=shard, stage=stage,
                    error=text.splitlines()[0] if text else repr(error), detail=text[-2000:],
-                   traceback_tail=trace[-2000:], stderr_tail=stderr[-2000:], retry=retry)
+                   traceback_tail=trace[-2000:], stderr_tail=stderr[-2000:], retry=retry,
+                   cpu_seconds=round(cpu_seconds, 3))
 
     @classmethod
     def parse(cls, record, where: str = BuildLayout.FAILURES) -> "FailureRecord":

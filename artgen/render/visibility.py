@@ -1,0 +1,129 @@
+"""Which links are seen from where: one set of label passes per object, for every joint.
+
+A :class:`VisibilityMap` holds, for an object as loaded (before augmentation), the
+area of every link seen in small orthographic link-ID images from a fixed spread of
+directions around it (`DIRECTIONS` on the sphere), with every movable joint at each
+of a few states (0 and 1, the ends of every range, and the states a plan renders).
+The images are ray cast (Embree through trimesh, one ray per pixel centre): a GL
+label pass pays its per-link draw calls in Python, which on a 59-link remote is 0.1 s
+an image. A keyboard's 115 keys cost one set of images, not 115 searches.
+
+A variant is the object scaled per axis and normalized, `x' = M x + t` with `M`
+diagonal, so a ray along `v` through the variant is a ray along `M^-1 v` through the
+object, and what a direction sees of a link scales by `det(M) |M^-1 v|` in area
+(exact at the zero configuration, close elsewhere). :func:`part_screen` turns the map
+into the most pixels of the part a camera of the variant can see, at its resolution.
+Plans use it to screen camera draws (:func:`artgen.render.plan.make_plan`): a draw the
+map says cannot show `min_part_pixels` is passed over without a label pass. The map is
+a screen, never a verdict: every camera a plan keeps is measured by a real label pass.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from artgen.cameras import Camera
+from artgen.render.scene import posed_mesh
+
+DIRECTIONS = 162          # directions around the object (a Fibonacci sphere)
+SIZE = 128                # pixels a side of each orthographic label pass
+NEAREST = 4               # a camera's direction looks up the largest of its nearest
+RESOLVED = 4.0            # map pixels a part must reach somewhere for the map to judge it
+
+
+def sphere_directions(n: int = DIRECTIONS) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    k = np.arange(n) + 0.5
+    z = 1 - 2 * k / n
+    phi = np.pi * (1 + 5 ** 0.5) * k
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+def map_states(states: Sequence[float] = ()) -> tuple[float, ...]:
+    """The joint states a map is drawn at: both ends, the middle and `states`."""
+    return tuple(sorted({0.0, 0.5, 1.0, *(float(q) for q in states)}))
+
+
+@dataclass
+class VisibilityMap:
+    """Per state, direction and link: the link's area seen (object units squared)."""
+
+    link_names: list[str]
+    states: np.ndarray            # (S,) q of every movable joint at once
+    directions: np.ndarray        # (D, 3) unit vectors from the object towards the eye
+    areas: np.ndarray             # (S, D, L)
+    pixel_area: float             # object units squared of one map pixel
+
+    def part_area(self, links: Sequence[str], q: float, toward: np.ndarray) -> float:
+        """The most of `links`' area seen from near the direction `toward` (unit, object
+        frame) at the two map states around `q`: an upper estimate, as a screen needs."""
+        index = [self.link_names.index(n) for n in links]
+        s = np.searchsorted(self.states, q)
+        around = sorted({min(s, len(self.states) - 1), max(s - 1, 0)})
+        near = np.argpartition(-(self.directions @ toward), NEAREST)[:NEAREST]
+        return float(self.areas[np.ix_(around, near, index)].sum(2).max())
+
+    def resolves(self, links: Sequence[str]) -> bool:
+        """Whether the map sees `links` well enough, somewhere, to judge them."""
+        index = [self.link_names.index(n) for n in links]
+        return bool(self.areas[:, :, index].sum(2).max() >= RESOLVED * self.pixel_area)
+
+
+def survey(obj, states: Sequence[float] = (), size: int = SIZE,
+           directions: int = DIRECTIONS) -> VisibilityMap:
+    """The visibility map of `obj` (as loaded) at `map_states(states)`: `directions`
+    orthographic images of `size` x `size` pixel-centre rays per state."""
+    names = list(obj.links)
+    qs = map_states(states)
+    posed = []
+    for q in qs:
+        moved = obj.link_transforms(q={j.name: q for j in obj.movable_joints()})
+        posed.append(posed_mesh(obj, names, [moved[n] for n in names]))
+    toward = sphere_directions(directions)
+    areas = np.zeros((len(qs), len(toward), len(names)))
+    if posed[0][0] is None:                     # no faces: nothing is seen from anywhere
+        return VisibilityMap(names, np.array(qs), toward, areas, 1.0)
+    points = np.concatenate([mesh.vertices for mesh, _ in posed])
+    centre = 0.5 * (points.min(0) + points.max(0))
+    radius = 1.02 * float(np.linalg.norm(points - centre, axis=1).max())
+    grid = (np.arange(size) + 0.5) / size * 2 - 1
+    gx, gy = (g.ravel()[:, None] for g in np.meshgrid(grid, grid))
+    pixel_area = (2 * radius / size) ** 2
+    for s, (mesh, face_link) in enumerate(posed):
+        for d, u in enumerate(toward):
+            x = np.cross([0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0], u)
+            x /= np.linalg.norm(x)
+            origins = centre + 2 * radius * u + radius * (gx * x + gy * np.cross(u, x))
+            tri = mesh.ray.intersects_first(origins, np.broadcast_to(-u, origins.shape))
+            areas[s, d] = np.bincount(face_link[tri[tri >= 0]], minlength=len(names))
+    return VisibilityMap(names, np.array(qs), toward, areas * pixel_area, pixel_area)
+
+
+def part_screen(vmap: VisibilityMap, variant):
+    """A function (cameras, states) -> the most pixels of `variant`'s part each camera
+    (at its state) can show, from the map of the object the variant was drawn from;
+    None when the map cannot say (other joints held away from rest, a static variant,
+    a part the map does not resolve)."""
+    if variant.is_static or variant.held:
+        return None
+    links = variant.object.moved_links(variant.joint)
+    if not vmap.resolves(links):
+        return None
+    m = variant.norm_scale * np.asarray(variant.scale, float)     # x' = m * x + t
+    part = variant.object.sweep_points(variant.joint, moved_only=True)
+    centre = 0.5 * (part.min(0) + part.max(0))
+
+    def pixels(cameras: Sequence[Camera], states: Sequence[float]) -> np.ndarray:
+        out = []
+        for cam, q in zip(cameras, states):
+            v = cam.c2w[:3, 3] - centre
+            z = float(np.linalg.norm(v))
+            u = v / z / m
+            stretch = float(np.prod(m) * np.linalg.norm(u))       # area: object -> variant
+            area = vmap.part_area(links, q, u / np.linalg.norm(u)) * stretch
+            out.append(area * (0.5 * (cam.fx + cam.fy) / z) ** 2)
+        return np.array(out)
+    return pixels
