@@ -45,6 +45,8 @@ def test_knobs_are_refused_with_a_hint_unless_plans_aim_at_them(builds):
     failures = builds["refuse"].failures()
     assert {f.joint for f in failures} == {"joint_1", "joint_2"}        # the two knobs
     assert all('small_parts = "aim"' in f.error for f in failures)
+    # each refusal says what the worker spent on it (its CPU, in the failure record)
+    assert all(f.stage == "plan" and 0 < f.cpu_seconds < 60 for f in failures)
     assert builds["aim"].failures() == []
     assert {e.joint for e in builds["aim"].index()} == {"joint_0", "joint_1", "joint_2"}
 

@@ -131,7 +131,16 @@ class DryRun:
             f"for a farm: {cost.views:.0f} views, {human_bytes(cost.bytes.mean)}, about "
             f"{cost.core_hours.text()} CPU core-hours on {backend} "
             + ("(a GPU renders it)" if gpu else
-               "(GPU-hours: measure on a GPU machine with benchmarks/gpu.sh)")]
+               "(GPU-hours: measure on a GPU machine with benchmarks/gpu.sh)"),
+            self._refusals_line()]
+
+    def _refusals_line(self) -> str:
+        """What the plans a build refuses cost it (the census's measure of them)."""
+        refused = len(self.plan.jobs) - self.expected.variants(self.plan.jobs)
+        spent = self.scale * self.expected.refusing_s
+        share = spent / self.cost.cpu_seconds.mean if self.cost.cpu_seconds.mean else 0.0
+        return (f"refused at plan time: about {self.scale * refused:.0f} variants, "
+                f"{spent:.1f} CPU s ({share:.1%} of the build's CPU)")
 
 
 def probe_of(recipe: Recipe) -> tuple[Recipe, int]:

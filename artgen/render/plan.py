@@ -48,7 +48,7 @@ MAX_SIZE = 16384          # pixels per side: the largest image GL renderers draw
 SCREEN_SLACK = 0.5
 #: how part visibility is searched: "map" screens redraws by the object's visibility
 #: map (the draws are those of "search", minus those the map passes over), "search"
-#: measures every draw (artgen before plan version 2)
+#: measures every draw (as artgen did before the map; meta.json's plan records which)
 VISIBILITY = ("map", "search")
 MAX_VIEWS = 10_000        # views of one variant
 BYTES_PER_PIXEL = 20      # a renderer's arrays (rgb, depth, ids, masks) and encoded files
