@@ -9,9 +9,12 @@ procedural objects, each at two sizes (8 views of 64 px, 16 views of 128 px) on
 pyrender and on Cycles (8 samples). For each: what `artgen build --dry-run` computes
 (census, variants, views, calibration) and then the build with 2 workers, with its
 own CPU time (this process and its workers: the fair comparison on a machine shared
-with other work; the load average is recorded). Written to docs/results/dry_run.json;
-benchmarks/results_tables.py makes the table of docs/benchmarks.md. Target: views
-exact, CPU time and bytes within 25%.
+with other work; the load average is recorded), the share of it spent on the plans it
+refused (the failure records' CPU seconds) and its CPU per kept view against the
+calibration's per-view cost. Written to docs/results/dry_run.json;
+benchmarks/results_tables.py makes the table of docs/benchmarks.md. Targets: variants
+exact, CPU time and bytes within 25%, refusals under 5% of the CPU, CPU per kept view
+within 1.5x the calibration's.
 """
 from __future__ import annotations
 
@@ -24,6 +27,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -81,6 +86,7 @@ def predict(recipe, out: Path, census_dir: Path) -> dict:
                             "refusing": round(expected.refusing_s, 1),
                             "worker_start": round(cal.cpu_startup_s, 1)},
             "jobs_measured": [m.key for m in cal.measured], "skipped": cal.skipped,
+            "cpu_view_s": round(float(np.mean([m.cpu_view_s for m in cal.measured])), 4),
             "seconds": round(time.perf_counter() - t, 1)}
 
 
@@ -89,10 +95,16 @@ def build(recipe, out: Path) -> dict:
     summary = Build(recipe, out).run(workers=WORKERS, progress=False)
     wall, cpu = time.perf_counter() - wall, cpu_seconds() - cpu
     index = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
+    failed = (out / "failures.jsonl").read_text().splitlines() \
+        if (out / "failures.jsonl").is_file() else []
+    refused = sum(r["cpu_seconds"] for r in map(json.loads, failed) if r["stage"] == "plan")
+    views = sum(e["views"] for e in index)
     return {"samples": summary.samples, "failures": summary.failures,
-            "views": sum(e["views"] for e in index), "shards": len(list(out.glob("*.tar"))),
+            "views": views, "shards": len(list(out.glob("*.tar"))),
             "bytes": sum(p.stat().st_size for p in out.glob("*.tar")),
-            "cpu_s": round(cpu, 1), "wall_s": round(wall, 1)}
+            "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+            "refused_cpu_s": round(refused, 1), "refused_share": round(refused / cpu, 4),
+            "cpu_per_view_s": round(cpu / max(views, 1), 4)}
 
 
 def main() -> None:
@@ -118,7 +130,10 @@ def main() -> None:
                         "load_average": round(load, 2), "predicted": predicted,
                         "built": made,
                         "cpu_ratio": round(predicted["cpu_s"][0] / made["cpu_s"], 3),
-                        "bytes_ratio": round(predicted["bytes"][0] / made["bytes"], 3)}
+                        "bytes_ratio": round(predicted["bytes"][0] / made["bytes"], 3),
+                        "variants_ratio": round(predicted["variants"] / made["samples"], 3),
+                        "view_cost_ratio": round(made["cpu_per_view_s"]
+                                                 / predicted["cpu_view_s"], 3)}
                     print(name, json.dumps(record["rows"][name]), flush=True)
                     write_json(RESULTS, record)
     finally:

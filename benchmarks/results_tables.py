@@ -150,11 +150,40 @@ def dry_run_table() -> list[str]:
                      f"{x['cpu_ratio']:.2f}",
                      f"{p['bytes'][0] / 1e6:.2f} ({p['bytes'][1] / 1e6:.2f}-"
                      f"{p['bytes'][2] / 1e6:.2f}) / {b['bytes'] / 1e6:.2f}",
-                     f"{x['bytes_ratio']:.2f}", len(p["jobs_measured"]), len(p["skipped"])])
+                     f"{x['bytes_ratio']:.2f}", len(p["jobs_measured"]), len(p["skipped"]),
+                     _share(b.get("refused_share")), _ratio(x.get("view_cost_ratio"))])
     return _table(["case", "views x size", "backend", "load", "variants: dry run / build",
                    "views", "shards", "CPU s: dry run (range) / build", "CPU ratio",
                    "MB: dry run (range) / build", "bytes ratio", "jobs measured",
-                   "skipped"], rows)
+                   "skipped", "CPU on refusals", "CPU per view / calibration"], rows)
+
+
+def _share(x: float | None) -> str:
+    """A share as a percentage; "-" in rows measured before it was."""
+    return "-" if x is None else f"{x:.1%}"
+
+
+def _ratio(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def visibility_table() -> list[str]:
+    r = _load("visibility")
+    if r is None:
+        return _missing("visibility.py")
+    rows = []
+    for x in r["rows"].values():
+        c, refused = x["cpu_s"], x["refused_cpu_s"]
+        rows.append([x["case"], f"{x['size'][0]} x {x['size'][1]} px", x["joints"],
+                     f"{x['planned']['search']} / {x['planned']['map']}",
+                     f"{x['same_outcome']} of {x['joints']}",
+                     f"{x['same_plan']} of {x['planned']['search']}",
+                     f"{c['search']} / {c['map']}", f"{c['search'] / c['map']:.1f}x",
+                     f"{refused['search']} / {refused['map']}",
+                     f"{x['label_passes']['search']} / {x['label_passes']['map']}"])
+    return _table(["case", "views x size", "joints", "planned: search / map",
+                   "same outcome", "same plan", "CPU s: search / map", "speed-up",
+                   "CPU s on refusals", "label passes"], rows)
 
 
 def infinigen_table() -> list[str]:
@@ -302,6 +331,7 @@ TABLES = {"plan": plan_table, "farm": farm_table, "infinigen": infinigen_table,
           "mixed_sources": mixed_table, "depth_pixels": depth_table,
           "depth_timing": depth_timing_table, "census": census_table, "ray_scaling": ray_table,
           "object_storage": object_storage_table, "dry_run": dry_run_table,
+          "visibility": visibility_table,
           "joints": joints_table, "recon_meshes": recon_meshes_table,
           "eval_shared": eval_shared_table,
           "eval_mixed": eval_mixed_table}

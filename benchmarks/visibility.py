@@ -84,6 +84,7 @@ def compare(runs: dict[str, dict]) -> dict:
         "same_plan": sum(search[k]["views"] == by_map[k]["views"] for k in planned["search"]),
         "outcome_differs": [k for k in keys if (search[k]["views"] is None)
                             != (by_map[k]["views"] is None)],
+        "plan_differs": [k for k in planned["search"] if search[k]["views"] != by_map[k]["views"]],
         "cpu_s": {m: round(sum(runs[m][k]["cpu_s"] for k in keys), 1) for m in MODES},
         "refused_cpu_s": {m: round(sum(runs[m][k]["cpu_s"] for k in refused[m]), 1)
                           for m in MODES},

@@ -201,6 +201,15 @@ class ArticulatedObject:
                 @ np.linalg.inv(self.link_transforms(q={joint: 0.0})[child]))
 
     # ---- geometry -------------------------------------------------------------------
+    def link_hull(self, link: str) -> np.ndarray:
+        """The vertices of `link`'s convex hull at zero configuration (kept: sweeps ask
+        for them often, and a copy made by `transformed` maps them instead of
+        recomputing: an affine map keeps a hull's vertices its hull's)."""
+        hulls = self.__dict__.setdefault("_hulls", {})
+        if link not in hulls:
+            hulls[link] = _hull_points(self.link_vertices(link))
+        return hulls[link]
+
     def link_vertices(self, link: str) -> np.ndarray:
         parts = self.links[link].parts
         if not parts:
@@ -243,14 +252,14 @@ class ArticulatedObject:
         held = dict(held or {})
         if joint is None:
             rest = self.link_transforms(q=held)
-            return np.concatenate([trimesh.transform_points(_hull_points(
-                self.link_vertices(n)), rest[n]) for n in self.links])
+            return np.concatenate([trimesh.transform_points(self.link_hull(n), rest[n])
+                                   for n in self.links])
         j = self._movable(joint)
         moved = set(self.moved_links(joint))
         if steps is None:
             span = np.degrees(abs(j.upper - j.lower) * (q_range[1] - q_range[0]))
             steps = 2 if j.type == "prismatic" else max(2, int(np.ceil(span / 2)) + 1)
-        hulls = {n: _hull_points(self.link_vertices(n)) for n in self.links}
+        hulls = {n: self.link_hull(n) for n in self.links}
         rest = self.link_transforms(q=held)
         points = [trimesh.transform_points(hulls[n], rest[n])
                   for n in self.links if n not in moved and not moved_only]
@@ -299,6 +308,7 @@ class ArticulatedObject:
         matrix[:3, :3] = linear
         matrix[:3, 3] = offset
         out = copy.copy(self)
+        out._hulls = {n: h @ linear.T + offset for n, h in self.__dict__.get("_hulls", {}).items()}
         out.links = {}
         for name, link in self.links.items():
             parts = []

@@ -14,7 +14,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import asdict, dataclass, field, replace
-from typing import Callable, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -252,9 +252,18 @@ class Plan:
 #: measure(cameras, states) -> (fg_share, part_share), arrays of the views' pixel
 #: shares covered by the object and by the moving part.
 Measure = Callable[[Sequence[Camera], Sequence[float]], tuple[np.ndarray, np.ndarray]]
-#: screen(cameras, states) -> the most pixels of the moving part each view can show
-#: (an upper estimate; inf where nothing is known).
-Screen = Callable[[Sequence[Camera], Sequence[float]], np.ndarray]
+class Screen(Protocol):
+    """The most pixels of the moving part each view can show (an upper estimate), and
+    the most any camera can (`most`: the longest focal length of `height` pixels and
+    `fov_deg`, from `distance` to the part's centre)."""
+
+    centre: np.ndarray        # the part's centre
+
+    def __call__(self, cameras: Sequence[Camera], states: Sequence[float]) -> np.ndarray: ...
+
+    def most(self, height: int, fov_deg: float, distance: float) -> float: ...
+
+
 #: screens(measured) -> a Screen, or None to measure every draw; asked before each
 #: redraw with how many redraws the plan has measured so far (a screen that costs a
 #: survey is worth it only to a search that is already long).
@@ -380,6 +389,10 @@ class _Slots:
         cam, least = self.cam, SCREEN_SLACK * self.cam.min_part_pixels
         points, centre, radius = self.part_points()
         aims = [None] + ([(centre, radius)] if cam.small_parts == "aim" else [])
+        nearest = cam.distance[0] - float(np.linalg.norm(screen.centre)) \
+            - math.sqrt(3) * cam.lookat_jitter
+        if len(aims) == 1 and screen.most(cam.height, cam.fov_deg[0], nearest) < least:
+            self.refuse_by_map(0, len(aims))        # too small from anywhere: no replay
         can = 0
         for i, rng in enumerate(self.rngs):
             rng, qs = copy.deepcopy(rng), self.states[i]
@@ -395,16 +408,19 @@ class _Slots:
                     continue
                 break
         if can < self.need_part:
-            n = self.config.views
-            raise PartHiddenError(
-                f"the moving part is visible in at most {can} of {n} camera slots after "
-                f"{cam.max_attempts} draws each (judged by the object's visibility map); "
-                f"{self.need_part} are required (part_visible_share="
-                f"{cam.part_visible_share})" + (
-                    "; cameras aimed at it would not see it either (hidden by another "
-                    "part? see joints.others = \"reveal\")" if len(aims) > 1 else
-                    "; for small parts (knobs, buttons) set plan.camera.small_parts = "
-                    "\"aim\""), self.variant.key, can, n, self.need_part)
+            self.refuse_by_map(can, len(aims))
+
+    def refuse_by_map(self, can: int, phases: int) -> None:
+        """The PartHiddenError of a part the map says `can` slots at most could show."""
+        cam, n = self.cam, self.config.views
+        raise PartHiddenError(
+            f"the moving part is visible in at most {can} of {n} camera slots after "
+            f"{cam.max_attempts} draws each (judged by the object's visibility map); "
+            f"{self.need_part} are required (part_visible_share={cam.part_visible_share})"
+            + ("; cameras aimed at it would not see it either (hidden by another part? "
+               "see joints.others = \"reveal\")" if phases > 1 else
+               "; for small parts (knobs, buttons) set plan.camera.small_parts = \"aim\""),
+            self.variant.key, can, n, self.need_part)
 
     def cover(self) -> None:
         """1) Every slot gets a camera that covers `min_coverage` of the image."""

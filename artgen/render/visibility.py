@@ -19,7 +19,7 @@ a screen, never a verdict: every camera a plan keeps is measured by a real label
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -31,6 +31,7 @@ DIRECTIONS = 162          # directions around the object (a Fibonacci sphere)
 SIZE = 128                # pixels a side of each orthographic label pass
 NEAREST = 4               # a camera's direction looks up the largest of its nearest
 RESOLVED = 4.0            # map pixels a part must reach somewhere for the map to judge it
+ZOOM = 24                 # rays a side over a part's own outline, for a part it does not
 
 
 def sphere_directions(n: int = DIRECTIONS) -> np.ndarray:
@@ -49,27 +50,73 @@ def map_states(states: Sequence[float] = ()) -> tuple[float, ...]:
 
 @dataclass
 class VisibilityMap:
-    """Per state, direction and link: the link's area seen (object units squared)."""
+    """Per state, direction and link: the link's area seen (object units squared).
+
+    A part too small for the map's pixels (under RESOLVED of them from every direction:
+    a remote's smallest buttons) is surveyed again on its own, its rays spread over its
+    own outline from each direction (`ZOOM` x `ZOOM`), against the whole object."""
 
     link_names: list[str]
     states: np.ndarray            # (S,) q of every movable joint at once
     directions: np.ndarray        # (D, 3) unit vectors from the object towards the eye
     areas: np.ndarray             # (S, D, L)
     pixel_area: float             # object units squared of one map pixel
+    centre: np.ndarray            # the sphere the images were taken of
+    radius: float
+    meshes: list = field(default_factory=list, repr=False)   # per state (mesh, face link)
+    zoomed: dict = field(default_factory=dict, repr=False)   # links -> (S, D) areas
+
+    def part_areas(self, links: Sequence[str]) -> np.ndarray:
+        """(S, D) area of `links` seen from each direction at each state."""
+        index = [self.link_names.index(n) for n in links]
+        areas = self.areas[:, :, index].sum(2)
+        if areas.max() >= RESOLVED * self.pixel_area or not self.meshes:
+            return areas
+        key = tuple(sorted(index))
+        if key not in self.zoomed:
+            self.zoomed[key] = self._zoom(index)
+        return self.zoomed[key]
 
     def part_area(self, links: Sequence[str], q: float, toward: np.ndarray) -> float:
         """The most of `links`' area seen from near the direction `toward` (unit, object
         frame) at the two map states around `q`: an upper estimate, as a screen needs."""
-        index = [self.link_names.index(n) for n in links]
         s = np.searchsorted(self.states, q)
         around = sorted({min(s, len(self.states) - 1), max(s - 1, 0)})
         near = np.argpartition(-(self.directions @ toward), NEAREST)[:NEAREST]
-        return float(self.areas[np.ix_(around, near, index)].sum(2).max())
+        return float(self.part_areas(links)[np.ix_(around, near)].max())
 
-    def resolves(self, links: Sequence[str]) -> bool:
-        """Whether the map sees `links` well enough, somewhere, to judge them."""
-        index = [self.link_names.index(n) for n in links]
-        return bool(self.areas[:, :, index].sum(2).max() >= RESOLVED * self.pixel_area)
+    def _zoom(self, index: list[int]) -> np.ndarray:
+        out = np.zeros((len(self.states), len(self.directions)))
+        cell = (np.arange(ZOOM) + 0.5) / ZOOM
+        for s, (mesh, face_link) in enumerate(self.meshes):
+            mine = np.isin(face_link, index)
+            points = mesh.vertices[mesh.faces[mine]].reshape(-1, 3)
+            if not len(points):
+                continue
+            origins, steps, owner = [], [], []
+            for d, u in enumerate(self.directions):
+                x, y = _basis(u)
+                px, py = points @ x, points @ y
+                (x0, x1), (y0, y1) = (px.min(), px.max()), (py.min(), py.max())
+                gx, gy = np.meshgrid(x0 + (x1 - x0) * cell, y0 + (y1 - y0) * cell)
+                base = self.centre + 2 * self.radius * u - (self.centre @ x) * x \
+                    - (self.centre @ y) * y
+                origins.append(base + gx.reshape(-1, 1) * x + gy.reshape(-1, 1) * y)
+                steps.append(np.broadcast_to(-u, (ZOOM * ZOOM, 3)))
+                owner.append(np.full(ZOOM * ZOOM, d))
+                out[s, d] = (x1 - x0) * (y1 - y0) / ZOOM ** 2       # a ray's share, for now
+            tri = mesh.ray.intersects_first(np.concatenate(origins), np.concatenate(steps))
+            hit = tri >= 0
+            hit[hit] = mine[tri[hit]]
+            out[s] *= np.bincount(np.concatenate(owner)[hit], minlength=len(self.directions))
+        return out
+
+
+def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors that make a right-handed frame with the unit `u`."""
+    x = np.cross([0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0], u)
+    x /= np.linalg.norm(x)
+    return x, np.cross(u, x)
 
 
 def survey(obj, states: Sequence[float] = (), size: int = SIZE,
@@ -85,7 +132,7 @@ def survey(obj, states: Sequence[float] = (), size: int = SIZE,
     toward = sphere_directions(directions)
     areas = np.zeros((len(qs), len(toward), len(names)))
     if posed[0][0] is None:                     # no faces: nothing is seen from anywhere
-        return VisibilityMap(names, np.array(qs), toward, areas, 1.0)
+        return VisibilityMap(names, np.array(qs), toward, areas, 1.0, np.zeros(3), 1.0)
     points = np.concatenate([mesh.vertices for mesh, _ in posed])
     centre = 0.5 * (points.min(0) + points.max(0))
     radius = 1.02 * float(np.linalg.norm(points - centre, axis=1).max())
@@ -94,36 +141,49 @@ def survey(obj, states: Sequence[float] = (), size: int = SIZE,
     pixel_area = (2 * radius / size) ** 2
     for s, (mesh, face_link) in enumerate(posed):
         for d, u in enumerate(toward):
-            x = np.cross([0.0, 0.0, 1.0] if abs(u[2]) < 0.9 else [1.0, 0.0, 0.0], u)
-            x /= np.linalg.norm(x)
-            origins = centre + 2 * radius * u + radius * (gx * x + gy * np.cross(u, x))
+            x, y = _basis(u)
+            origins = centre + 2 * radius * u + radius * (gx * x + gy * y)
             tri = mesh.ray.intersects_first(origins, np.broadcast_to(-u, origins.shape))
             areas[s, d] = np.bincount(face_link[tri[tri >= 0]], minlength=len(names))
-    return VisibilityMap(names, np.array(qs), toward, areas * pixel_area, pixel_area)
+    return VisibilityMap(names, np.array(qs), toward, areas * pixel_area, pixel_area,
+                         centre, radius, posed)
 
 
-def part_screen(vmap: VisibilityMap, variant):
-    """A function (cameras, states) -> the most pixels of `variant`'s part each camera
-    (at its state) can show, from the map of the object the variant was drawn from;
-    None when the map cannot say (other joints held away from rest, a static variant,
-    a part the map does not resolve)."""
-    if variant.is_static or variant.held:
-        return None
-    links = variant.object.moved_links(variant.joint)
-    if not vmap.resolves(links):
-        return None
-    m = variant.norm_scale * np.asarray(variant.scale, float)     # x' = m * x + t
-    part = variant.object.sweep_points(variant.joint, moved_only=True)
-    centre = 0.5 * (part.min(0) + part.max(0))
+class PartScreen:
+    """The most pixels of a variant's part a camera can show, from the map of the
+    object the variant was drawn from (see the module docstring)."""
 
-    def pixels(cameras: Sequence[Camera], states: Sequence[float]) -> np.ndarray:
+    def __init__(self, vmap: VisibilityMap, variant, links: list[str]):
+        self.vmap, self.links = vmap, links
+        self.m = variant.norm_scale * np.asarray(variant.scale, float)   # x' = m * x + t
+        part = variant.object.sweep_points(variant.joint, moved_only=True)
+        self.centre = 0.5 * (part.min(0) + part.max(0))
+
+    def __call__(self, cameras: Sequence[Camera], states: Sequence[float]) -> np.ndarray:
+        """Per camera (at its q): the part's pixels it can show at most."""
         out = []
         for cam, q in zip(cameras, states):
-            v = cam.c2w[:3, 3] - centre
+            v = cam.c2w[:3, 3] - self.centre
             z = float(np.linalg.norm(v))
-            u = v / z / m
-            stretch = float(np.prod(m) * np.linalg.norm(u))       # area: object -> variant
-            area = vmap.part_area(links, q, u / np.linalg.norm(u)) * stretch
+            u = v / z / self.m                                   # M^-1 of the unit v
+            stretch = float(np.prod(self.m) * np.linalg.norm(u))  # area: object -> variant
+            area = self.vmap.part_area(self.links, q, u / np.linalg.norm(u)) * stretch
             out.append(area * (0.5 * (cam.fx + cam.fy) / z) ** 2)
         return np.array(out)
-    return pixels
+
+    def most(self, height: int, fov_deg: float, distance: float) -> float:
+        """The most pixels any camera can show: the part's largest area from any map
+        direction, stretched as much as the variant's scale can, seen by the longest
+        focal length (`height` pixels, the narrowest `fov_deg`) from `distance`."""
+        area = float(self.vmap.part_areas(self.links).max())
+        stretch = float(np.prod(self.m) / self.m.min())
+        f = 0.5 * height / np.tan(np.radians(fov_deg) / 2)
+        return area * stretch * (f / max(distance, 1e-3)) ** 2
+
+
+def part_screen(vmap: VisibilityMap, variant) -> PartScreen | None:
+    """`variant`'s screen from the map of the object it was drawn from; None when the
+    map cannot say (other joints held away from rest, a static variant)."""
+    if variant.is_static or variant.held:
+        return None
+    return PartScreen(vmap, variant, variant.object.moved_links(variant.joint))
