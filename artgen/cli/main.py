@@ -7,7 +7,7 @@ import sys
 import threading
 
 from artgen import __version__
-from artgen.cli import assets, build, data, larm, recon, view
+from artgen.cli import assets, build, capture, data, larm, recon, view
 from artgen.errors import STORAGE_ERRNOS, ArtgenError, Terminated
 
 
@@ -16,7 +16,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="artgen", description="Articulated-object training data for LARM.")
     parser.add_argument("--version", action="version", version=f"artgen {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for group in (assets, build, data, recon, larm, view):
+    for group in (assets, build, data, recon, larm, view, capture):
         group.add_parsers(sub)
     return parser
 

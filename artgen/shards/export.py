@@ -167,13 +167,19 @@ def _refusal(fmt: str, folder: str, problems: dict[Problem, list[str]]) -> Expor
     return ExportError("\n".join(lines))
 
 
+def larm_meta(q: float, cameras: list[Camera], **extra) -> dict:
+    """``meta_{q:.2f}.json`` of LARM's layouts: ``joint_pose``, and ``sample_0`` with the
+    state's one 3x3 K and each frame's Blender-axes c2w (``input_frame_{i}``)."""
+    sample = {"intrinsics": cameras[0].K.tolist()}
+    for i, cam in enumerate(cameras):
+        sample[f"input_frame_{i}"] = {"transform_matrix": (cam.c2w @ CV_TO_GL).tolist()}
+    return {"joint_pose": q, **extra, "sample_0": sample}
+
+
 def _write_larm(unit: Unit, meta: dict, members: dict[str, bytes], tmp: Path) -> None:
     for q, views in unit.states.items():
-        tag, sample = _tag(q), {}
+        tag = _tag(q)
         for ii, i in enumerate(views):
-            cam = Camera.from_record(meta["views"][i])
-            sample.setdefault("intrinsics", cam.K.tolist())
-            sample[f"input_frame_{ii}"] = {"transform_matrix": (cam.c2w @ CV_TO_GL).tolist()}
             rgb, fg = decode(members, i, "rgb"), decode(members, i, "fg")
             (tmp / f"color_{tag}_in_{ii:02d}.png").write_bytes(
                 encode_png(np.dstack([rgb, fg]).astype(np.uint8)))
@@ -185,8 +191,9 @@ def _write_larm(unit: Unit, meta: dict, members: dict[str, bytes], tmp: Path) ->
             depth = np.where(depth > 0, depth, LARM_BACKGROUND).astype(np.float32)
             (tmp / f"depth_{tag}_in_{ii:02d}.exr").write_bytes(
                 encode_exr({"R": depth, "G": depth, "B": depth}))
+        cameras = [Camera.from_record(meta["views"][i]) for i in views]
         (tmp / f"meta_{tag}.json").write_text(json.dumps(
-            {"joint_pose": q, "key": unit.key, "sample_0": sample}, indent=1))
+            larm_meta(q, cameras, key=unit.key), indent=1))
 
 
 def _write_lvsm(unit: Unit, meta: dict, members: dict[str, bytes], tmp: Path,

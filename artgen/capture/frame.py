@@ -1,0 +1,177 @@
+"""The object's frame of a capture: the contract's frame, found from posed photos.
+
+The contract puts an object in the sphere of radius 0.5 about the origin, Z up, its
+front towards -X (docs/design.md). From photos:
+
+- **up**: the normal of the support plane (the plane RANSAC fits to most of the
+  scene's points among those within 30 degrees of the cameras' mean up, turned
+  towards the cameras) where there are points, else the cameras' mean up (a phone is
+  held upright);
+- **centre and radius**: of the object's own points (the scene's points inside the
+  masks of a state's photos), over every state; without points, of the object's
+  visual hull (the cells of a grid inside every photo's mask where they are in frame,
+  per state, above the support plane), which is larger than the object where no photo
+  looks from (below it, above a top seen only from high up);
+- **front**: the cameras' mean direction, seen from above, is the front (-X): people
+  photograph an object from where its front is.
+
+`ObjectFrame.similarity` maps the photos' frame to the object's (``x' = s R (x - c)``);
+`scale` is s, so a reconstruction in the object frame is taken back to the photos'
+units (metres when the poses are metric) by 1/s.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from artgen.cameras import Camera
+from artgen.contract import OBJECT_RADIUS
+from artgen.errors import DataError
+
+GRID = 64                 # cells a side of the visual hull's grid
+IN_MASKS = 1.0            # share of the photos (where a cell is in frame) that keep it
+PLANE_TOLERANCE = 0.01    # of the points' extent: RANSAC's inlier distance
+PLANE_SHARE = 0.2         # a support plane holds at least this share of the points
+MIN_POINTS = 50           # the object's own points enough to give its centre and radius
+
+
+@dataclass
+class ObjectFrame:
+    similarity: np.ndarray        # (4, 4): photos' frame -> object frame
+    scale: float                  # s of the similarity
+    up_from: str                  # "support plane" | "cameras"
+    centre: np.ndarray            # the object's centre, photos' frame
+    radius: float                 # its radius, photos' units
+    shape_from: str = "points"    # "points" | "visual hull": what centre and radius are of
+
+    def camera(self, camera: Camera) -> Camera:
+        """`camera` in the object frame."""
+        c2w = self.similarity @ camera.c2w
+        c2w[:3, :3] /= self.scale                          # a rigid motion again
+        return Camera(c2w, camera.fx, camera.fy, camera.cx, camera.cy, camera.width,
+                      camera.height)
+
+    def record(self) -> dict:
+        return {"similarity": self.similarity.tolist(), "scale": self.scale,
+                "up_from": self.up_from, "centre": self.centre.tolist(),
+                "radius": self.radius, "shape_from": self.shape_from}
+
+
+UPRIGHT = 30.0            # degrees: a support plane's normal this near the cameras' up
+
+
+def support_plane(points: np.ndarray, cameras: list[Camera], rng: np.random.Generator,
+                  tries: int = 500) -> tuple[np.ndarray, np.ndarray] | None:
+    """(unit normal towards the cameras, a point) of the plane most points lie on
+    among those near level (UPRIGHT), or None when none holds PLANE_SHARE of them."""
+    if len(points) < 50:
+        return None
+    extent = float(np.linalg.norm(points.max(0) - points.min(0)))
+    level = cameras_up(cameras)
+    best, count = None, 0
+    for _ in range(tries):
+        a, b, c = points[rng.choice(len(points), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        if np.linalg.norm(n) < 1e-12:
+            continue
+        n /= np.linalg.norm(n)
+        if abs(n @ level) < np.cos(np.radians(UPRIGHT)):
+            continue
+        inliers = int(np.sum(np.abs((points - a) @ n) < PLANE_TOLERANCE * extent))
+        if inliers > count:
+            best, count = (n, a), inliers
+    if best is None or count < PLANE_SHARE * len(points):
+        return None
+    n, a = best
+    eyes = np.array([c.c2w[:3, 3] for c in cameras])
+    return (n if np.mean((eyes - a) @ n) > 0 else -n), a
+
+
+def inside_masks(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarray]
+                 ) -> np.ndarray:
+    """(N,) bool: points inside the masks of IN_MASKS of the photos that have them in
+    frame (half the photos at least)."""
+    inside, seen = np.zeros(len(points)), np.zeros(len(points))
+    for cam, mask in zip(cameras, masks):
+        uv, z = cam.project(points)
+        u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        frame = (z > 0) & (u >= 0) & (v >= 0) & (u < cam.width) & (v < cam.height)
+        seen += frame
+        inside[frame] += mask[v[frame], u[frame]] > 0
+    return (seen >= 0.5 * len(cameras)) & (inside >= IN_MASKS * seen)
+
+
+def cameras_up(cameras: list[Camera]) -> np.ndarray:
+    """The cameras' mean up (-y of OpenCV camera axes), unit."""
+    up = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
+    return up / np.linalg.norm(up)
+
+
+def rays_meeting_point(cameras: list[Camera], masks: list[np.ndarray]) -> np.ndarray:
+    """The point nearest (least squares) to the rays through each mask's centroid."""
+    a, b = np.zeros((3, 3)), np.zeros(3)
+    for cam, mask in zip(cameras, masks):
+        v, u = np.nonzero(mask)
+        if not len(u):
+            continue
+        d = cam.c2w[:3, :3] @ np.array([(u.mean() + 0.5 - cam.cx) / cam.fx,
+                                        (v.mean() + 0.5 - cam.cy) / cam.fy, 1.0])
+        d /= np.linalg.norm(d)
+        p = np.eye(3) - np.outer(d, d)
+        a += p
+        b += p @ cam.c2w[:3, 3]
+    return np.linalg.lstsq(a, b, rcond=None)[0]
+
+
+def visual_hull(cameras: list[Camera], masks: list[np.ndarray]
+                ) -> tuple[np.ndarray, float]:
+    """((N, 3) centres of the grid cells inside the masks (IN_MASKS of the photos that
+    see them), the cells' size): the object's hull in one state, from a cube about
+    where the masks' rays meet."""
+    centre = rays_meeting_point(cameras, masks)
+    half = 0.6 * min(float(np.linalg.norm(c.c2w[:3, 3] - centre)) for c in cameras)
+    axis = np.linspace(-half, half, GRID)
+    cells = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + centre
+    kept = cells[inside_masks(cells, cameras, masks)]
+    if not len(kept):
+        raise DataError("the masks share no point in space: are the poses and the masks "
+                        "of the same photos?")
+    return kept, 2 * half / (GRID - 1)
+
+
+def object_frame(states: list[tuple[list[Camera], list[np.ndarray]]],
+                 points: np.ndarray, seed: int = 0) -> ObjectFrame:
+    """The object frame of posed, masked photos, (cameras, masks) per state (see the
+    module docstring)."""
+    cameras = [c for group, _ in states for c in group]
+    plane = support_plane(points, cameras, np.random.default_rng(seed))
+    up, up_from = (plane[0], "support plane") if plane is not None else \
+        (cameras_up(cameras), "cameras")
+    own = [points[inside_masks(points, group, masks)] for group, masks in states]
+    if sum(map(len, own)) >= MIN_POINTS:
+        hull, cell, shape_from = np.concatenate(own), 0.0, "points"
+    else:
+        hulls = [visual_hull(group, masks) for group, masks in states]
+        hull, cell = np.concatenate([h for h, _ in hulls]), max(c for _, c in hulls)
+        if plane is not None:
+            hull = hull[(hull - plane[1]) @ plane[0] >= 0]
+        shape_from = "visual hull"
+    z = up
+    eyes = np.array([c.c2w[:3, 3] for c in cameras])
+    centre = 0.5 * (hull.min(0) + hull.max(0))
+    toward = np.mean(eyes - centre, axis=0)
+    front = toward - (toward @ z) * z              # the cameras' side, horizontal
+    if np.linalg.norm(front) < 1e-9:
+        front = np.cross(z, [1.0, 0, 0] if abs(z[0]) < 0.9 else [0, 1.0, 0])
+    x = -front / np.linalg.norm(front)              # the front faces -X
+    y = np.cross(z, x)
+    rotation = np.stack([x, y, z])                  # rows: the object axes
+    local = (hull - centre) @ rotation.T
+    centre = centre + rotation.T @ (0.5 * (local.min(0) + local.max(0)))
+    radius = float(np.linalg.norm(hull - centre, axis=1).max()) + cell
+    s = OBJECT_RADIUS / radius
+    similarity = np.eye(4)
+    similarity[:3, :3] = s * rotation
+    similarity[:3, 3] = -s * rotation @ centre
+    return ObjectFrame(similarity, s, up_from, centre, radius, shape_from)

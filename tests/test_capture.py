@@ -1,0 +1,166 @@
+"""`artgen capture` (issue 54): a rendered capture of a real object in two states, posed
+by its transforms.json (in a phone's frame), back in the object's frame; the model's
+inputs; LARM's layout; bad input named file by file, nothing half written."""
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from artgen.capture.rendered import render_capture, score_capture
+from artgen.capture.run import make_capture
+from artgen.errors import DataError, UsageError
+
+
+@pytest.fixture(scope="module")
+def rendered(partnet_root, tmp_path_factory):
+    from artgen.assets.loading import load
+    folder = tmp_path_factory.mktemp("capture")
+    truth = render_capture(load(partnet_root / "7128"), "joint_0", folder, per_state=10,
+                           size=160)
+    return folder, truth
+
+
+@pytest.fixture(scope="module")
+def captured(rendered, tmp_path_factory):
+    folder, truth = rendered
+    out = tmp_path_factory.mktemp("out") / "capture"
+    capture = make_capture(folder / "photos", out, poses=folder / "transforms.json",
+                           size=128, larm=True)
+    return capture, out, truth
+
+
+def test_the_cameras_come_back_in_the_object_frame(captured):
+    """Every photo posed; after the best similarity the cameras are the truth's (the
+    poses are exact, so to rounding); up within 3 degrees (from the cameras' mean up:
+    no points, so no support plane); the sphere holds the object (from the visual
+    hull, which is larger than the object where no photo looks from: below it)."""
+    capture, out, truth = captured
+    score = score_capture(out / "poses.json", truth)
+    assert score["posed"] == 1.0 and not capture.poses.unposed
+    assert score["rotation_deg"]["max"] < 1e-3 and score["centre_error"]["max"] < 1e-6
+    assert score["up_deg"] < 3
+    assert capture.frame.shape_from == "visual hull"
+    assert score["object_centre_error"] < 0.25 and score["object_radius_error"] < 0.2
+    record = json.loads((out / "poses.json").read_text())
+    assert record["source"] == "transforms.json" and len(record["views"]) == 20
+    assert record["photos_frame"]["up_from"] == "cameras"
+
+
+def test_the_inputs_are_three_a_state_looking_at_the_object_upright(captured):
+    """3 + 3 inputs by K-means, as `larm infer --images` reads them: square, one K,
+    the object's centre on the principal point, image up along the object's up (the
+    camera's x axis level), white outside the mask."""
+    from artgen.larm.infer import inputs_from_folder
+    capture, out, truth = captured
+    inputs = inputs_from_folder(out)
+    assert inputs.rgb.shape == (6, 3, 128, 128) and inputs.q == [0.0] * 3 + [1.0] * 3
+    assert len({tuple(c.fxfycxcy) for c in inputs.cameras}) == 1
+    for cam, view in zip(inputs.cameras, capture.inputs):
+        (u, v), _ = (x[0] for x in cam.project(np.zeros((1, 3))))
+        assert abs(u - 64) < 1e-6 and abs(v - 64) < 1e-6
+        assert abs(cam.c2w[2, 0]) < 1e-9                    # x axis level: no roll
+        assert np.all(view.rgb[~view.mask] == 255) and view.mask.mean() > 0.02
+    # an input is its photo turned: the object's own pixels, not a resampled blur
+    assert len({v.name for v in capture.inputs}) == 6
+
+
+def test_the_larm_layout_has_one_k_and_blender_cameras_per_state(captured):
+    from artgen.cameras import CV_TO_GL
+    capture, out, _ = captured
+    for q in (0.0, 1.0):
+        meta = json.loads((out / "larm" / f"meta_{q:.2f}.json").read_text())
+        assert meta["joint_pose"] == q and meta["resolution"] == 128
+        mine = [v for v in capture.inputs if v.q == q]
+        for i, v in enumerate(mine):
+            c2w = np.asarray(meta["sample_0"][f"input_frame_{i}"]["transform_matrix"])
+            assert np.allclose(c2w @ CV_TO_GL, v.camera.c2w)
+            rgba = np.asarray(Image.open(out / "larm" / f"color_{q:.2f}_in_{i:02d}.png"))
+            assert rgba.shape == (128, 128, 4)
+            assert np.array_equal(rgba[..., 3] > 0, v.mask)
+        assert np.allclose(meta["sample_0"]["intrinsics"], mine[0].camera.K)
+
+
+def test_a_recentred_photo_is_what_the_turned_camera_sees(partnet_root):
+    """Turning a camera about its centre is a homography of its photo: the recentred
+    mask of a rendered view against a render from the turned camera (IoU)."""
+    from artgen.assets.loading import load
+    from artgen.augment import AugmentConfig, make_variant
+    from artgen.capture.inputs import recentred
+    from artgen.cameras import orbit_camera
+    from artgen.render import get_renderer
+    from artgen.render.plan import Plan, PlanConfig, View
+    variant = make_variant(load(partnet_root / "40147"), "joint_0", 0, 0,
+                           AugmentConfig(augment=False))
+    photo = orbit_camera(25, 30, 1.8, 50, 200, 150, target=(0.15, -0.2, 0.1))
+    with get_renderer("pyrender") as r:
+        shot = r.render(variant, Plan([View(photo, 0.0, 0)], PlanConfig(views=1)))
+        rgb, mask, turned = recentred(shot.rgb[0], shot.fg[0] > 0, photo, 120.0, 128)
+        direct = r.render(variant, Plan([View(turned, 0.0, 0)], PlanConfig(views=1)))
+    want = direct.fg[0] > 0
+    iou = (mask & want).sum() / (mask | want).sum()
+    assert iou > 0.97
+
+
+def _photos(tmp_path, rendered) -> tuple:
+    folder, _ = rendered
+    photos = tmp_path / "photos"
+    shutil.copytree(folder / "photos", photos)
+    return photos, folder / "transforms.json"
+
+
+@pytest.mark.parametrize("spoil, message", [
+    (lambda p, t: (p / "state_0.00" / "notes.txt").write_text("hello"),
+     "notes.txt: not an image Pillow reads"),
+    (lambda p, t: shutil.copy(p / "state_0.00" / "000.png", p / "state_1.00" / "copy.png"),
+     "copy.png: the same file as"),
+    (lambda p, t: Image.new("RGBA", (64, 64)).save(p / "state_0.00" / "small.png"),
+     "small.png: 64x64, the other photos 160x160"),
+    (lambda p, t: shutil.rmtree(p / "state_1.00"), "1 state folders; a capture needs two"),
+    (lambda p, t: t.write_text(t.read_text().replace("state_0.00/003.png", "state_0.00/x.png")),
+     "'state_0.00/x.png' is none of the capture's photos"),
+    (lambda p, t: t.write_text(json.dumps({"frames": [{
+        **json.loads(t.read_text())["frames"][0],
+        "transform_matrix": np.diag([2.0, 2.0, 2.0, 1.0]).tolist()}]})),
+     "frames[0]: not a rigid motion"),
+])
+def test_bad_input_is_one_line_naming_the_file_and_nothing_is_written(
+        tmp_path, rendered, spoil, message):
+    photos, transforms = _photos(tmp_path, rendered)
+    mine = tmp_path / "transforms.json"
+    shutil.copy(transforms, mine)
+    spoil(photos, mine)
+    out = tmp_path / "capture"
+    with pytest.raises(DataError, match=re.escape(message)) as err:
+        make_capture(photos, out, poses=mine, size=64)
+    assert "\n" not in str(err.value)
+    assert not out.exists() and not list(tmp_path.glob(".capture.tmp-*"))
+
+
+def test_a_mask_folder_is_read_and_a_mask_of_the_wrong_size_is_named(tmp_path, rendered):
+    photos, transforms = _photos(tmp_path, rendered)
+    masks = tmp_path / "masks"
+    for path in photos.glob("*/*.png"):
+        (masks / path.parent.name).mkdir(parents=True, exist_ok=True)
+        alpha = np.asarray(Image.open(path))[..., 3]
+        Image.fromarray(alpha).save(masks / path.parent.name / path.name)
+        Image.open(path).convert("RGB").save(path)            # no alpha left
+    capture = make_capture(photos, tmp_path / "a", poses=transforms, mask=str(masks), size=64)
+    assert len(capture.inputs) == 6
+    with pytest.raises(DataError, match="no alpha channel"):
+        make_capture(photos, tmp_path / "b", poses=transforms, size=64)
+    Image.new("L", (10, 10)).save(masks / "state_0.00" / "000.png")
+    with pytest.raises(DataError, match="000.png: 10x10, but state_0.00/000.png is 160x160"):
+        make_capture(photos, tmp_path / "c", poses=transforms, mask=str(masks), size=64)
+
+
+def test_an_output_that_holds_something_is_refused(tmp_path, rendered):
+    photos, transforms = _photos(tmp_path, rendered)
+    out = tmp_path / "capture"
+    out.mkdir()
+    (out / "mine.txt").write_text("keep")
+    with pytest.raises(UsageError, match="exists and is not an empty folder"):
+        make_capture(photos, out, poses=transforms, size=64)
+    assert (out / "mine.txt").read_text() == "keep"
