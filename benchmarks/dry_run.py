@@ -10,8 +10,9 @@ pyrender and on Cycles (8 samples). For each: what `artgen build --dry-run` comp
 (census, variants, views, calibration) and then the build with 2 workers, with its
 own CPU time (this process and its workers: the fair comparison on a machine shared
 with other work; the load average is recorded), the share of it spent on the plans it
-refused (the failure records' CPU seconds) and its CPU per kept view against the
-calibration's per-view cost. Written to docs/results/dry_run.json;
+refused (the failure records' CPU seconds), its CPU per kept view against the
+calibration's per-view cost, and the samples QA's part_visible fails (none may: the
+plan counts part pixels by QA's rule). Written to docs/results/dry_run.json;
 benchmarks/results_tables.py makes the table of docs/benchmarks.md. Targets: variants
 exact, CPU time and bytes within 25%, refusals under 5% of the CPU, CPU per kept view
 within 1.5x the calibration's.
@@ -37,6 +38,8 @@ from artgen.builder import Build, load_recipe  # noqa: E402
 from artgen.builder.cost import cpu_seconds, expect, forecast, timed_plan  # noqa: E402
 from artgen.builder.recipe import parse_recipe  # noqa: E402
 from artgen.files import write_json  # noqa: E402
+from artgen.qa.checks import check_sample  # noqa: E402
+from artgen.shards.folder import BuildFolder  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results" / "dry_run.json"
 SHARED = ROOT.parent / "shared"
@@ -99,12 +102,17 @@ def build(recipe, out: Path) -> dict:
         if (out / "failures.jsonl").is_file() else []
     refused = sum(r["cpu_seconds"] for r in map(json.loads, failed) if r["stage"] == "plan")
     views = sum(e["views"] for e in index)
+    folder = BuildFolder(out)
+    hidden = [e.key for e in folder.index() if not next(
+        r for r in check_sample(e.key, folder.sample(e.key)[1])
+        if r.check == "part_visible").passed]
     return {"samples": summary.samples, "failures": summary.failures,
             "views": views, "shards": len(list(out.glob("*.tar"))),
             "bytes": sum(p.stat().st_size for p in out.glob("*.tar")),
             "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
             "refused_cpu_s": round(refused, 1), "refused_share": round(refused / cpu, 4),
-            "cpu_per_view_s": round(cpu / max(views, 1), 4)}
+            "cpu_per_view_s": round(cpu / max(views, 1), 4),
+            "part_visible_failed": hidden}
 
 
 def main() -> None:

@@ -151,11 +151,13 @@ def dry_run_table() -> list[str]:
                      f"{p['bytes'][0] / 1e6:.2f} ({p['bytes'][1] / 1e6:.2f}-"
                      f"{p['bytes'][2] / 1e6:.2f}) / {b['bytes'] / 1e6:.2f}",
                      f"{x['bytes_ratio']:.2f}", len(p["jobs_measured"]), len(p["skipped"]),
-                     _share(b.get("refused_share")), _ratio(x.get("view_cost_ratio"))])
+                     _share(b.get("refused_share")), _ratio(x.get("view_cost_ratio")),
+                     len(b["part_visible_failed"]) if "part_visible_failed" in b else "-"])
     return _table(["case", "views x size", "backend", "load", "variants: dry run / build",
                    "views", "shards", "CPU s: dry run (range) / build", "CPU ratio",
                    "MB: dry run (range) / build", "bytes ratio", "jobs measured",
-                   "skipped", "CPU on refusals", "CPU per view / calibration"], rows)
+                   "skipped", "CPU on refusals", "CPU per view / calibration",
+                   "QA part_visible fails"], rows)
 
 
 def _share(x: float | None) -> str:
@@ -386,12 +388,31 @@ def larm_released_test_table() -> list[str]:
         f"bar's last line: `{r['progress_last']}`)."]
 
 
+def capture_table() -> list[str]:
+    r = _load("capture")
+    if r is None:
+        return _missing("capture.py")
+    rows = [[name, f"{x['object']} {x['joint']}", f"{x['photos_per_state']} x {x['size']} px",
+             f"{x['posed']:.0%}", f"{x['rotation_deg']['median']:.2g} / "
+             f"{x['rotation_deg']['max']:.2g}",
+             f"{x['centre_error']['median']:.2g} / {x['centre_error']['max']:.2g}",
+             f"{x['up_deg']:.2f} ({x['up_from']})",
+             f"{x['object_centre_error']:.1%} / {x['object_radius_error']:.1%} "
+             f"({x['shape_from']})", x["capture_s"]] for name, x in r["rows"].items()]
+    return _table(["poses from", "object", "photos a state", "posed",
+                   "rotation error deg: median / max", "centre error: median / max",
+                   "up error deg", "sphere centre / radius error", "capture s"], rows)
+
+
+CAPTURE_DOC = ROOT / "docs" / "capture.md"
+CAPTURE_TABLES = {"capture": capture_table}
 LARM_DOC = ROOT / "docs" / "larm.md"
 LARM_TABLES = {"larm_official": larm_official_table,
                "larm_released_test": larm_released_test_table}
 README = ROOT / "README.md"
 README_TABLES = {"mixed_readme": mixed_readme, "farm_readme": farm_readme}
-DOCS = ((DOC, TABLES), (README, README_TABLES), (LARM_DOC, LARM_TABLES))
+DOCS = ((DOC, TABLES), (README, README_TABLES), (LARM_DOC, LARM_TABLES),
+        (CAPTURE_DOC, CAPTURE_TABLES))
 
 
 def tables(which: dict | None = None) -> dict[str, str]:

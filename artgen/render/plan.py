@@ -289,8 +289,9 @@ def make_plan(variant, config: PlanConfig | None = None,
     drawn as cameras aimed at the part (at once when the part is too small for any
     whole-object view to show `min_part_pixels` of it); else, or when that fails too,
     a PartHiddenError. With ``visibility = "map"`` and `screens`, the redrawn and
-    aimed draws a screen says cannot show SCREEN_SLACK of `min_part_pixels` use up
-    their draw without being measured; when a screen is at hand from the start (the
+    aimed draws a screen says cannot show SCREEN_SLACK of `min_part_pixels` fail in
+    their round without being measured (rounds as in a search, so the plan is the
+    search's wherever the screen rules out only draws a label pass would fail); when a screen is at hand from the start (the
     object's map is held), a part that too few slots' draws could show is refused
     before any label pass.
     """
@@ -351,25 +352,19 @@ class _Slots:
         return (np.array([x.min() for x in np.split(np.asarray(fg), splits)]),
                 np.array([x.min() for x in np.split(np.asarray(part), splits)]))
 
-    def draw(self, slots, aim=None, screen: Screen | None = None
-             ) -> list[tuple[int, Camera]]:
+    def draw(self, slots, aim=None) -> list[tuple[int, Camera]]:
         """The next in-frame camera of each slot that has draws left (with `aim`, a
-        camera aimed at the part: (centre, radius, its swept points)), passing over
-        those `screen` says cannot show the part."""
-        out, least = [], SCREEN_SLACK * self.cam.min_part_pixels
+        camera aimed at the part: (centre, radius, its swept points))."""
+        out = []
         for i in slots:
             while self.attempts[i] < self.cam.max_attempts:
                 self.attempts[i] += 1
                 cam = sample_camera(self.rngs[i], self.cam, self.shared,
                                     None if aim is None else aim[:2])
                 points = self.swept if aim is None else aim[2]
-                if not in_frame(cam, points, margin=self.cam.frame_margin):
-                    continue
-                qs = self.states[i]
-                if screen is not None and screen([cam] * len(qs), qs).min() < least:
-                    continue
-                out.append((i, cam))
-                break
+                if in_frame(cam, points, margin=self.cam.frame_margin):
+                    out.append((i, cam))
+                    break
         return out
 
     def part_points(self) -> tuple[np.ndarray, np.ndarray, float]:
@@ -447,11 +442,17 @@ class _Slots:
 
     def redraw_for_part(self, slots, aim=None) -> None:
         """Draw `slots` again until each sees the part or runs out of draws."""
+        least = SCREEN_SLACK * self.cam.min_part_pixels
         while self.part_seen.sum() < self.need_part:
             screen = None if self.screens is None else self.screens(self.redrawn)
-            drawn = self.draw([i for i in slots if not self.part_seen[i]], aim, screen)
+            drawn = self.draw([i for i in slots if not self.part_seen[i]], aim)
             if not drawn:
                 return
+            if screen is not None:        # a draw the screen rules out fails unmeasured,
+                drawn = [(i, c) for i, c in drawn   # in its round, as it would measured
+                         if screen([c] * len(self.states[i]), self.states[i]).min() >= least]
+                if not drawn:
+                    continue
             self.redrawn += len(drawn)
             fg, part = self.measured(drawn)
             for (i, c), f, p in zip(drawn, fg, part):
