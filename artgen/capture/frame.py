@@ -3,10 +3,10 @@
 The contract puts an object in the sphere of radius 0.5 about the origin, Z up, its
 front towards -X (docs/design.md). From photos:
 
-- **up**: the normal of the support plane (the plane RANSAC fits to most of the
-  scene's points among those within 30 degrees of the cameras' mean up, turned
-  towards the cameras) where there are points, else the cameras' mean up (a phone is
-  held upright);
+- **up**: the normal of the support plane (of the scene's points near the object,
+  the plane below it within 30 degrees of level that RANSAC fits most of them to,
+  refined by least squares) where there are points, else the cameras' mean up (a
+  phone is held upright);
 - **centre and radius**: of the object's own points (the scene's points inside the
   masks of a state's photos), over every state; without points, of the object's
   visual hull (the cells of a grid inside every photo's mask where they are in frame,
@@ -31,9 +31,9 @@ from artgen.errors import DataError
 
 GRID = 64                 # cells a side of the visual hull's grid
 IN_MASKS = 1.0            # share of the photos (where a cell is in frame) that keep it
-PLANE_TOLERANCE = 0.01    # of the points' extent: RANSAC's inlier distance
+PLANE_TOLERANCE = 0.01    # of the plane search's reach: RANSAC's inlier distance
 PLANE_SHARE = 0.2         # a support plane holds at least this share of the points
-MIN_POINTS = 50           # the object's own points enough to give its centre and radius
+MIN_POINTS = 20           # the object's own points enough to give its centre and radius
 
 
 @dataclass
@@ -61,13 +61,20 @@ class ObjectFrame:
 UPRIGHT = 30.0            # degrees: a support plane's normal this near the cameras' up
 
 
-def support_plane(points: np.ndarray, cameras: list[Camera], rng: np.random.Generator,
-                  tries: int = 500) -> tuple[np.ndarray, np.ndarray] | None:
-    """(unit normal towards the cameras, a point) of the plane most points lie on
-    among those near level (UPRIGHT), or None when none holds PLANE_SHARE of them."""
+def support_plane(points: np.ndarray, cameras: list[Camera], near: np.ndarray,
+                  rng: np.random.Generator, tries: int = 500
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(unit normal towards the cameras, a point) of the plane the object stands on:
+    of the scene's points within reach of the object (`near`: about where it is; reach:
+    half the cameras' median distance to it), the near-level plane (UPRIGHT) below
+    `near` that RANSAC finds most of them on, refined by least squares; None when none
+    holds PLANE_SHARE of those points."""
+    eyes = np.array([c.c2w[:3, 3] for c in cameras])
+    reach = 0.5 * float(np.median(np.linalg.norm(eyes - near, axis=1)))
+    points = points[np.linalg.norm(points - near, axis=1) < reach]
     if len(points) < 50:
         return None
-    extent = float(np.linalg.norm(points.max(0) - points.min(0)))
+    tolerance = PLANE_TOLERANCE * reach
     level = cameras_up(cameras)
     best, count = None, 0
     for _ in range(tries):
@@ -76,16 +83,19 @@ def support_plane(points: np.ndarray, cameras: list[Camera], rng: np.random.Gene
         if np.linalg.norm(n) < 1e-12:
             continue
         n /= np.linalg.norm(n)
-        if abs(n @ level) < np.cos(np.radians(UPRIGHT)):
-            continue
-        inliers = int(np.sum(np.abs((points - a) @ n) < PLANE_TOLERANCE * extent))
+        n = n if n @ level > 0 else -n
+        if n @ level < np.cos(np.radians(UPRIGHT)) or (near - a) @ n <= 0:
+            continue                               # not level, or not under the object
+        inliers = int(np.sum(np.abs((points - a) @ n) < tolerance))
         if inliers > count:
             best, count = (n, a), inliers
     if best is None or count < PLANE_SHARE * len(points):
         return None
     n, a = best
-    eyes = np.array([c.c2w[:3, 3] for c in cameras])
-    return (n if np.mean((eyes - a) @ n) > 0 else -n), a
+    on = points[np.abs((points - a) @ n) < tolerance]
+    centre = on.mean(0)
+    normal = np.linalg.svd(on - centre)[2][2]
+    return (normal if normal @ n > 0 else -normal), centre
 
 
 def inside_masks(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarray]
@@ -145,7 +155,8 @@ def object_frame(states: list[tuple[list[Camera], list[np.ndarray]]],
     """The object frame of posed, masked photos, (cameras, masks) per state (see the
     module docstring)."""
     cameras = [c for group, _ in states for c in group]
-    plane = support_plane(points, cameras, np.random.default_rng(seed))
+    near = rays_meeting_point(cameras, [m for _, masks in states for m in masks])
+    plane = support_plane(points, cameras, near, np.random.default_rng(seed))
     up, up_from = (plane[0], "support plane") if plane is not None else \
         (cameras_up(cameras), "cameras")
     own = [points[inside_masks(points, group, masks)] for group, masks in states]

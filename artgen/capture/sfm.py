@@ -23,6 +23,7 @@ MAX_SIDE = 1600           # pixels: photos are given to SIFT at most this large
 def structure_from_motion(photos: list[Photo], threads: int = -1) -> Poses:
     """:class:`Poses` of `photos` by pycolmap (see the module docstring)."""
     import pycolmap
+    pycolmap.logging.minloglevel = 2            # COLMAP's progress lines: errors only
     with tempfile.TemporaryDirectory(prefix="artgen-sfm-") as tmp:
         images, database = Path(tmp) / "images", Path(tmp) / "database.db"
         for photo in photos:
@@ -37,7 +38,7 @@ def structure_from_motion(photos: list[Photo], threads: int = -1) -> Poses:
             reader.camera_params = f"{prior},{photos[0].width / 2},{photos[0].height / 2},0"
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.num_threads = threads
-        extraction.sift.max_image_size = MAX_SIDE
+        extraction.max_image_size = MAX_SIDE
         pycolmap.extract_features(database, images, image_names=names,
                                   camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=reader, extraction_options=extraction,

@@ -131,6 +131,13 @@ class Scene:
     background: tuple[int, int, int] = (255, 255, 255)
     held: dict[str, float] = field(default_factory=dict)   # q of the held other joints
 
+    @property
+    def radius(self) -> float:
+        """The farthest vertex from the origin at zero configuration (an object is
+        within 0.5; a scene with a room around it is not)."""
+        return max((float(np.linalg.norm(p.vertices, axis=1).max()) for p in self.parts
+                    if len(p.vertices)), default=0.0)
+
     def poses(self, q: float) -> np.ndarray:
         """(L, 4, 4) world displacement of each link with the target joint at q (the
         other joints held where the variant holds them)."""
