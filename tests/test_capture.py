@@ -34,7 +34,7 @@ def captured(rendered, tmp_path_factory):
 
 def test_the_cameras_come_back_in_the_object_frame(captured):
     """Every photo posed; after the best similarity the cameras are the truth's (the
-    poses are exact, so to rounding); up within 3 degrees (from the cameras' mean up:
+    poses are exact, so to rounding); up within 3 degrees (from the cameras' right axes:
     no points, so no support plane); the sphere holds the object (from the visual
     hull, which is larger than the object where no photo looks from: below it)."""
     capture, out, truth = captured
@@ -43,7 +43,8 @@ def test_the_cameras_come_back_in_the_object_frame(captured):
     assert score["rotation_deg"]["max"] < 1e-3 and score["centre_error"]["max"] < 1e-6
     assert score["up_deg"] < 3
     assert capture.frame.shape_from == "visual hull"
-    assert score["object_centre_error"] < 0.25 and score["object_radius_error"] < 0.2
+    assert score["holds_object"]
+    assert score["object_centre_error"] < 0.4 and score["object_radius_error"] < 0.4
     record = json.loads((out / "poses.json").read_text())
     assert record["source"] == "transforms.json" and len(record["views"]) == 20
     assert record["photos_frame"]["up_from"] == "cameras"

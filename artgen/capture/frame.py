@@ -5,8 +5,9 @@ front towards -X (docs/design.md). From photos:
 
 - **up**: the normal of the support plane (of the scene's points near the object,
   the plane below it within 30 degrees of level that RANSAC fits most of them to,
-  refined by least squares) where there are points, else the cameras' mean up (a
-  phone is held upright);
+  refined by least squares) where there are points, else the cameras' up (the
+  direction their right edges are most nearly orthogonal to: a phone is held level,
+  give or take its roll);
 - **centre and radius**: of the object's own points (the scene's points inside the
   masks of a state's photos), over every state; without points, of the object's
   visual hull (the cells of a grid inside every photo's mask where they are in frame,
@@ -113,9 +114,13 @@ def inside_masks(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarr
 
 
 def cameras_up(cameras: list[Camera]) -> np.ndarray:
-    """The cameras' mean up (-y of OpenCV camera axes), unit."""
-    up = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
-    return up / np.linalg.norm(up)
+    """The cameras' up: the direction their right (x) axes are most nearly
+    orthogonal to (a phone is held with its edge level, give or take its roll, and
+    pitching it to look down does not tilt that edge), turned to their mean up (-y).
+    Unit."""
+    mean = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
+    level = np.linalg.svd(np.array([c.c2w[:3, 0] for c in cameras]))[2][2]
+    return level if level @ mean > 0 else -level
 
 
 def rays_meeting_point(cameras: list[Camera], masks: list[np.ndarray]) -> np.ndarray:

@@ -42,6 +42,7 @@ class Truth:
     offset: np.ndarray
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))  # of the object's
     radius: float = 0.5           # vertices at the captured states: what photos can show
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # those vertices
 
     def to_phone(self, camera: Camera) -> Camera:
         c2w = np.eye(4)
@@ -85,7 +86,7 @@ def render_capture(obj, joint: str, out: str | Path, states=(0.0, 1.0), per_stat
     rotation *= np.sign(np.linalg.det(rotation))
     centre = 0.5 * (shown.min(0) + shown.max(0))
     truth = Truth({}, float(rng.uniform(0.5, 3.0)), rotation, rng.uniform(-2, 2, 3), centre,
-                  float(np.linalg.norm(shown - centre, axis=1).max()))
+                  float(np.linalg.norm(shown - centre, axis=1).max()), shown)
     views, names = [], []
     fov = float(rng.uniform(40, 55))
     for q in states:
@@ -231,4 +232,7 @@ def score_capture(poses_json: str | Path, truth: Truth) -> dict:
             "centre_error": {"median": float(np.median(centre)), "max": float(centre.max())},
             "up_deg": float(np.degrees(np.arccos(np.clip(r[2, 2], -1, 1)))),
             "object_centre_error": float(np.linalg.norm(t - truth.centre) / truth.radius),
-            "object_radius_error": float(abs(s * 0.5 - truth.radius) / truth.radius)}
+            "object_radius_error": float(abs(s * 0.5 - truth.radius) / truth.radius),
+            # whether the capture's sphere holds the object (its vertices at its states)
+            "holds_object": bool(np.linalg.norm((truth.points - t) @ r, axis=1).max()
+                                 <= 1.02 * s * 0.5)}
