@@ -165,3 +165,25 @@ def test_an_output_that_holds_something_is_refused(tmp_path, rendered):
     with pytest.raises(UsageError, match="exists and is not an empty folder"):
         make_capture(photos, out, poses=transforms, size=64)
     assert (out / "mine.txt").read_text() == "keep"
+
+
+@pytest.mark.slow
+def test_structure_from_motion_poses_a_capture_in_a_room(partnet_root, tmp_path):
+    """The microwave on a textured plinth in a textured room, 14 JPEG photos a state
+    (noise, some shaken), posed by pycolmap over both states together: nearly every
+    photo posed, cameras within a degree and 2% of the scene after the best
+    similarity, up from the support plane within 3 degrees, the sphere holding the
+    object."""
+    from artgen.assets.loading import load
+    truth = render_capture(load(partnet_root / "7128"), "joint_0", tmp_path, per_state=14,
+                           size=384, room=True)
+    capture = make_capture(tmp_path / "photos", tmp_path / "capture",
+                           mask=str(tmp_path / "masks"), size=128)
+    score = score_capture(tmp_path / "capture" / "poses.json", truth)
+    assert capture.poses.source == "sfm" and score["posed"] >= 0.9
+    for q in (0.0, 1.0):
+        assert len(capture.poses.of_state(q)) >= 12
+    assert score["rotation_deg"]["median"] < 1 and score["centre_error"]["median"] < 0.02
+    assert capture.frame.up_from == "support plane" and score["up_deg"] < 3
+    assert score["holds_object"]
+    assert capture.poses.reprojection_px is not None and capture.poses.reprojection_px < 2

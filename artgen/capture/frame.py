@@ -8,11 +8,13 @@ front towards -X (docs/design.md). From photos:
   refined by least squares) where there are points, else the cameras' up (the
   direction their right edges are most nearly orthogonal to: a phone is held level,
   give or take its roll);
-- **centre and radius**: of the object's own points (the scene's points inside the
-  masks of a state's photos), over every state; without points, of the object's
-  visual hull (the cells of a grid inside every photo's mask where they are in frame,
-  per state, above the support plane), which is larger than the object where no photo
-  looks from (below it, above a top seen only from high up);
+- **centre and radius**: of the object's visual hull (the cells of a grid inside
+  every photo's mask where they are in frame, per state, so the sphere holds the part
+  at each state), above the support plane where there is one. The hull holds the
+  object (the contract wants it inside the sphere), and is larger than it where no
+  photo looks from (above a top seen only from high up; below it without a support
+  plane). The scene's points inside the masks are too few on plain surfaces to bound
+  it: on a rendered microwave, 27 a state, whose extent is 14% short of the object's;
 - **front**: the cameras' mean direction, seen from above, is the front (-X): people
   photograph an object from where its front is.
 
@@ -34,7 +36,6 @@ GRID = 64                 # cells a side of the visual hull's grid
 IN_MASKS = 1.0            # share of the photos (where a cell is in frame) that keep it
 PLANE_TOLERANCE = 0.01    # of the plane search's reach: RANSAC's inlier distance
 PLANE_SHARE = 0.2         # a support plane holds at least this share of the points
-MIN_POINTS = 20           # the object's own points enough to give its centre and radius
 
 
 @dataclass
@@ -44,7 +45,7 @@ class ObjectFrame:
     up_from: str                  # "support plane" | "cameras"
     centre: np.ndarray            # the object's centre, photos' frame
     radius: float                 # its radius, photos' units
-    shape_from: str = "points"    # "points" | "visual hull": what centre and radius are of
+    shape_from: str = "visual hull"   # what the centre and radius are of
 
     def camera(self, camera: Camera) -> Camera:
         """`camera` in the object frame."""
@@ -164,15 +165,11 @@ def object_frame(states: list[tuple[list[Camera], list[np.ndarray]]],
     plane = support_plane(points, cameras, near, np.random.default_rng(seed))
     up, up_from = (plane[0], "support plane") if plane is not None else \
         (cameras_up(cameras), "cameras")
-    own = [points[inside_masks(points, group, masks)] for group, masks in states]
-    if sum(map(len, own)) >= MIN_POINTS:
-        hull, cell, shape_from = np.concatenate(own), 0.0, "points"
-    else:
-        hulls = [visual_hull(group, masks) for group, masks in states]
-        hull, cell = np.concatenate([h for h, _ in hulls]), max(c for _, c in hulls)
-        if plane is not None:
-            hull = hull[(hull - plane[1]) @ plane[0] >= 0]
-        shape_from = "visual hull"
+    hulls = [visual_hull(group, masks) for group, masks in states]
+    hull, cell = np.concatenate([h for h, _ in hulls]), max(c for _, c in hulls)
+    if plane is not None:
+        hull = hull[(hull - plane[1]) @ plane[0] >= -cell]
+    shape_from = "visual hull" + (" above the support plane" if plane is not None else "")
     z = up
     eyes = np.array([c.c2w[:3, 3] for c in cameras])
     centre = 0.5 * (hull.min(0) + hull.max(0))
