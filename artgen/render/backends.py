@@ -58,8 +58,9 @@ def plan_views(variant, config: PlanConfig | None = None,
     try:
         scene = measurer.scene(variant)
         screens = None if source is None else Screens(measurer, source, variant, config)
-        return make_plan(variant, config, lambda cams, qs: measurer.measure(scene, cams, qs),
-                         screens)
+        least = config.camera.min_part_pixels
+        return make_plan(variant, config,
+                         lambda cams, qs: measurer.measure(scene, cams, qs, least), screens)
     finally:
         if measurer is not renderer:
             measurer.close()

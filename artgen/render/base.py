@@ -42,7 +42,8 @@ class Measurer(Protocol):
 
     def scene(self, variant) -> Scene: ...
 
-    def measure(self, scene: Scene, cameras, states) -> tuple[np.ndarray, np.ndarray]: ...
+    def measure(self, scene: Scene, cameras, states, part_pixels: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray]: ...
 
     def occlusion(self, scene: Scene, cameras, states) -> np.ndarray: ...
 
@@ -96,8 +97,10 @@ class Renderer:
         """(rgb (N,H,W,3) uint8, depth (N,H,W) float32, ids (N,H,W) uint16)."""
         raise NotImplementedError
 
-    def measure(self, scene: Scene, cameras, states) -> tuple[np.ndarray, np.ndarray]:
-        """Pixel shares covered by the object and by the part, per (camera, q)."""
+    def measure(self, scene: Scene, cameras, states, part_pixels: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel shares covered by the object and by the part, per (camera, q), the
+        part's counted exactly where it matters: about `part_pixels`."""
         raise NotImplementedError(f"the {self.name} renderer does not measure plans")
 
     def occlusion(self, scene: Scene, cameras, states) -> np.ndarray:

@@ -24,6 +24,7 @@ import numpy as np
 from artgen.cameras import CV_TO_GL, Camera
 from artgen.contract import OBJECT_RADIUS
 from artgen.render.base import BackendUnavailable, Renderer, RenderSettings
+from artgen.render.edges import edge_pixels
 from artgen.render.gl import offscreen
 from artgen.render.plan import View
 from artgen.render.scene import Scene, ScenePart, concatenate
@@ -212,18 +213,23 @@ class PyrenderRenderer(Renderer):
             ids[i], depth[i] = self.labels(prs, labels, w, h)
         return rgb, depth, ids
 
-    def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float]
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def measure(self, scene: Scene, cameras: Sequence[Camera], states: Sequence[float],
+                part_pixels: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Pixel shares covered by the object and by the part, from label passes at the
-        cameras' own resolution with their edges settled as a render settles them: a
-        plan counts a part's pixels by the rule QA counts the stored masks."""
+        cameras' own resolution, their edges settled as a render settles them: a plan
+        counts a part's pixels by the rule QA counts the stored masks. With
+        `part_pixels`, only views whose edges could carry the part's count across it
+        are settled (a settled edge pixel changes the count by one at most)."""
         prs, nodes, labels = self._upload(scene)
         part_ids = np.asarray(scene.part_links) + 1
         fg, part, poses = [], [], {}
         for cam, q in zip(cameras, states):
             self._place(prs, nodes, scene, cam, q, poses)
             ids, depth = self.labels(prs, labels, cam.width, cam.height)
-            self.settle(scene, [cam], [q], depth[None], ids[None])
+            if self.settings.edge_rays and (part_pixels is None or abs(
+                    int(np.isin(ids, part_ids).sum()) - part_pixels)
+                    <= int(edge_pixels(depth, ids).sum())):
+                self.settle(scene, [cam], [q], depth[None], ids[None])
             fg.append(float((ids > 0).mean()))
             part.append(float(np.isin(ids, part_ids).mean()))
         return np.array(fg), np.array(part)
