@@ -124,11 +124,16 @@ def cameras_up(cameras: list[Camera]) -> np.ndarray:
     return level if level @ mean > 0 else -level
 
 
-def rays_meeting_point(cameras: list[Camera], masks: list[np.ndarray]) -> np.ndarray:
-    """The point nearest (least squares) to the rays through each mask's centroid."""
+def rays_meeting_point(cameras: list[Camera], masks: list[np.ndarray] | None = None
+                       ) -> np.ndarray:
+    """The point nearest (least squares) to the rays through each mask's centroid
+    (without masks, through each principal point: people centre what they shoot)."""
     a, b = np.zeros((3, 3)), np.zeros(3)
-    for cam, mask in zip(cameras, masks):
-        v, u = np.nonzero(mask)
+    for k, cam in enumerate(cameras):
+        if masks is None:
+            u, v = np.array([cam.cx - 0.5]), np.array([cam.cy - 0.5])
+        else:
+            v, u = np.nonzero(masks[k])
         if not len(u):
             continue
         d = cam.c2w[:3, :3] @ np.array([(u.mean() + 0.5 - cam.cx) / cam.fx,
@@ -138,6 +143,29 @@ def rays_meeting_point(cameras: list[Camera], masks: list[np.ndarray]) -> np.nda
         a += p
         b += p @ cam.c2w[:3, 3]
     return np.linalg.lstsq(a, b, rcond=None)[0]
+
+
+def object_points(points: np.ndarray, cameras: list[Camera], seed: int = 0
+                  ) -> tuple[np.ndarray, tuple[np.ndarray, float]]:
+    """The scene's points on the object, found without masks, and a sphere about them
+    (centre, radius): the points within reach of where the cameras' axes meet (half
+    their median distance to it), above the support plane, the farthest tenth left
+    out; the sphere holds the rest with a fifth to spare. What `--mask auto` seeds by."""
+    near = rays_meeting_point(cameras)
+    plane = support_plane(points, cameras, near, np.random.default_rng(seed))
+    eyes = np.array([c.c2w[:3, 3] for c in cameras])
+    reach = 0.5 * float(np.median(np.linalg.norm(eyes - near, axis=1)))
+    mine = points[np.linalg.norm(points - near, axis=1) < reach]
+    if plane is not None:
+        mine = mine[(mine - plane[1]) @ plane[0] > 2 * PLANE_TOLERANCE * reach]
+    if len(mine) < 10:
+        raise DataError(f"{len(mine)} scene points on the object: too few to find it in the "
+                        "photos (give masks: --mask DIR, or photos with alpha)")
+    centre = np.median(mine, axis=0)
+    d = np.linalg.norm(mine - centre, axis=1)
+    mine = mine[d <= np.quantile(d, 0.9)]
+    centre = 0.5 * (mine.min(0) + mine.max(0))
+    return mine, (centre, 1.2 * float(np.linalg.norm(mine - centre, axis=1).max()))
 
 
 def visual_hull(cameras: list[Camera], masks: list[np.ndarray]

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from artgen.capture.frame import ObjectFrame, object_frame
+from artgen.capture.frame import ObjectFrame, object_frame, object_points
 from artgen.capture.inputs import Input, choose, recentred, shared_focal, undistorted
-from artgen.capture.masks import masks_for
+from artgen.capture.masks import auto_mask, masks_for
 from artgen.capture.photos import read_photos
 from artgen.capture.poses import Poses, Posed, from_colmap, from_transforms
 from artgen.contract import OBJECT_RADIUS
@@ -96,8 +96,7 @@ def make_capture(photos_dir: str | Path, out: str | Path, poses: str | Path | No
         if len(found.of_state(q)) < inputs:
             raise DataError(f"state {q:.2f}: {len(found.of_state(q))} photos posed, the "
                             f"model takes {inputs}")
-    masks = dict(zip([p.photo.name for p in found.posed],
-                     masks_for([p.photo for p in found.posed], mask)))
+    masks = dict(zip([p.photo.name for p in found.posed], _masks(found, mask, seed)))
     frame = object_frame([([p.camera for p in found.of_state(q)],
                            [masks[p.photo.name] for p in found.of_state(q)]) for q in states],
                          found.points, seed)
@@ -115,6 +114,17 @@ def make_capture(photos_dir: str | Path, out: str | Path, poses: str | Path | No
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return Capture(out, found, frame, views, warnings)
+
+
+def _masks(found: Poses, how: str, seed: int) -> list[np.ndarray]:
+    """Every posed photo's mask: from its alpha, a folder, or GrabCut ("auto")."""
+    if how != "auto":
+        return masks_for([p.photo for p in found.posed], how)
+    if not len(found.points):
+        raise DataError(f"--mask auto needs the scene's points, which {found.source} does "
+                        "not give (let structure from motion pose the photos, or give masks)")
+    points, sphere = object_points(found.points, [p.camera for p in found.posed], seed)
+    return [auto_mask(p.photo, p.camera, points, sphere) for p in found.posed]
 
 
 def _pick(found: Poses, frame: ObjectFrame, states: list[float], inputs: int,

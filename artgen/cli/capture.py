@@ -33,9 +33,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", required=True, help="the capture folder to write (new or empty)")
     p.add_argument("--poses", help="a transforms.json (nerfstudio) or a COLMAP sparse model "
                    "folder; default: structure from motion over the photos")
-    p.add_argument("--mask", default="alpha", metavar="alpha|DIR",
-                   help="the photos' alpha channel (default), or a folder of mask files "
-                   "(DIR/<state folder>/<photo stem>.png or DIR/<photo stem>.png)")
+    p.add_argument("--mask", default="alpha", metavar="alpha|DIR|auto",
+                   help="the photos' alpha channel (default), a folder of mask files "
+                   "(DIR/<state folder>/<photo stem>.png or DIR/<photo stem>.png), or auto "
+                   "(GrabCut seeded by the object's points: needs structure from motion)")
     p.add_argument("--size", type=whole(16, 4096), default=512,
                    help="the inputs' square size in pixels (default %(default)s, the "
                    "released model's)")
