@@ -12,7 +12,8 @@ custom-inference layout (CAPTURE/larm). PHOTOS holds a folder per state named by
 (state_0.00/ and state_1.00/, or q0/ and q1/). Poses come from --poses (a nerfstudio
 transforms.json as phone capture apps export it, or a COLMAP sparse model folder), else
 from structure from motion over the photos (pycolmap, on the CPU). Masks come from the
-photos' alpha (default) or --mask DIR (one mask file per photo). See docs/capture.md."""
+photos' alpha (default), --mask DIR (one mask file per photo) or --mask auto (GrabCut,
+seeded by the object's points). See docs/capture.md."""
 
 
 def cmd_capture(args) -> int:
