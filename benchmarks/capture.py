@@ -1,17 +1,23 @@
-"""A capture of rendered photos, scored against its truth (issue 54):
+"""Captures of rendered photos, scored against their truth (issue 54):
 
-    .venv/bin/python benchmarks/capture.py
+    .venv/bin/python benchmarks/capture.py                 # every case
+    .venv/bin/python benchmarks/capture.py --cases transforms
 
-The microwave 7128's door at q = 0 and 1, 12 hand-held photos a state at 256 px
-(artgen.capture.rendered), posed by its transforms.json in a phone's frame (a seeded
-similarity of the object's), masks from the photos' alpha: `artgen capture` of them,
-then the cameras against the truth after the best similarity (rotation, centre), the
-object frame's up, centre and radius. Written to docs/results/capture.json (tables:
-benchmarks/results_tables.py), and docs/figures/capture.png: photos, masks and the
-inputs chosen.
+The microwave 7128's door at q = 0 and 1 (artgen.capture.rendered), hand-held photos:
+"transforms": 12 a state at 256 px, cut-outs, posed by its transforms.json in a
+phone's frame (a seeded similarity of the object's); "sfm": 14 a state at 384 px on a
+textured plinth in a textured room (JPEG, noise, some shaken), posed by structure from
+motion, masks given, and `--mask auto`'s masks against the rendered ones (IoU);
+"sfm_1024": 30 a state at 1024 px, for the time structure from motion takes. Then the
+cameras against the truth after the best similarity (rotation, centre), the object
+frame's up, centre and radius. Written to docs/results/capture.json (tables:
+benchmarks/results_tables.py), and docs/figures/capture.png (from "transforms"):
+photos, masks and the inputs chosen.
 """
 from __future__ import annotations
 
+import argparse
+import json
 import sys
 import tempfile
 import time
@@ -24,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from artgen.assets.loading import load  # noqa: E402
-from artgen.capture.masks import alpha_mask  # noqa: E402
+from artgen.capture.frame import object_points  # noqa: E402
+from artgen.capture.masks import alpha_mask, auto_mask  # noqa: E402
 from artgen.capture.rendered import render_capture, score_capture  # noqa: E402
 from artgen.capture.run import make_capture  # noqa: E402
 from artgen.files import write_json  # noqa: E402
@@ -32,7 +39,7 @@ from artgen.pictures import label_rows  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results" / "capture.json"
 FIGURE = ROOT / "docs" / "figures" / "capture.png"
-OBJECT, JOINT, PER_STATE, SIZE = "7128", "joint_0", 12, 256
+OBJECT, JOINT = "7128", "joint_0"
 TILE = 96
 
 
@@ -56,27 +63,53 @@ def figure(capture) -> np.ndarray:
     return label_rows(rows)
 
 
-def main() -> None:
-    with tempfile.TemporaryDirectory(prefix="artgen-capture-") as tmp:
-        tmp = Path(tmp)
-        started = time.perf_counter()
-        truth = render_capture(load(ROOT.parent / "shared" / "partnet_mobility" / OBJECT),
-                               JOINT, tmp, per_state=PER_STATE, size=SIZE)
-        rendered_s = time.perf_counter() - started
-        started = time.perf_counter()
-        capture = make_capture(tmp / "photos", tmp / "capture",
-                               poses=tmp / "transforms.json", size=SIZE)
-        record = {"object": OBJECT, "joint": JOINT, "photos_per_state": PER_STATE,
-                  "size": SIZE, "poses": "transforms.json",
-                  "render_s": round(rendered_s, 1),
-                  "capture_s": round(time.perf_counter() - started, 1),
-                  "shape_from": capture.frame.shape_from,
-                  "up_from": capture.frame.up_from,
-                  **score_capture(tmp / "capture" / "poses.json", truth)}
+CASES = {"transforms": (12, 256, False), "sfm": (14, 384, True),
+         "sfm_1024": (30, 1024, True)}
+
+
+def run_case(name: str, tmp: Path) -> dict:
+    per_state, size, room = CASES[name]
+    started = time.perf_counter()
+    truth = render_capture(load(ROOT.parent / "shared" / "partnet_mobility" / OBJECT),
+                           JOINT, tmp, per_state=per_state, size=size, room=room)
+    rendered_s = time.perf_counter() - started
+    started = time.perf_counter()
+    capture = make_capture(tmp / "photos", tmp / "capture",
+                           poses=None if room else tmp / "transforms.json",
+                           mask=str(tmp / "masks") if room else "alpha", size=256)
+    record = {"object": OBJECT, "joint": JOINT, "photos_per_state": per_state,
+              "size": size, "poses": capture.poses.source, "room": room,
+              "render_s": round(rendered_s, 1),
+              "capture_s": round(time.perf_counter() - started, 1),
+              "reprojection_px": capture.poses.reprojection_px,
+              "shape_from": capture.frame.shape_from, "up_from": capture.frame.up_from,
+              **score_capture(tmp / "capture" / "poses.json", truth)}
+    if name == "sfm":
+        points, sphere = object_points(capture.poses.points,
+                                       [p.camera for p in capture.poses.posed])
+        ious = []
+        for p in capture.poses.posed:
+            got = auto_mask(p.photo, p.camera, points, sphere)
+            want = np.asarray(Image.open(tmp / "masks" / Path(p.photo.name).with_suffix(
+                ".png"))) > 0
+            ious.append(float((got & want).sum() / (got | want).sum()))
+        record["auto_mask_iou"] = {"median": float(np.median(ious)), "min": min(ious)}
+    if name == "transforms":
         FIGURE.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(figure(capture)).save(FIGURE)
-    write_json(RESULTS, {"rows": {"transforms.json": record}})
-    print(record)
+    return record
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    args = parser.parse_args()
+    results = json.loads(RESULTS.read_text()) if RESULTS.is_file() else {"rows": {}}
+    for name in args.cases:
+        with tempfile.TemporaryDirectory(prefix="artgen-capture-") as tmp:
+            results["rows"][name] = run_case(name, Path(tmp))
+        print(name, results["rows"][name], flush=True)
+        write_json(RESULTS, results)
 
 
 if __name__ == "__main__":

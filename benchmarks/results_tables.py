@@ -392,16 +392,22 @@ def capture_table() -> list[str]:
     r = _load("capture")
     if r is None:
         return _missing("capture.py")
-    rows = [[name, f"{x['object']} {x['joint']}", f"{x['photos_per_state']} x {x['size']} px",
-             f"{x['posed']:.0%}", f"{x['rotation_deg']['median']:.2g} / "
-             f"{x['rotation_deg']['max']:.2g}",
-             f"{x['centre_error']['median']:.2g} / {x['centre_error']['max']:.2g}",
-             f"{x['up_deg']:.2f} ({x['up_from']})",
-             f"{x['object_centre_error']:.1%} / {x['object_radius_error']:.1%} "
-             f"({x['shape_from']})", x["capture_s"]] for name, x in r["rows"].items()]
-    return _table(["poses from", "object", "photos a state", "posed",
+    rows = []
+    for name, x in r["rows"].items():
+        iou = x.get("auto_mask_iou")
+        rows.append([name, x["poses"], f"{x['photos_per_state']} x {x['size']} px"
+                     + (", room" if x.get("room") else ""), f"{x['posed']:.0%}",
+                     f"{x['rotation_deg']['median']:.2g} / {x['rotation_deg']['max']:.2g}",
+                     f"{x['centre_error']['median']:.2g} / {x['centre_error']['max']:.2g}",
+                     f"{x['up_deg']:.2f} ({x['up_from']})",
+                     f"{x['object_centre_error']:.0%} / {x['object_radius_error']:.0%}"
+                     + (" (holds it)" if x["holds_object"] else " (LEAVES it)"),
+                     "-" if iou is None else f"{iou['median']:.2f} (min {iou['min']:.2f})",
+                     x["capture_s"]])
+    return _table(["case", "poses", "photos a state", "posed",
                    "rotation error deg: median / max", "centre error: median / max",
-                   "up error deg", "sphere centre / radius error", "capture s"], rows)
+                   "up error deg", "sphere: centre / radius error", "auto mask IoU",
+                   "capture s"], rows)
 
 
 CAPTURE_DOC = ROOT / "docs" / "capture.md"
