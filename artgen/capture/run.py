@@ -66,11 +66,11 @@ class Capture:
         return "\n".join(lines + [f"  warning: {w}" for w in self.warnings])
 
 
-def load_poses(photos, poses: str | Path | None) -> Poses:
+def load_poses(photos, poses: str | Path | None, seed: int = 0) -> Poses:
     """The capture's poses: a transforms.json, a COLMAP model folder, or SfM (None)."""
     if poses is None:
         from artgen.capture.sfm import structure_from_motion
-        return structure_from_motion(photos)
+        return structure_from_motion(photos, seed=seed)
     poses = Path(poses)
     if poses.is_file():
         return from_transforms(poses, photos)
@@ -89,7 +89,7 @@ def make_capture(photos_dir: str | Path, out: str | Path, poses: str | Path | No
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"{out}: exists and is not an empty folder")
     photos = read_photos(photos_dir)
-    found = load_poses(photos, poses)
+    found = load_poses(photos, poses, seed)
     states = sorted({p.q for p in photos})
     warnings = []
     for q in states:

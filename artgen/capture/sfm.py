@@ -20,10 +20,11 @@ from artgen.errors import DataError
 MAX_SIDE = 1600           # pixels: photos are given to SIFT at most this large
 
 
-def structure_from_motion(photos: list[Photo], threads: int = -1) -> Poses:
+def structure_from_motion(photos: list[Photo], threads: int = -1, seed: int = 0) -> Poses:
     """:class:`Poses` of `photos` by pycolmap (see the module docstring)."""
     import pycolmap
     pycolmap.logging.minloglevel = 2            # COLMAP's progress lines: errors only
+    pycolmap.set_random_seed(seed)              # its RANSAC (threads still vary a little)
     with tempfile.TemporaryDirectory(prefix="artgen-sfm-") as tmp:
         images, database = Path(tmp) / "images", Path(tmp) / "database.db"
         for photo in photos:

@@ -4,12 +4,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from artgen.errors import storage_error
+
+#: set by `artgen.cli.main`'s Ctrl-C handler, so a Ctrl-C that a library swallowed (a
+#: server's start catching everything) still stops a command that waits
+INTERRUPTED = threading.Event()
 
 
 def fmt(v, digits: int = 3) -> str:

@@ -8,6 +8,7 @@ import threading
 
 from artgen import __version__
 from artgen.cli import assets, build, capture, data, larm, recon, view
+from artgen.cli.common import INTERRUPTED
 from artgen.errors import STORAGE_ERRNOS, ArtgenError, Terminated
 
 
@@ -29,6 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     on_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if on_main else None
+    INTERRUPTED.clear()
+    interrupt = signal.signal(signal.SIGINT, _interrupt) if on_main else None
     try:
         return args.func(args)
     except Terminated:
@@ -49,6 +52,14 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if on_main:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+            signal.signal(signal.SIGINT, signal.default_int_handler if interrupt is None
+                          else interrupt)
+
+
+def _interrupt(signum, frame) -> None:
+    """Ctrl-C: KeyboardInterrupt, as Python's own, and remembered (INTERRUPTED)."""
+    INTERRUPTED.set()
+    raise KeyboardInterrupt
 
 
 def _terminate(signum, frame) -> None:

@@ -5,7 +5,7 @@ import sys
 import time
 from pathlib import Path
 
-from artgen.cli.common import whole
+from artgen.cli.common import INTERRUPTED, whole
 from artgen.errors import UsageError
 
 HELP = """Look at a sample in 3D: its cameras as frusta with their views, its depth lifted
@@ -51,9 +51,12 @@ def cmd_view(args) -> int:
     from artgen.view.server import ObjectViewer, Viewer
     viewer = (ObjectViewer(source, args.host, args.port) if _is_object(source) else
               Viewer(source, args.key, args.host, args.port, args.stride))
+    if INTERRUPTED.is_set():            # a Ctrl-C that the server's start swallowed
+        viewer.stop()
+        raise KeyboardInterrupt
     print(f"artgen view: {viewer.url} (Ctrl-C stops it)", flush=True)
     try:
-        while True:
+        while not INTERRUPTED.is_set():
             time.sleep(1.0)
     except KeyboardInterrupt:
         pass
