@@ -107,9 +107,10 @@ class S3Server:
         import time
         from pathlib import Path
         self.log = tempfile.NamedTemporaryFile(prefix="moto-", suffix=".log")
-        self.process = subprocess.Popen(
+        self.process = subprocess.Popen(         # its own session: a signal to the test
             [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", "0"],
-            stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, **server_env})
+            stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, **server_env},
+            start_new_session=True)               # run's process group does not reach it
         deadline = time.monotonic() + 30
         while not (said := re.search(rb"Running on http://127\.0\.0\.1:(\d+)",
                                      Path(self.log.name).read_bytes())):
@@ -130,6 +131,14 @@ class S3Server:
             "AWS_ENDPOINT_URL"], key="test", secret="test")
 
     def stop(self) -> None:
+        """Stop the server; one that had died already says so, with its log's tail (a
+        server lost in the middle of a module fails every test after it)."""
+        import sys
+        from pathlib import Path
+        if self.process.poll() is not None:
+            tail = Path(self.log.name).read_text(errors="replace")[-2000:]
+            print(f"moto on port {getattr(self, 'port', '?')} had exited "
+                  f"({self.process.returncode}): {tail}", file=sys.stderr)
         self.process.terminate()
         self.process.wait(10)
         self.log.close()
