@@ -135,6 +135,8 @@ class S3Server:
         server lost in the middle of a module fails every test after it)."""
         import sys
         from pathlib import Path
+        if self.log.closed:                       # stopped already (a test took it away)
+            return
         if self.process.poll() is not None:
             tail = Path(self.log.name).read_text(errors="replace")[-2000:]
             print(f"moto on port {getattr(self, 'port', '?')} had exited "
