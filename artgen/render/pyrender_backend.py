@@ -92,7 +92,6 @@ class PyrenderRenderer(Renderer):
                                      "libegl-mesa0 libgl1-mesa-dri libgles2)") from exc
         self._pr = pyrender
         self._cached: tuple | None = None   # (scene, pr.Scene, link nodes, label nodes)
-        self._radius: tuple | None = None   # (scene, its radius)
 
     def version(self) -> str:
         return self._pr.__version__
@@ -162,18 +161,12 @@ class PyrenderRenderer(Renderer):
             prs.set_pose(node, pose)
         dist = float(np.linalg.norm(camera.c2w[:3, 3]))
         # the object (or a room around it), and the look-at jitter
-        reach = max(OBJECT_RADIUS, self._reach(scene)) + LOOK_AT_MARGIN
+        reach = max(OBJECT_RADIUS, scene.radius) + LOOK_AT_MARGIN
         near, far = max(1e-3, dist - reach), dist + reach
         cam = self._pr.IntrinsicsCamera(camera.fx, camera.fy, camera.cx, camera.cy, near, far)
         for old in list(prs.camera_nodes):
             prs.remove_node(old)
         prs.add(cam, pose=camera.c2w @ CV_TO_GL)
-
-    def _reach(self, scene: Scene) -> float:
-        """`scene.radius`, kept for the scene uploaded last."""
-        if self._radius is None or self._radius[0] is not scene:
-            self._radius = (scene, scene.radius)
-        return self._radius[1]
 
     def colour(self, prs, labels, width: int, height: int) -> np.ndarray:
         """(H, W, 3) uint8 from the lit, multisampled colour pass."""

@@ -8,6 +8,7 @@ views of a variant see the same illumination (what multi-view training assumes).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +132,7 @@ class Scene:
     background: tuple[int, int, int] = (255, 255, 255)
     held: dict[str, float] = field(default_factory=dict)   # q of the held other joints
 
-    @property
+    @cached_property
     def radius(self) -> float:
         """The farthest vertex from the origin at zero configuration (an object is
         within 0.5; a scene with a room around it is not)."""
