@@ -151,13 +151,18 @@ def test_a_recipe_builds_infinigen_objects_with_labels_true_to_the_urdf(door, tm
     from artgen.render.plan import CameraConfig, PlanConfig
     from artgen.render.raycast import depth_disagreement
     from artgen.shards.folder import BuildFolder
-    shutil.copytree(door, tmp_path / "build" / "objects" / door.name)
-    kept = (tmp_path / "build" / "objects" / door.name / "mobility.urdf").stat().st_mtime_ns
+    from artgen.builder.bookkeeping import claim
+    from artgen.shards.staging import Staging
     recipe = parse_recipe({"name": "infinigen", "objects": {
         "source": "infinigen", "factories": ["door"]}, "joints": {"types": ["revolute"]},
         "variants": {"per_joint": 1}, "plan": {"views": 4, "camera": {"width": 64,
                                                                        "height": 64}},
         "split": {"test_share": 0.0}}, "r.toml")
+    # an interrupted build as one leaves it: stamped with its recipe, the object generated
+    (tmp_path / "build").mkdir()
+    claim(Staging(tmp_path / "build"), recipe, str(tmp_path / "build"))
+    shutil.copytree(door, tmp_path / "build" / "objects" / door.name)
+    kept = (tmp_path / "build" / "objects" / door.name / "mobility.urdf").stat().st_mtime_ns
     summary = Build(recipe, tmp_path / "build").run(progress=False)
     assert summary.samples == 1 and not summary.failures
     built = tmp_path / "build" / "objects" / door.name / "mobility.urdf"
