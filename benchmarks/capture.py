@@ -10,14 +10,18 @@ textured plinth in a textured room (JPEG, noise, some shaken), posed by structur
 motion, masks given, and `--mask auto`'s masks against the rendered ones (IoU);
 "sfm_1024": 30 a state at 1024 px, for the time structure from motion takes. Then the
 cameras against the truth after the best similarity (rotation, centre), the object
-frame's up, centre and radius. Written to docs/results/capture.json (tables:
-benchmarks/results_tables.py), and docs/figures/capture.png (from "transforms"):
-photos, masks and the inputs chosen.
+frame's up, centre and radius; and the photo checks of the room cases against what was
+done to the photos (the shaken ones flagged blurred? the true masks agreeing with the
+points, one moved off the object not). Written to docs/results/capture.json (tables:
+benchmarks/results_tables.py), docs/figures/capture.png (from "transforms"): photos,
+masks and the inputs chosen, and docs/figures/capture_report.png (from "sfm"): the
+report's contact sheet.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -30,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from artgen.assets.loading import load  # noqa: E402
+from artgen.capture.checks import mask_agreements  # noqa: E402
 from artgen.capture.frame import object_points  # noqa: E402
 from artgen.capture.masks import alpha_mask, auto_mask  # noqa: E402
 from artgen.capture.rendered import render_capture, score_capture  # noqa: E402
@@ -39,6 +44,7 @@ from artgen.pictures import label_rows  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results" / "capture.json"
 FIGURE = ROOT / "docs" / "figures" / "capture.png"
+REPORT_FIGURE = ROOT / "docs" / "figures" / "capture_report.png"
 OBJECT, JOINT = "7128", "joint_0"
 TILE = 96
 
@@ -63,6 +69,29 @@ def figure(capture) -> np.ndarray:
     return label_rows(rows)
 
 
+def photo_checks(capture, truth, masks: Path) -> dict:
+    """The checks against the truth: the shaken photos and those flagged blurred, the
+    sharpness of each kind, the true masks' agreement with the points, and that of one
+    mask per state moved a quarter of the photo sideways (the worst of them)."""
+    shaken = set(truth.blurred)
+    flagged = {c.name for c in capture.checks if c.blurred}
+    sharp = {c.name: c.sharpness for c in capture.checks}
+    agree = [c.mask_agreement for c in capture.checks if c.mask_agreement is not None]
+    moved = []
+    for q in sorted({p.photo.q for p in capture.poses.posed}):
+        group = capture.poses.of_state(q)
+        given = [np.asarray(Image.open(masks / Path(p.photo.name).with_suffix(".png"))) > 0
+                 for p in group]
+        given[0] = np.roll(given[0], given[0].shape[1] // 4, axis=1)
+        moved.append(mask_agreements(group, given, capture.poses.points)[0])
+    return {"shaken": len(shaken), "flagged": len(flagged), "both": len(shaken & flagged),
+            "sharpness_shaken_max": max((sharp[n] for n in shaken), default=None),
+            "sharpness_sharp_min": min(v for n, v in sharp.items() if n not in shaken),
+            "mask_agreement_min": min(agree) if agree else None,
+            "moved_mask_agreement_max": max((m for m in moved if m is not None),
+                                            default=None)}
+
+
 CASES = {"transforms": (12, 256, False), "sfm": (14, 384, True),
          "sfm_1024": (30, 1024, True)}
 
@@ -84,7 +113,10 @@ def run_case(name: str, tmp: Path) -> dict:
               "reprojection_px": capture.poses.reprojection_px,
               "shape_from": capture.frame.shape_from, "up_from": capture.frame.up_from,
               **score_capture(tmp / "capture" / "poses.json", truth)}
+    if room:
+        record["checks"] = photo_checks(capture, truth, tmp / "masks")
     if name == "sfm":
+        shutil.copy(tmp / "capture" / "report" / "photos.png", REPORT_FIGURE)
         points, sphere = object_points(capture.poses.points,
                                        [p.camera for p in capture.poses.posed])
         ious = []

@@ -410,8 +410,42 @@ def capture_table() -> list[str]:
                    "capture s"], rows)
 
 
+def capture_checks_table() -> list[str]:
+    r = _load("capture")
+    if r is None:
+        return _missing("capture.py")
+    rows = []
+    for name, x in r["rows"].items():
+        c = x.get("checks")
+        if c is None:
+            continue
+
+        def num(v, fmt="{:.0f}"):
+            return "-" if v is None else fmt.format(v)
+        rows.append([name, f"{x['photos_per_state']} x {x['size']} px",
+                     c["shaken"], c["flagged"], c["both"],
+                     num(c["sharpness_shaken_max"]), num(c["sharpness_sharp_min"]),
+                     num(c["mask_agreement_min"], "{:.2f}"),
+                     num(c["moved_mask_agreement_max"], "{:.2f}")])
+    return _table(["case", "photos a state", "shaken", "flagged blurred", "both",
+                   "sharpness: shaken max", "sharp min", "true masks' agreement: min",
+                   "a moved mask's agreement: max"], rows)
+
+
+def larm_capture_reader_table() -> list[str]:
+    r = _load("larm_capture_reader")
+    if r is None:
+        return _missing("larm_capture_reader.py")
+    return _table(["LARM", "inputs read", "images: largest difference",
+                   "c2w: largest difference", "fx fy cx cy: largest difference", "q"],
+                  [[r["larm_commit"], f"{r['inputs_read']} at {r['size']} px",
+                    f"{r['image_max_diff']:.1e}", f"{r['c2w_max_diff']:.1e}",
+                    f"{r['fxfycxcy_max_diff']:.1e}", "same" if r["q_agree"] else "DIFFER"]])
+
+
 CAPTURE_DOC = ROOT / "docs" / "capture.md"
-CAPTURE_TABLES = {"capture": capture_table}
+CAPTURE_TABLES = {"capture": capture_table, "capture_checks": capture_checks_table,
+                  "larm_capture_reader": larm_capture_reader_table}
 LARM_DOC = ROOT / "docs" / "larm.md"
 LARM_TABLES = {"larm_official": larm_official_table,
                "larm_released_test": larm_released_test_table}

@@ -178,3 +178,27 @@ def matconvnet_file(path, features) -> None:
         else:
             layers[0, i] = {"name": f"layer{i}", "type": type(module).__name__.lower()}
     scipy.io.savemat(str(path), {"layers": layers})
+
+
+def free_port() -> int:
+    """A port on 127.0.0.1 free a moment ago (a viewer refuses one taken since)."""
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def tiny_checkpoint(path, size: int = 64):
+    """An untrained LARM checkpoint at `path` (width 32, one layer, `size` px, seed 0):
+    the plumbing of whatever takes a checkpoint, in a second."""
+    import torch
+
+    from artgen.larm import checkpoint
+    from artgen.larm.config import ModelConfig, parse_config
+    from artgen.larm.model import LARM
+    config = parse_config({"model": {"width": 32, "layers": 1, "heads": 4},
+                           "data": {"size": size}})
+    torch.manual_seed(0)
+    checkpoint.save(path, {"model": LARM(ModelConfig(width=32, layers=1, heads=4)).state_dict(),
+                           "config": config.record(), "step": 0})
+    return path

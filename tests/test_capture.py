@@ -51,6 +51,114 @@ def test_the_cameras_come_back_in_the_object_frame(captured):
     assert record["photos_frame"]["up_from"] == "cameras"
 
 
+def test_the_report_shows_every_photo_its_camera_and_the_sphere(captured, tmp_path):
+    """report.html names the posed photos per state; its contact sheet has a tile per
+    photo; poses.json carries each photo's checks; `artgen view --screenshot` of the
+    capture draws the cameras and the sphere (blue) around the middle of the picture."""
+    from artgen.capture.report import COLUMNS, LABEL, TILE
+    from artgen.capture.scene import capture_scene
+    from artgen.cli.main import main
+    capture, out, truth = captured
+    page = (out / "report.html").read_text()
+    assert "20 photos posed by transforms.json, 0 not" in page
+    assert "report/photos.png" in page and "report/scene.png" in page
+    sheet = Image.open(out / "report" / "photos.png")
+    rows = sum(-(-len(capture.poses.of_state(q)) // COLUMNS) for q in (0.0, 1.0))
+    assert sheet.height == rows * (TILE + LABEL + 4)
+    record = json.loads((out / "poses.json").read_text())
+    assert all(v["sharpness"] > 0 and v["mask_agreement"] is None for v in record["views"])
+    assert record["warnings"] == capture.warnings
+    scene = capture_scene(out)
+    assert len(scene.cameras) == 20 and scene.sphere and not len(scene.cloud.xyz)
+    shot = tmp_path / "scene.png"
+    assert main(["view", str(out), "--screenshot", str(shot)]) == 0
+    picture = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    blue = (picture[..., 2] > 180) & (picture[..., 0] < 120)
+    v, u = np.nonzero(blue)
+    h, w = picture.shape[:2]
+    assert len(u) > 500 and abs(u.mean() - w / 2) < 0.1 * w and abs(v.mean() - h / 2) < 0.1 * h
+    # served: every photo's frustum, those of the slider's state shown
+    from helpers import free_port
+
+    from artgen.capture.scene import CaptureScenes
+    from artgen.view.server import Viewer
+    viewer = Viewer(CaptureScenes(out), port=free_port())
+    try:
+        assert len(viewer.shown.frusta) == 20 and not viewer.shown.error
+        viewer.q.value = 0.9
+        viewer._refresh()
+        shown = [scene.cameras[i].q for i, f in viewer.shown.frusta.items() if f.visible]
+        assert shown == [1.0] * 10
+    finally:
+        viewer.stop()
+
+
+def test_a_capture_runs_through_a_checkpoint_into_views_and_an_asset(captured, tmp_path,
+                                                                    capsys):
+    """The chain: a capture's inputs into `larm infer --images` (a tiny untrained
+    checkpoint: the plumbing) and `artgen eval CAPTURE --checkpoint` (joint, meshes,
+    URDF; not scored: no truth); the URDF loads and names the estimated joint."""
+    pytest.importorskip("torch")
+    from helpers import tiny_checkpoint
+
+    from artgen.assets.loading import load
+    from artgen.cli.main import main
+    capture, out, truth = captured
+    ckpt = tiny_checkpoint(tmp_path / "tiny.pt")
+    assert main(["larm", "infer", str(ckpt), "--images", str(out), "--q", "0.5",
+                 "--sweep", "3", "--out", str(tmp_path / "pred")]) == 0
+    assert Image.open(tmp_path / "pred" / "rgb.png").size == (128, 128)   # the inputs'
+    assert Image.open(tmp_path / "pred" / "sweep.gif").n_frames == 3
+    assert main(["eval", str(out), "--checkpoint", str(ckpt), "--states", "3",
+                 "--points", "2000", "--out", str(tmp_path / "rec")]) == 0
+    results = json.loads((tmp_path / "rec" / "results.json").read_text())
+    assert not results["rows"] and len(results["captures"]) == 1
+    made = results["captures"][0]
+    asset = load(Path(made["asset"]))
+    assert made["estimate"]["type"] in ("revolute", "prismatic")
+    assert any(j.type == made["estimate"]["type"] for j in asset.joints.values())
+    capsys.readouterr()
+    assert main(["eval", str(out), "--out", str(tmp_path / "no")]) == 2
+    assert "a capture is reconstructed from a checkpoint's views" in capsys.readouterr().err
+
+
+def _write_colmap_text(folder: Path, posed) -> None:
+    """A COLMAP text model of `posed` (PINHOLE cameras, no points), as COLMAP writes one."""
+    from scipy.spatial.transform import Rotation
+    folder.mkdir()
+    cameras, images = [], []
+    for i, p in enumerate(posed, 1):
+        c = p.camera
+        cameras.append(f"{i} PINHOLE {c.width} {c.height} {c.fx} {c.fy} {c.cx} {c.cy}")
+        w2c = np.linalg.inv(c.c2w)
+        x, y, z, w = Rotation.from_matrix(w2c[:3, :3]).as_quat()
+        t = w2c[:3, 3]
+        images += [f"{i} {w} {x} {y} {z} {t[0]} {t[1]} {t[2]} {i} {p.photo.name}", ""]
+    (folder / "cameras.txt").write_text("\n".join(cameras) + "\n")
+    (folder / "images.txt").write_text("\n".join(images) + "\n")
+    (folder / "points3D.txt").write_text("")
+
+
+def test_a_colmap_model_gives_the_cameras_a_transforms_json_gives(captured, tmp_path):
+    """The same poses as a COLMAP sparse model (text) and as a transforms.json: the
+    same normalized cameras (to rounding), so either way in is the same capture."""
+    pytest.importorskip("pycolmap")
+    from artgen.capture.photos import read_photos
+    from artgen.capture.poses import from_transforms
+    capture, out, truth = captured
+    photos_dir = Path(json.loads((out / "poses.json").read_text())["photos"])
+    posed = from_transforms(photos_dir.parent / "transforms.json",
+                            read_photos(photos_dir)).posed
+    _write_colmap_text(tmp_path / "sparse", posed)
+    again = make_capture(photos_dir, tmp_path / "c", poses=tmp_path / "sparse", size=128)
+    assert again.poses.source == "colmap" and len(again.poses.posed) == 20
+    mine = {v["image"]: v for v in json.loads((out / "poses.json").read_text())["views"]}
+    theirs = json.loads((tmp_path / "c" / "poses.json").read_text())["views"]
+    for v in theirs:
+        assert np.allclose(v["c2w"], mine[v["image"]]["c2w"], atol=1e-5)
+        assert np.allclose(v["fxfycxcy"], mine[v["image"]]["fxfycxcy"], atol=1e-6)
+
+
 def test_the_inputs_are_three_a_state_looking_at_the_object_upright(captured):
     """3 + 3 inputs by K-means, as `larm infer --images` reads them: square, one K,
     the object's centre on the principal point, image up along the object's up (the
@@ -188,6 +296,28 @@ def test_structure_from_motion_poses_a_capture_in_a_room(partnet_root, tmp_path)
     assert capture.frame.up_from == "support plane" and score["up_deg"] < 3
     assert score["holds_object"]
     assert capture.poses.reprojection_px is not None and capture.poses.reprojection_px < 2
+    assert all(p.reprojection_px is not None and p.reprojection_px < 2
+               for p in capture.poses.posed)
+    # the shaken photos are the blurred ones, and none is an input
+    blurred = {c.name for c in capture.checks if c.blurred}
+    assert blurred == set(truth.blurred) and blurred
+    assert not blurred & {v.name for v in capture.inputs}
+    assert sum(f"{name}: blurred" in w for w in capture.warnings for name in blurred) \
+        == len(blurred)
+    # the true masks agree with the points; one moved off the object does not, and is
+    # named; the object's points lie in its sphere
+    from artgen.capture.checks import MASK_AGREEMENT, mask_agreements
+    assert all(c.mask_agreement is None or c.mask_agreement >= MASK_AGREEMENT
+               for c in capture.checks)
+    group = capture.poses.of_state(0.0)
+    masks = [np.asarray(Image.open(tmp_path / "masks" / Path(p.photo.name).with_suffix(
+        ".png"))) > 0 for p in group]
+    masks[2] = np.roll(masks[2], masks[2].shape[1] // 4, axis=1)
+    agree = mask_agreements(group, masks, capture.poses.points)
+    assert agree[2] < 0.6 and min(a for k, a in enumerate(agree) if k != 2) >= MASK_AGREEMENT
+    from artgen.capture.scene import read_points
+    xyz, rgb = read_points(tmp_path / "capture")
+    assert len(xyz) >= 30 and np.mean(np.linalg.norm(xyz, axis=1) <= 0.51) > 0.98
     # --mask auto on the same poses: GrabCut seeded by the object's points, against the
     # rendered foreground (a median IoU of 0.68-0.82 on this capture from run to run:
     # the poses move a little with COLMAP's threads; the target is 0.9; a mask of the

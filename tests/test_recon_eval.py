@@ -95,11 +95,8 @@ def test_multi_part_object_door_and_drawer_together(objects, pyrender_renderer, 
 
 @pytest.mark.slow
 def test_eval_cli_with_the_oracle_and_with_a_tiny_checkpoint(tmp_path, capsys):
-    torch = pytest.importorskip("torch")
+    pytest.importorskip("torch")
     from artgen.cli.main import main
-    from artgen.larm import checkpoint
-    from artgen.larm.config import ModelConfig, parse_config
-    from artgen.larm.model import LARM
     spec = next(s for s in builtin_specs() if s.name == "trash_can").path
     transformers = pytest.importorskip("transformers")
     clip_dir = tmp_path / "clip"          # a tiny random CLIP vision model: the plumbing
@@ -117,13 +114,8 @@ def test_eval_cli_with_the_oracle_and_with_a_tiny_checkpoint(tmp_path, capsys):
     assert 0.5 < results["rows"][0]["appearance_clip"] <= 1.0 + 1e-6
     # an untrained checkpoint runs end to end and is scored as what it is (the plumbing:
     # 128 px views, 3 states)
-    config = parse_config({"model": {"width": 32, "layers": 1, "heads": 4},
-                           "data": {"size": 64}})
-    torch.manual_seed(0)
-    ckpt = tmp_path / "tiny.pt"
-    checkpoint.save(ckpt, {"model": LARM(ModelConfig(width=32, layers=1, heads=4)).state_dict(),
-                           "config": config.record(), "step": 0})
-    from helpers import lpips_files
+    from helpers import lpips_files, tiny_checkpoint
+    ckpt = tiny_checkpoint(tmp_path / "tiny.pt")
     _, backbone, linear = lpips_files(tmp_path)
     assert main(["eval", str(spec), "--points", "5000", "--checkpoint", str(ckpt),
                  "--size", "128", "--states", "3",

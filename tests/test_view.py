@@ -5,7 +5,6 @@ blank page), refuses a busy port, stops and frees its port, and a bad sample or 
 is one line while the viewer goes on."""
 import json
 import shutil
-import socket
 import subprocess
 
 import numpy as np
@@ -18,6 +17,7 @@ from artgen.errors import DataError, UsageError
 from artgen.shards.folder import BuildFolder
 from artgen.shards.tar import read_tar, write_tar
 from artgen.view.glyphs import PART_COLOUR, rotate, sample_scene, scene_of
+from helpers import free_port
 from shared_builds import shared_build
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -33,12 +33,6 @@ def the_sample(build):
     key = b.index()[0].key
     meta, members = b.sample(key)
     return b, key, meta, members
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_the_scene_holds_every_camera_and_one_point_per_foreground_pixel(paired):

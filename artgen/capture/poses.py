@@ -40,6 +40,7 @@ class Posed:
     photo: Photo
     camera: Camera
     distortion: tuple[float, float, float, float] = NO_DISTORTION
+    reprojection_px: float | None = None     # its points' mean reprojection error
 
 
 @dataclass
@@ -50,6 +51,7 @@ class Poses:
     unposed: list[Photo]
     source: str                              # transforms.json | colmap | sfm
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    colours: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
     reprojection_px: float | None = None     # the mean reprojection error, where known
     metric: bool = False                     # whether its units are metres
 
@@ -173,12 +175,25 @@ def colmap_poses(model, photos: list[Photo], where: str, source: str,
         fx, fy, cx, cy, distortion = _colmap_intrinsics(camera, where)
         c2w = np.linalg.inv(w2c)
         posed.append(Posed(photo, Camera(c2w, fx, fy, cx, cy, photo.width, photo.height),
-                           distortion))
+                           distortion, _image_error(model, image)))
         taken.add(photo.name)
-    points = np.array([p.xyz for p in model.points3D.values()]).reshape(-1, 3)
-    errors = [p.error for p in model.points3D.values()]
+    found = list(model.points3D.values())
+    points = np.array([p.xyz for p in found]).reshape(-1, 3)
+    colours = np.array([p.color for p in found], np.uint8).reshape(-1, 3)
+    errors = [p.error for p in found]
     return Poses(posed, [p for p in photos if p.name not in taken], source, points,
-                 float(np.mean(errors)) if errors else None)
+                 colours, float(np.mean(errors)) if errors else None)
+
+
+def _image_error(model, image) -> float | None:
+    """The mean distance in pixels between an image's keypoints and its 3D points'
+    projections (None: it sees none)."""
+    errors = []
+    for point in image.get_observation_points2D():
+        xy = image.project_point(model.points3D[point.point3D_id].xyz)
+        if xy is not None:
+            errors.append(float(np.linalg.norm(np.asarray(xy) - np.asarray(point.xy))))
+    return float(np.mean(errors)) if errors else None
 
 
 def _colmap_intrinsics(camera, where: str):

@@ -43,6 +43,7 @@ class Truth:
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))  # of the object's
     radius: float = 0.5           # vertices at the captured states: what photos can show
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # those vertices
+    blurred: list[str] = field(default_factory=list)      # photos shaken as they were taken
 
     def to_phone(self, camera: Camera) -> Camera:
         c2w = np.eye(4)
@@ -103,10 +104,12 @@ def render_capture(obj, joint: str, out: str | Path, states=(0.0, 1.0), per_stat
         path.parent.mkdir(parents=True, exist_ok=True)
         if room:
             path = path.with_suffix(".jpg")
-            Image.fromarray(as_photographed(rendered.rgb[k], rng)).save(path, quality=90)
+            photo, shaken = as_photographed(rendered.rgb[k], rng)
+            Image.fromarray(photo).save(path, quality=90)
             (out / "masks" / name).parent.mkdir(parents=True, exist_ok=True)
             Image.fromarray(fg).save(out / "masks" / name)
             name = str(Path(name).with_suffix(".jpg"))
+            truth.blurred += [name] if shaken else []
         else:
             path.write_bytes(encode_png(np.dstack([rendered.rgb[k], fg])))
         truth.cameras[name] = view.camera
@@ -117,6 +120,7 @@ def render_capture(obj, joint: str, out: str | Path, states=(0.0, 1.0), per_stat
         "object": obj.name, "joint": joint, "scale": truth.scale,
         "rotation": rotation.tolist(), "offset": truth.offset.tolist(),
         "sphere": {"centre": centre.tolist(), "radius": truth.radius},
+        "blurred": truth.blurred,
         "cameras": {n: c.record() for n, c in truth.cameras.items()}}, indent=1))
     return truth
 
@@ -185,12 +189,13 @@ def in_room(obj, rng: np.random.Generator):
                              dict(obj.meta), list(obj.warnings))
 
 
-def as_photographed(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def as_photographed(rgb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
     """A render as a phone's photo: sensor noise, and one photo in four blurred by a
-    short hand shake (a line kernel at a random angle)."""
+    short hand shake (a line kernel at a random angle); and whether it was."""
     import cv2
     out = rgb.astype(np.float32) + rng.normal(0, 3.0, rgb.shape)
-    if rng.random() < 0.25:
+    shaken = bool(rng.random() < 0.25)
+    if shaken:
         length = int(rng.integers(3, 7))
         kernel = np.zeros((length, length), np.float32)
         kernel[length // 2] = 1.0 / length
@@ -198,7 +203,7 @@ def as_photographed(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
                                        float(rng.uniform(0, 180)), 1.0)
         kernel = cv2.warpAffine(kernel, turn, (length, length))
         out = cv2.filter2D(out, -1, kernel / max(kernel.sum(), 1e-6))
-    return np.clip(out, 0, 255).astype(np.uint8)
+    return np.clip(out, 0, 255).astype(np.uint8), shaken
 
 
 def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:

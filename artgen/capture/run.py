@@ -6,9 +6,14 @@ cut the model's inputs (:mod:`inputs`), write the folder. The folder::
 
     CAPTURE/cameras.json      the 3 + 3 inputs, as `artgen larm infer --images` reads
     CAPTURE/images/           those inputs, square, on white
-    CAPTURE/poses.json        every posed photo (its name, c2w, fxfycxcy, q, size) in the
-                              object frame, the photos not posed, the object's sphere
-                              and the similarity from the photos' frame
+    CAPTURE/poses.json        every posed photo (its name, c2w, fxfycxcy, q, size, its
+                              reprojection error, sharpness and mask agreement) in the
+                              object frame, the photos not posed, the object's sphere,
+                              the similarity from the photos' frame, the warnings
+    CAPTURE/points.ply        the object's points from structure from motion (those its
+                              masks hold), in the object frame, coloured
+    CAPTURE/report.html       the report a person reads (:mod:`report`), its pictures in
+                              CAPTURE/report/
     CAPTURE/larm/             with `larm`: LARM's custom-inference layout
                               (meta_{q:.2f}.json, color_{q:.2f}_in_{i:02d}.png)
 
@@ -26,11 +31,19 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from artgen.capture.checks import (
+    PhotoCheck,
+    check_photos,
+    points_in_masks,
+    warnings_of,
+)
 from artgen.capture.frame import ObjectFrame, object_frame, object_points
 from artgen.capture.inputs import Input, choose, recentred, shared_focal, undistorted
 from artgen.capture.masks import auto_mask, masks_for
 from artgen.capture.photos import read_photos
 from artgen.capture.poses import Poses, Posed, from_colmap, from_transforms
+from artgen.capture.report import write_report
+from artgen.capture.scene import POINTS, POSES
 from artgen.contract import OBJECT_RADIUS
 from artgen.errors import DataError, UsageError
 from artgen.imageio import encode_png
@@ -48,6 +61,7 @@ class Capture:
     poses: Poses
     frame: ObjectFrame
     inputs: list[Input]
+    checks: list[PhotoCheck] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
@@ -63,6 +77,7 @@ class Capture:
                 if missing else ""))
         lines.append(f"  object frame: up from the {self.frame.up_from}, radius "
                      f"{self.frame.radius:.3g} photo units (scale {self.frame.scale:.4g})")
+        lines.append(f"  report: {self.out / 'report.html'}")
         return "\n".join(lines + [f"  warning: {w}" for w in self.warnings])
 
 
@@ -91,7 +106,6 @@ def make_capture(photos_dir: str | Path, out: str | Path, poses: str | Path | No
     photos = read_photos(photos_dir)
     found = load_poses(photos, poses, seed)
     states = sorted({p.q for p in photos})
-    warnings = []
     for q in states:
         if len(found.of_state(q)) < inputs:
             raise DataError(f"state {q:.2f}: {len(found.of_state(q))} photos posed, the "
@@ -100,20 +114,25 @@ def make_capture(photos_dir: str | Path, out: str | Path, poses: str | Path | No
     frame = object_frame([([p.camera for p in found.of_state(q)],
                            [masks[p.photo.name] for p in found.of_state(q)]) for q in states],
                          found.points, seed)
-    picked = _pick(found, frame, states, inputs, chosen, seed)
+    checks = check_photos(found, masks)
+    blurred = {c.name for c in checks if c.blurred}
+    picked = _pick(found, frame, states, inputs, chosen, blurred, seed)
     focal = shared_focal([frame.camera(p.camera) for p in picked], size)
     views = [_input(p, masks[p.photo.name], frame, focal, size) for p in picked]
-    warnings += _outside(views)
+    held = points_in_masks(found, masks)
+    warnings = warnings_of(checks, found, inputs) + _outside(views) + \
+        _leaving(frame, found.points[held])
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        _write(tmp, found, frame, views, larm)
+        _write(tmp, Path(photos_dir), found, frame, views, checks, warnings, held, larm)
+        write_report(tmp, found, masks, checks, {v.name for v in views}, warnings)
         if out.exists():
             out.rmdir()
         os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return Capture(out, found, frame, views, warnings)
+    return Capture(out, found, frame, views, checks, warnings)
 
 
 def _masks(found: Poses, how: str, seed: int) -> list[np.ndarray]:
@@ -128,7 +147,9 @@ def _masks(found: Poses, how: str, seed: int) -> list[np.ndarray]:
 
 
 def _pick(found: Poses, frame: ObjectFrame, states: list[float], inputs: int,
-          chosen: list[str] | None, seed: int) -> list[Posed]:
+          chosen: list[str] | None, blurred: set[str], seed: int) -> list[Posed]:
+    """The inputs: `chosen`, else K-means over each state's sharp photos' cameras (all
+    its photos when fewer than `inputs` are sharp)."""
     if chosen:
         by_name = {p.photo.name: p for p in found.posed}
         missing = [n for n in chosen if n not in by_name]
@@ -144,7 +165,8 @@ def _pick(found: Poses, frame: ObjectFrame, states: list[float], inputs: int,
         return picked
     picked = []
     for q in states:
-        group = found.of_state(q)
+        group = [p for p in found.of_state(q) if p.photo.name not in blurred]
+        group = group if len(group) >= inputs else found.of_state(q)
         centres = np.array([frame.camera(p.camera).c2w[:3, 3] for p in group])
         picked += [group[i] for i in sorted(choose(centres, inputs, seed))]
     return picked
@@ -171,12 +193,29 @@ def _outside(views: list[Input]) -> list[str]:
     return out
 
 
+SPHERE_SLACK = 0.02       # of the radius: object points beyond it leave the sphere
+LEAVING = 0.02            # share of the object's points outside the sphere: a warning
+
+
+def _leaving(frame: ObjectFrame, points: np.ndarray) -> list[str]:
+    """A warning when the object's points (those its masks hold) leave its sphere."""
+    if not len(points):
+        return []
+    outside = np.linalg.norm(points - frame.centre, axis=1) > frame.radius * (1 + SPHERE_SLACK)
+    if outside.mean() <= LEAVING:
+        return []
+    return [f"{outside.mean():.0%} of the object's {len(points)} points lie outside its "
+            f"sphere (the masks miss part of the object, or hold another thing)"]
+
+
 def _image_name(v: Input, k: int) -> str:
     return f"images/{v.q:.2f}_{k}.png"
 
 
-def _write(tmp: Path, found: Poses, frame: ObjectFrame, views: list[Input],
-           larm: bool) -> None:
+def _write(tmp: Path, photos_dir: Path, found: Poses, frame: ObjectFrame,
+           views: list[Input], checks: list[PhotoCheck], warnings: list[str],
+           held: np.ndarray, larm: bool) -> None:
+    import trimesh
     (tmp / "images").mkdir(parents=True)
     cameras = []
     for k, v in enumerate(views):
@@ -186,18 +225,24 @@ def _write(tmp: Path, found: Poses, frame: ObjectFrame, views: list[Input],
                         "q": v.q})
     (tmp / "cameras.json").write_text(json.dumps({"views": cameras}, indent=1))
     photos = []
-    for p in found.posed:
+    for p, check in zip(found.posed, checks):
         cam = frame.camera(p.camera)
         photos.append({"image": p.photo.name, "c2w": cam.c2w.tolist(),
                        "fxfycxcy": cam.fxfycxcy, "q": p.photo.q, "width": cam.width,
                        "height": cam.height, "distortion": list(p.distortion),
-                       "input": any(v.name == p.photo.name for v in views)})
-    (tmp / "poses.json").write_text(json.dumps({
-        "source": found.source, "metric": found.metric,
+                       "input": any(v.name == p.photo.name for v in views),
+                       "reprojection_px": p.reprojection_px, "sharpness": check.sharpness,
+                       "blurred": check.blurred, "mask_agreement": check.mask_agreement})
+    (tmp / POSES).write_text(json.dumps({
+        "source": found.source, "metric": found.metric, "photos": str(photos_dir.resolve()),
         "reprojection_px": found.reprojection_px, "views": photos,
         "unposed": [p.name for p in found.unposed],
         "object_sphere": {"centre": frame.centre.tolist(), "radius": frame.radius},
-        "photos_frame": frame.record()}, indent=1))
+        "photos_frame": frame.record(), "warnings": warnings}, indent=1))
+    if held.any():
+        xyz = found.points[held] @ frame.similarity[:3, :3].T + frame.similarity[:3, 3]
+        trimesh.PointCloud(xyz, colors=found.colours[held]).export(tmp / POINTS,
+                                                                   file_type="ply")
     if larm:
         _write_larm(tmp / "larm", views)
 

@@ -14,7 +14,10 @@ EVAL_HELP = """Reconstruct articulated assets (joint, body and part meshes, URDF
 them with the paper's metrics. The view source is artgen's own renders of the ground
 truth (the oracle; default) or a LARM checkpoint (--checkpoint), whose 6 inputs are
 ground-truth renders at q=0 and q=1. Prints the table (per category, then the
-average) and writes OUT/results.json and OUT/<object>_<joint>/asset/."""
+average) and writes OUT/results.json and OUT/<object>_<joint>/asset/. A capture folder
+(`artgen capture`) is reconstructed from its own 6 inputs by the checkpoint, the joint's
+type as the views show it; it has no truth, so it is reconstructed, not scored
+(OUT/<capture>/asset/, its joint in results.json's "captures")."""
 
 
 def _report(row: dict) -> None:
@@ -74,8 +77,11 @@ def cmd_eval(args) -> int:
         from artgen.larm.infer import Predictor
         predictor = Predictor(args.checkpoint)
     renderer = get_renderer("pyrender")
-    rows = []
+    rows, captures = [], []
     for path in args.objects:
+        if is_capture(Path(path)):
+            captures.append(_reconstruct_capture(Path(path), predictor, out, args))
+            continue
         obj = load(path)
         joints = joints_of(obj, args.joint)
         if args.multi:         # one reconstruction of every target joint together
@@ -100,27 +106,60 @@ def cmd_eval(args) -> int:
             rows.append(row)
             _report(row)
     renderer.close()
-    if not rows:
+    if not rows and not captures:
         raise UsageError("no limited revolute or prismatic joint to evaluate")
-    table = summary(rows)
-    print(format_table(table))
+    table = summary(rows) if rows else {}
+    if rows:
+        print(format_table(table))
     metrics = {"lpips": lpips.name if lpips else "not computed: no LPIPS weights given",
                "clip": clip.name if clip else "not computed: no CLIP model given"}
     for name, what in metrics.items():
         print(f"{name}: {what}")
     source = f"checkpoint {args.checkpoint}" if args.checkpoint else "oracle"
     (out / "results.json").write_text(json.dumps(
-        {"source": source, **metrics, "rows": rows, "table": table}, indent=2,
+        {"source": source, **metrics, "rows": rows, "table": table, "captures": captures},
+        indent=2,
         default=float) + "\n")
     print(f"wrote {out / 'results.json'} ({source})")
     return 0
+
+
+def is_capture(path: Path) -> bool:
+    from artgen.capture.scene import is_capture
+    return path.is_dir() and is_capture(path)
+
+
+def _reconstruct_capture(folder: Path, predictor, out: Path, args) -> dict:
+    """A capture's joint, meshes and URDF from the checkpoint's views of its inputs."""
+    from artgen.larm.infer import inputs_from_folder
+    from artgen.recon.evaluate import EvalConfig, reconstruct
+    from artgen.recon.fusion import FusionConfig
+    from artgen.recon.sources import ModelSource
+    if predictor is None:
+        raise UsageError(f"{folder}: a capture is reconstructed from a checkpoint's views: "
+                         "give --checkpoint")
+    size = predictor.state["config"]["data"]["size"]
+    source = ModelSource(predictor, inputs_from_folder(folder, size))
+    config = EvalConfig(states=args.states, matcher=args.matcher, points=args.points,
+                        size=size, seed=args.seed, fusion=FusionConfig(size=size))
+    made = reconstruct([source], out / folder.name, folder.name, "capture", config)
+    est = made.estimates[0]
+    print(f"{folder.name}: {est.type} joint, axis {np.round(est.axis, 3).tolist()}, origin "
+          f"{np.round(est.origin, 3).tolist()} (object frame; not scored: a capture has no "
+          f"truth); asset {out / folder.name / 'asset'}; {made.seconds['total']:.1f}s",
+          flush=True)
+    if "warning" in est.details:
+        print(f"  warning: {est.details['warning']}")
+    return {"capture": str(folder), "estimate": est.record(), "seconds": made.seconds,
+            "asset": str(out / folder.name / "asset")}
 
 
 def add_parsers(sub) -> None:
     p = sub.add_parser("eval", help="reconstruct assets and score them (paper metrics)",
                        description=EVAL_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("objects", nargs="+", help="object folders or spec .toml files")
+    p.add_argument("objects", nargs="+", help="object folders, spec .toml files or capture "
+                   "folders (with --checkpoint)")
     p.add_argument("--joint", action="append", metavar="[OBJECT:]NAME",
                    help="only this joint, of every object or of OBJECT (its name, as "
                    "results.json writes it); repeatable; default: every target joint")

@@ -13,8 +13,9 @@ into a point cloud in the world frame (the movable part red, points outside the
 object's sphere magenta), the joint's axis and path, and a q slider; served on
 127.0.0.1 (open the printed address; Ctrl-C stops it). Give a build folder (and a
 sample key, or pick one in the panel: QA verdicts beside the keys when qa/report.json
-is there), or an object folder (its meshes posed along a joint). --screenshot FILE.png
-draws the same scene headless instead (no browser, no server)."""
+is there), an object folder (its meshes posed along a joint), or a capture folder
+(`artgen capture`: every posed photo's camera, the object's points and its sphere).
+--screenshot FILE.png draws the same scene headless instead (no browser, no server)."""
 
 
 def _is_object(path: Path) -> bool:
@@ -26,19 +27,26 @@ def cmd_view(args) -> int:
     source = Path(args.source)
     if not source.is_dir():
         raise UsageError(f"{source}: no such folder (a build folder or an object folder)")
+    from artgen.capture.scene import CaptureScenes, is_capture
     if args.screenshot:
         from PIL import Image
 
-        from artgen.shards.folder import BuildFolder
         from artgen.view.screenshot import picture
-        from artgen.view.glyphs import scene_of
         if _is_object(source):
-            raise UsageError("--screenshot draws a build's sample: give a build folder")
+            raise UsageError("--screenshot draws a build's sample or a capture: give a "
+                             "build or capture folder")
         shot = Path(args.screenshot)
         if shot.suffix.lower() != ".png" or shot.is_dir():
             raise UsageError(f"--screenshot {shot}: expected a .png file name")
         if not shot.parent.is_dir():
             raise UsageError(f"--screenshot {shot}: no such folder {shot.parent}")
+        if is_capture(source):
+            from artgen.capture.report import scene_picture
+            Image.fromarray(scene_picture(source)).save(shot)
+            print(f"{source}: the capture's cameras -> {shot}")
+            return 0
+        from artgen.shards.folder import BuildFolder
+        from artgen.view.glyphs import scene_of
         build = BuildFolder(source)
         key = args.key or build.require().index()[0].key
         scene = scene_of(build, key, args.stride)
@@ -49,8 +57,11 @@ def cmd_view(args) -> int:
             print(f"artgen: warning: {key}: not drawn: {problem}", file=sys.stderr)
         return 0
     from artgen.view.server import ObjectViewer, Viewer
-    viewer = (ObjectViewer(source, args.host, args.port) if _is_object(source) else
-              Viewer(source, args.key, args.host, args.port, args.stride))
+    if _is_object(source):
+        viewer = ObjectViewer(source, args.host, args.port)
+    else:
+        scenes = CaptureScenes(source) if is_capture(source) else source
+        viewer = Viewer(scenes, args.key, args.host, args.port, args.stride)
     if INTERRUPTED.is_set():            # a Ctrl-C that the server's start swallowed
         viewer.stop()
         raise KeyboardInterrupt

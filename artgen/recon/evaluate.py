@@ -91,16 +91,45 @@ def reconstruction_variant(folder: Path, joint: str = "joint_0") -> Variant:
     return Variant.as_is(load_object(folder), joint)
 
 
-def _estimate(source: ViewSource, kind: str, c: EvalConfig) -> JointEstimate:
+def _estimate(source: ViewSource, kind: str | None, c: EvalConfig) -> JointEstimate:
     """The joint estimated from `source`: of the true type `kind` (the paper's setup,
-    ``joint_type = "given"``) or of the type the views show (``"auto"``)."""
+    ``joint_type = "given"``) or of the type the views show (``"auto"``, and always
+    where no truth is known: `kind` None)."""
     try:
-        return estimate_joint(source, kind if c.joint_type == "given" else "auto",
+        return estimate_joint(source, kind if kind and c.joint_type == "given" else "auto",
                               states=c.states, matcher=c.matcher, seed=c.seed, size=c.size)
     except EstimationError as exc:     # scored as what it is: no motion found
-        return JointEstimate(kind, np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0,
+        return JointEstimate(kind or "revolute", np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0,
                              details={"warning": f"joint estimation failed: {exc}",
                                       "failed": True})
+
+
+@dataclass
+class Reconstruction:
+    """What reconstruction made of one object: a joint estimate and a part mesh per
+    source, the body mesh, the seconds each step took; the asset under `out`/asset."""
+
+    estimates: list[JointEstimate]
+    body: trimesh.Trimesh
+    parts: list[trimesh.Trimesh]
+    seconds: dict[str, float]
+
+
+def reconstruct(sources: list[ViewSource], out: str | Path, name: str, category: str,
+                config: EvalConfig | None = None, kinds: list[str] | None = None
+                ) -> Reconstruction:
+    """Each source's joint (of the given `kinds`, else as the views show), the body
+    and part meshes fused from the views, and the articulated asset (meshes and URDF)
+    written to `out`/asset: what any view source gives, with or without a truth."""
+    c = config or EvalConfig()
+    t0 = time.perf_counter()
+    estimates = [_estimate(s, k, c) for s, k in zip(sources, kinds or [None] * len(sources))]
+    t1 = time.perf_counter()
+    body, parts = fuse_parts(list(zip(sources, estimates)), c.fusion)
+    write_asset(Path(out) / "asset", body, list(zip(parts, estimates)), name, category)
+    t2 = time.perf_counter()
+    return Reconstruction(estimates, body, parts,
+                          {"joint": t1 - t0, "meshes": t2 - t1, "total": t2 - t0})
 
 
 def evaluate(variant: Variant, source: ViewSource, out: str | Path,
@@ -120,16 +149,12 @@ def evaluate_parts(variants: list[Variant], sources: list[ViewSource], out: str 
     c = config or EvalConfig()
     out = Path(out)
     obj, joints = variants[0].object, [v.joint for v in variants]
-    t0 = time.perf_counter()
-    estimates = [_estimate(s, _truth(v).type, c) for v, s in zip(variants, sources)]
-    t1 = time.perf_counter()
-    body, parts = fuse_parts(list(zip(sources, estimates)), c.fusion)
-    write_asset(out / "asset", body, list(zip(parts, estimates)), obj.name, obj.category)
-    t2 = time.perf_counter()
+    made = reconstruct(sources, out, obj.name, obj.category, c,
+                       [_truth(v).type for v in variants])
+    estimates, body, parts = made.estimates, made.body, made.parts
     row = {"object": obj.name, "category": obj.category, "joint": "+".join(joints),
            "type": "+".join(_truth(v).type for v in variants),
-           "parts": score_joints(variants, estimates, c),
-           "seconds": {"joint": t1 - t0, "meshes": t2 - t1, "total": t2 - t0}}
+           "parts": score_joints(variants, estimates, c), "seconds": made.seconds}
     oracles = [s if isinstance(s, OracleSource) and s.variant is v  # its renders reused
                else OracleSource(v, renderer) for v, s in zip(variants, sources)]
     rng = np.random.default_rng(c.seed)

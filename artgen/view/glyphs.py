@@ -20,6 +20,7 @@ PART_COLOUR = (230, 40, 40)
 FLAG_COLOUR = (255, 0, 255)
 AXIS_COLOUR, PATH_COLOUR = (240, 200, 0), (255, 140, 0)
 CAMERA_COLOUR, BLIND_COLOUR = (40, 40, 40), (220, 0, 0)
+SPHERE_COLOUR = (60, 110, 230)
 EYE = (2.2, -2.5, 1.7)             # where the viewer and the picture look from (Z up)
 
 
@@ -86,6 +87,7 @@ class SampleScene:
     joint: JointGlyph | None
     radius: float = OBJECT_RADIUS
     problems: list[str] = field(default_factory=list)   # members that did not decode
+    sphere: bool = False             # draw the object's sphere (a capture's frame)
 
     @property
     def states(self) -> list[float]:
@@ -98,6 +100,14 @@ class SampleScene:
     def blind(self) -> list[int]:
         """Views that see none of the object (flagged)."""
         return [c.index for c in self.cameras if c.foreground == 0]
+
+
+def sphere_circles(radius: float, steps: int = 64) -> np.ndarray:
+    """(3 * steps, 2, 3): the sphere's three great circles about the axes, as segments."""
+    t = np.linspace(0.0, 2 * np.pi, steps + 1)
+    ring = np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], 1) * radius
+    rings = [ring, ring[:, [0, 2, 1]], ring[:, [2, 0, 1]]]
+    return np.concatenate([np.stack([r[:-1], r[1:]], 1) for r in rings])
 
 
 def rotate(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, angle: float

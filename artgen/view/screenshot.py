@@ -59,6 +59,8 @@ def picture(scene: SampleScene, q: float | None = None, size: tuple[int, int] = 
                          glyphs.AXIS_COLOUR))
         path = scene.joint.path
         world.add(_lines(pyrender, np.stack([path[:-1], path[1:]], 1), glyphs.PATH_COLOUR))
+    if scene.sphere:
+        world.add(_lines(pyrender, glyphs.sphere_circles(scene.radius), glyphs.SPHERE_COLOUR))
     pose = look_at(eye, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) @ CV_TO_GL
     world.add(pyrender.PerspectiveCamera(yfov=np.radians(38.0), aspectRatio=w / h), pose=pose)
     renderer = offscreen(w, h)     # the process's one GL context (see there)

@@ -33,8 +33,10 @@ from artgen.view.glyphs import (
     CAMERA_COLOUR,
     EYE,
     PATH_COLOUR,
+    SPHERE_COLOUR,
     SampleScene,
     scene_of,
+    sphere_circles,
 )
 
 THUMB = 160                               # pixels of the longer side of a frustum's image
@@ -94,12 +96,39 @@ class Shown:
     error: str = ""
 
 
-class Viewer:
-    """A running viewer of one build folder (or object folder); :meth:`stop` ends it."""
+class BuildScenes:
+    """A build folder's samples as the viewer picks them: labelled with their QA
+    verdicts where qa/report.json is there."""
 
-    def __init__(self, source: str | Path, key: str | None = None, host: str = "127.0.0.1",
+    def __init__(self, folder: str | Path):
+        from artgen.shards.folder import BuildFolder
+        self.folder = Path(folder)
+        self.build = BuildFolder(self.folder)
+
+    def labels(self) -> dict[str, str]:
+        """Label -> key, in the index's order."""
+        try:
+            keys = [e.key for e in self.build.require().index()]
+        except ArtgenError as exc:
+            raise UsageError(f"{self.folder}: {exc}") from None
+        if not keys:
+            raise UsageError(f"{self.folder}: the build has no samples yet")
+        verdicts = qa_verdicts(self.folder)
+        return {(f"{k} ({'passes' if verdicts[k] else 'FAILS'} QA)" if k in verdicts else k): k
+                for k in keys}
+
+    def scene(self, key: str, stride: int = 1) -> SampleScene:
+        return scene_of(self.build, key, stride)
+
+
+class Viewer:
+    """A running viewer of a build folder's samples (or of any `scenes` with the verbs
+    of :class:`BuildScenes`: a capture's); :meth:`stop` ends it."""
+
+    def __init__(self, source, key: str | None = None, host: str = "127.0.0.1",
                  port: int = 8080, stride: int = 1, point_size: float = 0.01):
-        self.source, self.stride, self.point_size = Path(source), stride, point_size
+        self.scenes = BuildScenes(source) if isinstance(source, (str, Path)) else source
+        self.stride, self.point_size = stride, point_size
         self.server = start_server(host, port)
         self.shown = Shown()
         self.scene: SampleScene | None = None
@@ -116,20 +145,11 @@ class Viewer:
 
     # -- the panel -------------------------------------------------------------------
     def _gui(self, key: str | None) -> None:
-        from artgen.shards.folder import BuildFolder
         gui = self.server.gui
-        self.build = BuildFolder(self.source)
-        try:
-            keys = [e.key for e in self.build.require().index()]
-        except ArtgenError as exc:
-            raise UsageError(f"{self.source}: {exc}") from None
-        if not keys:
-            raise UsageError(f"{self.source}: the build has no samples yet")
+        self.labels = self.scenes.labels()
+        keys = list(self.labels.values())
         if key is not None and key not in keys:
-            raise UsageError(f"{self.source}: no sample '{key}' (see its index.jsonl)")
-        verdicts = qa_verdicts(self.source)
-        self.labels = {(f"{k} ({'passes' if verdicts[k] else 'FAILS'} QA)"
-                        if k in verdicts else k): k for k in keys}
+            raise UsageError(f"{self.scenes.folder}: no sample '{key}' (see its index.jsonl)")
         first = next(label for label, k in self.labels.items() if k == (key or keys[0]))
         self.picker = gui.add_dropdown("sample", list(self.labels), initial_value=first)
         self.q = gui.add_slider("q", 0.0, 1.0, 0.01, 0.0)
@@ -153,7 +173,7 @@ class Viewer:
             self.server.scene.reset()
             self.shown = Shown(key)
             try:
-                scene = self.scene = scene_of(self.build, key, self.stride)
+                scene = self.scene = self.scenes.scene(key, self.stride)
             except ArtgenError as exc:
                 self.scene, self.shown.error = None, str(exc).splitlines()[0]
                 self.status.content = f"**{key}**: cannot be shown: {self.shown.error}"
@@ -173,6 +193,9 @@ class Viewer:
                     "/joint/axis", self.shown.axis[None], AXIS_COLOUR, thickness=0.006)
                 self.server.scene.add_spline_catmull_rom(
                     "/joint/path", j.path, color=PATH_COLOUR, thickness=0.005)
+            if scene.sphere:
+                self.server.scene.add_line_segments(
+                    "/sphere", sphere_circles(scene.radius), SPHERE_COLOUR, thickness=0.003)
             self.shown.flagged = int(scene.cloud.outside.sum())
             notes = [f"**{key}**: {len(scene.cameras)} views, {len(scene.cloud.xyz):,} "
                      f"points at {len(scene.states)} states"]
