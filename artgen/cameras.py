@@ -91,16 +91,26 @@ def invert_rigid(m: np.ndarray) -> np.ndarray:
 def look_at(eye: Sequence[float], target: Sequence[float],
             up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """OpenCV c2w looking from `eye` at `target` with image-up along `up`."""
-    eye, target, up = (np.asarray(x, dtype=np.float64) for x in (eye, target, up))
-    z = target - eye
-    z /= np.linalg.norm(z)
+    return looks_at(np.asarray(eye, np.float64)[None], np.asarray(target, np.float64)[None],
+                    up)[0]
+
+
+def looks_at(eyes: np.ndarray, targets: np.ndarray,
+             up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """(N, 4, 4) OpenCV c2w, each looking from `eyes[i]` at `targets[i]` (N, 3) with
+    image-up along `up`."""
+    up = np.asarray(up, dtype=np.float64)
+    z = np.asarray(targets, np.float64) - eyes
+    z = z / np.linalg.norm(z, axis=1, keepdims=True)
     x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:   # looking straight along `up`: pick any right vector
-        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
+    along = np.linalg.norm(x, axis=1) < 1e-9      # looking along `up`: any right vector
+    if along.any():
+        other = np.where(np.abs(z[along, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        x[along] = np.cross(z[along], other)
+    x = x / np.linalg.norm(x, axis=1, keepdims=True)
     y = np.cross(z, x)
-    c2w = np.eye(4)
-    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = x, y, z, eye
+    c2w = np.tile(np.eye(4), (len(z), 1, 1))
+    c2w[:, :3, 0], c2w[:, :3, 1], c2w[:, :3, 2], c2w[:, :3, 3] = x, y, z, eyes
     return c2w
 
 
@@ -133,10 +143,21 @@ def orbit_camera(azimuth_deg: float, elevation_deg: float, distance: float,
                  target: Sequence[float] = (0.0, 0.0, 0.0)) -> Camera:
     """A camera on a sphere around `target` (azimuth from the front -X towards -Y),
     looking at it, with vertical field of view `fov_deg` and a centred principal point."""
+    return orbit_cameras(*(np.atleast_1d(np.asarray(v, np.float64)) for v in
+                           (azimuth_deg, elevation_deg, distance, fov_deg)),
+                         width, height, np.asarray(target, np.float64)[None])[0]
+
+
+def orbit_cameras(azimuth_deg: np.ndarray, elevation_deg: np.ndarray, distance: np.ndarray,
+                  fov_deg: np.ndarray, width: int, height: int, targets: np.ndarray
+                  ) -> list[Camera]:
+    """:func:`orbit_camera` of each row: (N,) angles, distances and fields of view,
+    (N, 3) targets."""
     elev, azim = np.radians(elevation_deg), np.radians(azimuth_deg)
-    direction = np.array([-np.cos(elev) * np.cos(azim), -np.cos(elev) * np.sin(azim),
-                          np.sin(elev)])
-    target = np.asarray(target, dtype=np.float64)
+    direction = np.stack([-np.cos(elev) * np.cos(azim), -np.cos(elev) * np.sin(azim),
+                          np.sin(elev)], 1)
+    targets = np.broadcast_to(targets, direction.shape)
     f = 0.5 * height / np.tan(0.5 * np.radians(fov_deg))
-    return Camera(look_at(target + distance * direction, target), f, f,
-                  0.5 * width, 0.5 * height, width, height)
+    c2w = looks_at(targets + distance[:, None] * direction, targets)
+    return [Camera(m, float(fi), float(fi), 0.5 * width, 0.5 * height, width, height)
+            for m, fi in zip(c2w, f)]

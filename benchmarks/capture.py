@@ -14,14 +14,13 @@ frame's up, centre and radius; and the photo checks of the room cases against wh
 done to the photos (the shaken ones flagged blurred? the true masks agreeing with the
 points, one moved off the object not). Written to docs/results/capture.json (tables:
 benchmarks/results_tables.py), docs/figures/capture.png (from "transforms"): photos,
-masks and the inputs chosen, and docs/figures/capture_report.png (from "sfm"): the
+masks and the inputs chosen, and docs/figures/capture_report.jpg (from "sfm"): the
 report's contact sheet.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 import tempfile
 import time
@@ -44,7 +43,7 @@ from artgen.pictures import label_rows  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results" / "capture.json"
 FIGURE = ROOT / "docs" / "figures" / "capture.png"
-REPORT_FIGURE = ROOT / "docs" / "figures" / "capture_report.png"
+REPORT_FIGURE = ROOT / "docs" / "figures" / "capture_report.jpg"
 OBJECT, JOINT = "7128", "joint_0"
 TILE = 96
 
@@ -116,7 +115,7 @@ def run_case(name: str, tmp: Path) -> dict:
     if room:
         record["checks"] = photo_checks(capture, truth, tmp / "masks")
     if name == "sfm":
-        shutil.copy(tmp / "capture" / "report" / "photos.png", REPORT_FIGURE)
+        Image.open(tmp / "capture" / "report" / "photos.png").save(REPORT_FIGURE, quality=85)
         points, sphere = object_points(capture.poses.points,
                                        [p.camera for p in capture.poses.posed])
         ious = []

@@ -308,7 +308,8 @@ class ArticulatedObject:
         matrix[:3, :3] = linear
         matrix[:3, 3] = offset
         out = copy.copy(self)
-        out._hulls = {n: h @ linear.T + offset for n, h in self.__dict__.get("_hulls", {}).items()}
+        out._hulls = {n: self.link_hull(n) @ linear.T + offset   # made once, on the source
+                      for n in self.links}
         out.links = {}
         for name, link in self.links.items():
             parts = []

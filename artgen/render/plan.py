@@ -18,7 +18,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from artgen.cameras import Camera, orbit_camera
+from artgen.cameras import Camera, invert_rigid, orbit_cameras
 from artgen.host import human_bytes
 from artgen.contract import OBJECT_RADIUS
 from artgen.errors import ArtgenError
@@ -136,20 +136,38 @@ def sample_camera(rng: np.random.Generator, config: CameraConfig,
     ones (the draws still happen, so positions do not depend on the mode). With `aim`
     (centre, radius of a part's swept points) it looks at the part from the distance
     at which the part spans `part_fill` of the image height."""
-    dist = rng.uniform(*config.distance)
-    elev = rng.uniform(*config.elevation_deg)
-    azim = rng.uniform(*config.azimuth_deg)
-    fov = rng.uniform(*config.fov_deg)
-    target = rng.uniform(-1, 1, 3) * config.lookat_jitter
-    jx, jy = rng.uniform(-1, 1, 2) * config.principal_jitter
+    return sample_cameras(rng, config, 1, shared, aim)[0]
+
+
+#: what one camera draws from its stream, in order: distance, elevation, azimuth,
+#: field of view, the look-at jitter (3), the principal point's jitter (2)
+DRAWS = 9
+
+
+def sample_cameras(rng: np.random.Generator, config: CameraConfig, n: int,
+                   shared: Intrinsics | None = None,
+                   aim: tuple[np.ndarray, float] | None = None) -> list[Camera]:
+    """The next `n` cameras of `rng`'s stream, at once: the cameras `n` calls of
+    :func:`sample_camera` would draw (a uniform draw is low + (high - low) * the
+    stream's next double, so the doubles drawn as one block are the same)."""
+    u = rng.random((n, DRAWS))
+
+    def span(lo_hi, x):
+        lo, hi = lo_hi
+        return lo + (hi - lo) * x
+    dist, elev = span(config.distance, u[:, 0]), span(config.elevation_deg, u[:, 1])
+    azim, fov = span(config.azimuth_deg, u[:, 2]), span(config.fov_deg, u[:, 3])
+    target = (-1 + 2 * u[:, 4:7]) * config.lookat_jitter
+    jx, jy = ((-1 + 2 * u[:, 7:9]) * config.principal_jitter).T
     if shared is not None:
-        fov, jx, jy = shared
+        fov, jx, jy = (np.full(n, float(v)) for v in shared)
     if aim is not None:
         centre, radius = aim
         target = centre + target * radius
-        dist = radius / math.tan(math.radians(fov) / 2) / config.part_fill
-    cam = orbit_camera(azim, elev, dist, fov, config.width, config.height, target)
-    return replace(cam, cx=cam.width * (0.5 + jx), cy=cam.height * (0.5 + jy))
+        dist = radius / np.tan(np.radians(fov) / 2) / config.part_fill
+    cams = orbit_cameras(azim, elev, dist, fov, config.width, config.height, target)
+    return [replace(c, cx=c.width * (0.5 + x), cy=c.height * (0.5 + y))
+            for c, x, y in zip(cams, jx.tolist(), jy.tolist())]
 
 
 def largest_part_pixels(config: CameraConfig, radius: float) -> float:
@@ -163,11 +181,22 @@ def in_frame(camera: Camera, points: np.ndarray, near: float = 1e-3,
              margin: float = 0.0) -> bool:
     """Whether every point is in front of the camera and projects inside the image,
     `margin` (a share of the image size) away from its border."""
-    uv, z = camera.project(points)
-    mx, my = margin * camera.width, margin * camera.height
-    return bool(np.all(z > near) and np.all(uv[:, 0] >= mx) and np.all(uv[:, 1] >= my)
-                and np.all(uv[:, 0] <= camera.width - mx)
-                and np.all(uv[:, 1] <= camera.height - my))
+    return bool(in_frames([camera], points, near, margin)[0])
+
+
+def in_frames(cameras: Sequence[Camera], points: np.ndarray, near: float = 1e-3,
+              margin: float = 0.0) -> np.ndarray:
+    """(N,) :func:`in_frame` of each camera (one size and principal point model)."""
+    w2c = np.stack([invert_rigid(c.c2w) for c in cameras])
+    p = points[None] @ w2c[:, :3, :3].transpose(0, 2, 1) + w2c[:, None, :3, 3]
+    z = p[..., 2]
+    f = np.array([[c.fx, c.fy, c.cx, c.cy] for c in cameras])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = f[:, :1] * p[..., 0] / z + f[:, 2:3]
+        v = f[:, 1:2] * p[..., 1] / z + f[:, 3:4]
+    w, h = cameras[0].width, cameras[0].height
+    mx, my = margin * w, margin * h
+    return np.all((z > near) & (u >= mx) & (v >= my) & (u <= w - mx) & (v <= h - my), axis=1)
 
 
 @dataclass
@@ -391,17 +420,15 @@ class _Slots:
         can = 0
         for i, rng in enumerate(self.rngs):
             rng, qs = copy.deepcopy(rng), self.states[i]
-            for aim in aims:
-                for _ in range(cam.max_attempts):
-                    c = sample_camera(rng, cam, self.shared, aim)
-                    if in_frame(c, self.swept if aim is None else points,
-                                margin=cam.frame_margin) and \
-                            screen([c] * len(qs), qs).min() >= least:
-                        can += 1
-                        break
-                else:
-                    continue
-                break
+            for aim in aims:         # each phase's draws at once (a copy: all of them)
+                drawn = sample_cameras(rng, cam, cam.max_attempts, self.shared, aim)
+                framed = [c for c, ok in zip(drawn, in_frames(
+                    drawn, self.swept if aim is None else points, margin=cam.frame_margin))
+                    if ok]
+                if framed and (screen([c for c in framed for _ in qs], list(qs) * len(framed))
+                               .reshape(len(framed), len(qs)).min(1) >= least).any():
+                    can += 1
+                    break
         if can < self.need_part:
             self.refuse_by_map(can, len(aims))
 

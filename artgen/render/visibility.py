@@ -77,13 +77,16 @@ class VisibilityMap:
             self.zoomed[key] = self._zoom(index)
         return self.zoomed[key]
 
-    def part_area(self, links: Sequence[str], q: float, toward: np.ndarray) -> float:
-        """The most of `links`' area seen from near the direction `toward` (unit, object
-        frame) at the two map states around `q`: an upper estimate, as a screen needs."""
-        s = np.searchsorted(self.states, q)
-        around = sorted({min(s, len(self.states) - 1), max(s - 1, 0)})
-        near = np.argpartition(-(self.directions @ toward), NEAREST)[:NEAREST]
-        return float(self.part_areas(links)[np.ix_(around, near)].max())
+    def part_area(self, links: Sequence[str], qs: np.ndarray, towards: np.ndarray
+                  ) -> np.ndarray:
+        """(N,) the most of `links`' area seen from near each direction `towards[i]`
+        (unit, object frame) at the two map states around `qs[i]`: an upper estimate,
+        as a screen needs."""
+        areas = self.part_areas(links)
+        s = np.searchsorted(self.states, np.asarray(qs, float))
+        hi, lo = np.minimum(s, len(self.states) - 1), np.maximum(s - 1, 0)
+        near = np.argpartition(-(towards @ self.directions.T), NEAREST, axis=1)[:, :NEAREST]
+        return np.maximum(areas[hi[:, None], near], areas[lo[:, None], near]).max(1)
 
     def _zoom(self, index: list[int]) -> np.ndarray:
         out = np.zeros((len(self.states), len(self.directions)))
@@ -161,15 +164,14 @@ class PartScreen:
 
     def __call__(self, cameras: Sequence[Camera], states: Sequence[float]) -> np.ndarray:
         """Per camera (at its q): the part's pixels it can show at most."""
-        out = []
-        for cam, q in zip(cameras, states):
-            v = cam.c2w[:3, 3] - self.centre
-            z = float(np.linalg.norm(v))
-            u = v / z / self.m                                   # M^-1 of the unit v
-            stretch = float(np.prod(self.m) * np.linalg.norm(u))  # area: object -> variant
-            area = self.vmap.part_area(self.links, q, u / np.linalg.norm(u)) * stretch
-            out.append(area * (0.5 * (cam.fx + cam.fy) / z) ** 2)
-        return np.array(out)
+        v = np.array([c.c2w[:3, 3] for c in cameras]) - self.centre
+        z = np.linalg.norm(v, axis=1)
+        u = v / z[:, None] / self.m                              # M^-1 of the unit v
+        length = np.linalg.norm(u, axis=1)
+        stretch = np.prod(self.m) * length                       # area: object -> variant
+        area = self.vmap.part_area(self.links, states, u / length[:, None]) * stretch
+        f = np.array([0.5 * (c.fx + c.fy) for c in cameras])
+        return area * (f / z) ** 2
 
     def most(self, height: int, fov_deg: float, distance: float) -> float:
         """The most pixels any camera can show: the part's largest area from any map
