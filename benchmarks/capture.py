@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from artgen.assets.loading import load  # noqa: E402
 from artgen.capture.checks import mask_agreements  # noqa: E402
 from artgen.capture.frame import object_points  # noqa: E402
-from artgen.capture.masks import alpha_mask, auto_mask  # noqa: E402
+from artgen.capture.masks import alpha_mask, auto_mask, auto_masks  # noqa: E402
 from artgen.capture.rendered import render_capture, score_capture  # noqa: E402
 from artgen.capture.run import make_capture  # noqa: E402
 from artgen.files import write_json  # noqa: E402
@@ -110,21 +110,22 @@ def run_case(name: str, tmp: Path) -> dict:
               "render_s": round(rendered_s, 1),
               "capture_s": round(time.perf_counter() - started, 1),
               "reprojection_px": capture.poses.reprojection_px,
+              "sfm_s": {k: round(v, 1) for k, v in capture.poses.seconds.items()},
               "shape_from": capture.frame.shape_from, "up_from": capture.frame.up_from,
               **score_capture(tmp / "capture" / "poses.json", truth)}
     if room:
         record["checks"] = photo_checks(capture, truth, tmp / "masks")
     if name == "sfm":
         Image.open(tmp / "capture" / "report" / "photos.png").save(REPORT_FIGURE, quality=85)
+        want = [np.asarray(Image.open(tmp / "masks" / Path(p.photo.name).with_suffix(
+            ".png"))) > 0 for p in capture.poses.posed]
         points, sphere = object_points(capture.poses.points,
                                        [p.camera for p in capture.poses.posed])
-        ious = []
-        for p in capture.poses.posed:
-            got = auto_mask(p.photo, p.camera, points, sphere)
-            want = np.asarray(Image.open(tmp / "masks" / Path(p.photo.name).with_suffix(
-                ".png"))) > 0
-            ious.append(float((got & want).sum() / (got | want).sum()))
-        record["auto_mask_iou"] = {"median": float(np.median(ious)), "min": min(ious)}
+        first = [auto_mask(p.photo, p.camera, points, sphere) for p in capture.poses.posed]
+        for key, masks in (("auto_mask_iou", auto_masks(capture.poses)),
+                           ("auto_mask_iou_first", first)):
+            ious = [float((a & b).sum() / (a | b).sum()) for a, b in zip(masks, want)]
+            record[key] = {"median": float(np.median(ious)), "min": min(ious)}
     if name == "transforms":
         FIGURE.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(figure(capture)).save(FIGURE)

@@ -402,12 +402,15 @@ def capture_table() -> list[str]:
                      f"{x['up_deg']:.2f} ({x['up_from']})",
                      f"{x['object_centre_error']:.0%} / {x['object_radius_error']:.0%}"
                      + (" (holds it)" if x["holds_object"] else " (LEAVES it)"),
-                     "-" if iou is None else f"{iou['median']:.2f} (min {iou['min']:.2f})",
-                     x["capture_s"]])
+                     "-" if iou is None else f"{iou['median']:.2f} (min {iou['min']:.2f})"
+                     + (f"; first pass {first['median']:.2f} (min {first['min']:.2f})"
+                        if (first := x.get("auto_mask_iou_first")) else ""),
+                     x["capture_s"], " / ".join(f"{v:.0f}" for v in x["sfm_s"].values())
+                     if x.get("sfm_s") else "-"])
     return _table(["case", "poses", "photos a state", "posed",
                    "rotation error deg: median / max", "centre error: median / max",
                    "up error deg", "sphere: centre / radius error", "auto mask IoU",
-                   "capture s"], rows)
+                   "capture s", "SfM s: features / matching / mapping"], rows)
 
 
 def capture_checks_table() -> list[str]:

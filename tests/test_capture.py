@@ -318,18 +318,20 @@ def test_structure_from_motion_poses_a_capture_in_a_room(partnet_root, tmp_path)
     from artgen.capture.scene import read_points
     xyz, rgb = read_points(tmp_path / "capture")
     assert len(xyz) >= 30 and np.mean(np.linalg.norm(xyz, axis=1) <= 0.51) > 0.98
-    # --mask auto on the same poses: GrabCut seeded by the object's points, against the
-    # rendered foreground (a median IoU of 0.68-0.82 on this capture from run to run:
-    # the poses move a little with COLMAP's threads; the target is 0.9; a mask of the
-    # object's whole sphere scores about 0.3)
+    # --mask auto on the same poses: GrabCut seeded by the object's points, then by the
+    # state's visual hull of those masks, against the rendered foreground (a median IoU
+    # of 0.85 on this capture, the minimum 0.75; seeded by the points alone 0.77 and
+    # 0.56; the target is 0.9; a mask of the object's whole sphere scores about 0.3)
     from artgen.capture.frame import object_points
-    from artgen.capture.masks import auto_mask
+    from artgen.capture.masks import auto_mask, auto_masks
+    want = [np.asarray(Image.open(tmp_path / "masks" / Path(p.photo.name).with_suffix(
+        ".png"))) > 0 for p in capture.poses.posed]
     points, sphere = object_points(capture.poses.points,
                                    [p.camera for p in capture.poses.posed])
-    ious = []
-    for p in capture.poses.posed[::4]:
-        got = auto_mask(p.photo, p.camera, points, sphere)
-        want = np.asarray(Image.open(tmp_path / "masks" / Path(p.photo.name).with_suffix(
-            ".png"))) > 0
-        ious.append((got & want).sum() / (got | want).sum())
-    assert np.median(ious) > 0.6
+    first = [auto_mask(p.photo, p.camera, points, sphere) for p in capture.poses.posed]
+
+    def iou(masks):
+        return np.array([(a & b).sum() / (a | b).sum() for a, b in zip(masks, want)])
+    refined, seeded = iou(auto_masks(capture.poses)), iou(first)
+    assert np.median(refined) > 0.75 and refined.min() > 0.5
+    assert np.median(refined) > np.median(seeded) + 0.02     # the hull's pass helps

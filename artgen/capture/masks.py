@@ -4,7 +4,9 @@
 write); a folder: per photo a mask file of the same size, found as
 ``DIR/<state folder>/<photo stem>.png`` or ``DIR/<photo stem>.png`` (white or any
 non-zero value is the object); ``auto``: OpenCV's GrabCut in each photo, seeded by
-the object's points (:func:`auto_masks`). A mask of another size than its photo, a
+the object's points (:func:`auto_mask`), then again seeded by the visual hull of a
+state's first masks (:func:`refined_masks`: a pixel one photo takes from a busy
+background, the others rule out). A mask of another size than its photo, a
 photo with no mask, a mask with no object pixel: a DataError naming the file.
 """
 from __future__ import annotations
@@ -14,7 +16,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageOps
 
+from artgen.capture.frame import inside_masks, object_points
 from artgen.capture.photos import Photo
+from artgen.capture.poses import Poses
 from artgen.errors import DataError
 
 MASK_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -103,3 +107,63 @@ def auto_mask(photo: Photo, camera, points: np.ndarray, sphere: tuple[np.ndarray
     cv2.grabCut(image, seeds, None, background, foreground, GRABCUT_ITERATIONS,
                 cv2.GC_INIT_WITH_MASK)
     return _checked((seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD), photo.path)
+
+
+HULL_GRID = 64            # cells a side of the hull's grid, over the object's sphere
+
+
+def refined_masks(photos: list[Photo], cameras: list, first: list[np.ndarray],
+                  sphere: tuple[np.ndarray, float]) -> list[np.ndarray]:
+    """GrabCut again in each photo of one state, seeded by the visual hull of the
+    state's `first` masks (the cells of a grid over the object's `sphere` inside every
+    mask that has them in frame): inside the hull's silhouette probably the object, a
+    band of a cell around it probably not, beyond it surely not. Each photo's mask is
+    then what all the photos agree the object can be, cut again by its own colours."""
+    import cv2
+    centre, radius = sphere
+    axis = np.linspace(-radius, radius, HULL_GRID)
+    cells = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + centre
+    hull = cells[inside_masks(cells, cameras, first)]
+    if not len(hull):
+        return first
+    cell = 2 * radius / (HULL_GRID - 1)
+    out = []
+    for photo, cam, mask in zip(photos, cameras, first):
+        uv, z = cam.project(hull)
+        h, w = cam.height, cam.width
+        keep = (z > 0) & np.all((uv >= 0) & (uv < [w, h]), axis=1)
+        if not keep.any():
+            out.append(mask)
+            continue
+        r = max(1, int(np.ceil(cam.fy * cell / float(np.median(z[keep])))))
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        dots = np.zeros((h, w), np.uint8)
+        dots[uv[keep, 1].astype(int), uv[keep, 0].astype(int)] = 1
+        silhouette = cv2.dilate(dots, disc)
+        seeds = np.full((h, w), cv2.GC_BGD, np.uint8)
+        seeds[cv2.dilate(silhouette, disc) > 0] = cv2.GC_PR_BGD
+        seeds[silhouette > 0] = cv2.GC_PR_FGD
+        seeds[cv2.erode(silhouette, cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (4 * r + 1, 4 * r + 1))) > 0] = cv2.GC_FGD
+        image = np.asarray(photo.image().convert("RGB"))[..., ::-1].copy()     # BGR
+        background, foreground = np.zeros((1, 65)), np.zeros((1, 65))
+        cv2.grabCut(image, seeds, None, background, foreground, GRABCUT_ITERATIONS,
+                    cv2.GC_INIT_WITH_MASK)
+        got = (seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD)
+        out.append(got if got.any() else mask)
+    return out
+
+
+def auto_masks(poses: Poses, seed: int = 0) -> list[np.ndarray]:
+    """`--mask auto`: every posed photo's mask, in `poses.posed`'s order: GrabCut seeded
+    by the object's points (:func:`auto_mask`), then by its state's visual hull of
+    those (:func:`refined_masks`)."""
+    points, sphere = object_points(poses.points, [p.camera for p in poses.posed], seed)
+    first = {p.photo.name: auto_mask(p.photo, p.camera, points, sphere) for p in poses.posed}
+    masks = {}
+    for q in sorted({p.photo.q for p in poses.posed}):
+        group = poses.of_state(q)
+        masks.update(zip([p.photo.name for p in group], refined_masks(
+            [p.photo for p in group], [p.camera for p in group],
+            [first[p.photo.name] for p in group], sphere)))
+    return [masks[p.photo.name] for p in poses.posed]

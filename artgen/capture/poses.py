@@ -54,6 +54,7 @@ class Poses:
     colours: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
     reprojection_px: float | None = None     # the mean reprojection error, where known
     metric: bool = False                     # whether its units are metres
+    seconds: dict[str, float] = field(default_factory=dict)   # its steps' wall time
 
     def of_state(self, q: float) -> list[Posed]:
         return [p for p in self.posed if p.photo.q == q]

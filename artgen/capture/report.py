@@ -105,6 +105,8 @@ def write_report(folder: Path, poses: Poses, masks: dict[str, np.ndarray],
     error = (f"{poses.reprojection_px:.2f} px mean reprojection error over the scene's "
              f"{len(poses.points):,} points" if poses.reprojection_px is not None else
              "no reprojection error (the poses came without points)")
+    if poses.seconds:
+        error += "; " + ", ".join(f"{k} {v:.0f} s" for k, v in poses.seconds.items())
     listed = "".join(f"<li class=warn>{e(w)}</li>" for w in warnings) or \
         "<li class=ok>none</li>"
     (folder / "report.html").write_text(html_page("artgen capture", f"""

@@ -37,9 +37,9 @@ from artgen.capture.checks import (
     points_in_masks,
     warnings_of,
 )
-from artgen.capture.frame import ObjectFrame, object_frame, object_points
+from artgen.capture.frame import ObjectFrame, object_frame
 from artgen.capture.inputs import Input, choose, recentred, shared_focal, undistorted
-from artgen.capture.masks import auto_mask, masks_for
+from artgen.capture.masks import auto_masks, masks_for
 from artgen.capture.photos import read_photos
 from artgen.capture.poses import Poses, Posed, from_colmap, from_transforms
 from artgen.capture.report import write_report
@@ -142,8 +142,7 @@ def _masks(found: Poses, how: str, seed: int) -> list[np.ndarray]:
     if not len(found.points):
         raise DataError(f"--mask auto needs the scene's points, which {found.source} does "
                         "not give (let structure from motion pose the photos, or give masks)")
-    points, sphere = object_points(found.points, [p.camera for p in found.posed], seed)
-    return [auto_mask(p.photo, p.camera, points, sphere) for p in found.posed]
+    return auto_masks(found, seed)
 
 
 def _pick(found: Poses, frame: ObjectFrame, states: list[float], inputs: int,

@@ -11,6 +11,7 @@ the most photos is kept, and the photos it does not pose are listed.
 from __future__ import annotations
 
 import tempfile
+import time
 from pathlib import Path
 
 from artgen.capture.photos import Photo
@@ -40,15 +41,20 @@ def structure_from_motion(photos: list[Photo], threads: int = -1, seed: int = 0)
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.num_threads = threads
         extraction.max_image_size = MAX_SIDE
+        started = time.perf_counter()
         pycolmap.extract_features(database, images, image_names=names,
                                   camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=reader, extraction_options=extraction,
                                   device=pycolmap.Device.cpu)
+        extracted = time.perf_counter()
         pycolmap.match_exhaustive(database, device=pycolmap.Device.cpu)
+        matched = time.perf_counter()
         options = pycolmap.IncrementalPipelineOptions()
         options.num_threads = threads
         models = pycolmap.incremental_mapping(database, images, Path(tmp) / "sparse",
                                               options=options)
+        seconds = {"features": extracted - started, "matching": matched - extracted,
+                   "mapping": time.perf_counter() - matched}
         if not models:
             raise DataError("structure from motion posed no photo: too few features in "
                             "common (a textured background, more overlap, sharper photos)")
@@ -56,4 +62,5 @@ def structure_from_motion(photos: list[Photo], threads: int = -1, seed: int = 0)
         renamed = {str(Path(p.name).with_suffix(".png")): p for p in photos}
         poses = colmap_poses(best, list(renamed.values()), "structure from motion", "sfm",
                              names=renamed)
+    poses.seconds = seconds
     return poses

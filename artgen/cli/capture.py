@@ -13,7 +13,10 @@ custom-inference layout (CAPTURE/larm). PHOTOS holds a folder per state named by
 transforms.json as phone capture apps export it, or a COLMAP sparse model folder), else
 from structure from motion over the photos (pycolmap, on the CPU). Masks come from the
 photos' alpha (default), --mask DIR (one mask file per photo) or --mask auto (GrabCut,
-seeded by the object's points). See docs/capture.md."""
+seeded by the object's points, then by the masks' visual hull). CAPTURE/report.html says
+how well the photos were posed and masked (blurred photos, masks the points disagree
+with, the object leaving its sphere); `artgen view CAPTURE` shows the cameras. See
+docs/capture.md."""
 
 
 def cmd_capture(args) -> int:
@@ -37,7 +40,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--mask", default="alpha", metavar="alpha|DIR|auto",
                    help="the photos' alpha channel (default), a folder of mask files "
                    "(DIR/<state folder>/<photo stem>.png or DIR/<photo stem>.png), or auto "
-                   "(GrabCut seeded by the object's points: needs structure from motion)")
+                   "(GrabCut seeded by the object's points and their visual hull: needs "
+                   "structure from motion)")
     p.add_argument("--size", type=whole(16, 4096), default=512,
                    help="the inputs' square size in pixels (default %(default)s, the "
                    "released model's)")
