@@ -14,8 +14,8 @@ frame's up, centre and radius; and the photo checks of the room cases against wh
 done to the photos (the shaken ones flagged blurred? the true masks agreeing with the
 points, one moved off the object not). Written to docs/results/capture.json (tables:
 benchmarks/results_tables.py), docs/figures/capture.png (from "transforms"): photos,
-masks and the inputs chosen, and docs/figures/capture_report.jpg (from "sfm"): the
-report's contact sheet.
+masks and the inputs chosen, and docs/figures/capture_report.jpg and
+capture_cameras.png (from "sfm"): the report's contact sheet and recovered cameras.
 """
 from __future__ import annotations
 
@@ -44,6 +44,7 @@ from artgen.pictures import label_rows  # noqa: E402
 RESULTS = ROOT / "docs" / "results" / "capture.json"
 FIGURE = ROOT / "docs" / "figures" / "capture.png"
 REPORT_FIGURE = ROOT / "docs" / "figures" / "capture_report.jpg"
+CAMERAS_FIGURE = ROOT / "docs" / "figures" / "capture_cameras.png"
 OBJECT, JOINT = "7128", "joint_0"
 TILE = 96
 
@@ -117,6 +118,7 @@ def run_case(name: str, tmp: Path) -> dict:
         record["checks"] = photo_checks(capture, truth, tmp / "masks")
     if name == "sfm":
         Image.open(tmp / "capture" / "report" / "photos.png").save(REPORT_FIGURE, quality=85)
+        Image.open(tmp / "capture" / "report" / "scene.png").save(CAMERAS_FIGURE)
         want = [np.asarray(Image.open(tmp / "masks" / Path(p.photo.name).with_suffix(
             ".png"))) > 0 for p in capture.poses.posed]
         points, sphere = object_points(capture.poses.points,

@@ -171,20 +171,10 @@ def object_points(points: np.ndarray, cameras: list[Camera], seed: int = 0
 def visual_hull(cameras: list[Camera], masks: list[np.ndarray]
                 ) -> tuple[np.ndarray, float]:
     """((N, 3) centres of the grid cells inside the masks (IN_MASKS of the photos that
-    see them), the cells' size): the object's hull in one state, carved twice: in a
-    cube about where the masks' rays meet, then again in a grid as fine over the box
-    of what the first kept (the object fills a small part of the first cube: its cells
-    would make the hull a cell or two too large on every side)."""
+    see them), the cells' size): the object's hull in one state, from a cube about
+    where the masks' rays meet."""
     centre = rays_meeting_point(cameras, masks)
     half = 0.6 * min(float(np.linalg.norm(c.c2w[:3, 3] - centre)) for c in cameras)
-    kept, cell = _carve(centre, half, cameras, masks)
-    lo, hi = kept.min(0) - cell, kept.max(0) + cell
-    return _carve(0.5 * (lo + hi), 0.5 * float((hi - lo).max()), cameras, masks)
-
-
-def _carve(centre: np.ndarray, half: float, cameras: list[Camera], masks: list[np.ndarray]
-           ) -> tuple[np.ndarray, float]:
-    """The cells of a GRID^3 cube (centre, half its side) inside the masks, and their size."""
     axis = np.linspace(-half, half, GRID)
     cells = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + centre
     kept = cells[inside_masks(cells, cameras, masks)]
