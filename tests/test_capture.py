@@ -61,6 +61,7 @@ def test_the_report_shows_every_photo_its_camera_and_the_sphere(captured, tmp_pa
     capture, out, truth = captured
     page = (out / "report.html").read_text()
     assert "20 photos posed by transforms.json, 0 not" in page
+    assert f"<h1>Capture {out.name}</h1>" in page and ".tmp" not in page
     assert "report/photos.png" in page and "report/scene.png" in page
     sheet = Image.open(out / "report" / "photos.png")
     rows = sum(-(-len(capture.poses.of_state(q)) // COLUMNS) for q in (0.0, 1.0))

@@ -86,8 +86,11 @@ def scene_picture(folder: Path) -> np.ndarray:
 
 
 def write_report(folder: Path, poses: Poses, masks: dict[str, np.ndarray],
-                 checks: list[PhotoCheck], inputs: set[str], warnings: list[str]) -> None:
-    """``report.html`` and its pictures in the capture folder `folder`."""
+                 checks: list[PhotoCheck], inputs: set[str], warnings: list[str],
+                 named: Path | None = None) -> None:
+    """``report.html`` and its pictures in the capture folder `folder` (being written:
+    the page names it `named`, where it will be)."""
+    named = named or folder
     (folder / "report").mkdir()
     photo_sheet(poses, masks, checks, inputs).save(folder / "report" / "photos.png")
     Image.fromarray(scene_picture(folder)).save(folder / "report" / "scene.png")
@@ -109,8 +112,10 @@ def write_report(folder: Path, poses: Poses, masks: dict[str, np.ndarray],
         error += "; " + ", ".join(f"{k} {v:.0f} s" for k, v in poses.seconds.items())
     listed = "".join(f"<li class=warn>{e(w)}</li>" for w in warnings) or \
         "<li class=ok>none</li>"
+    points = ("the object's points from structure from motion (magenta: outside the "
+              "sphere)" if len(poses.points) else "no points (the poses came without them)")
     (folder / "report.html").write_text(html_page("artgen capture", f"""
-<h1>Capture {e(folder.name)}</h1>
+<h1>Capture {e(named.name)}</h1>
 <p>{len(poses.posed)} photos posed by {e(poses.source)}, {len(poses.unposed)} not;
 {error}.</p>
 <table><tr><th>state</th><th>posed</th><th>not posed</th><th>blurred</th>
@@ -122,8 +127,7 @@ inputs, orange on blurred photos (never inputs), red on photos not posed or whos
 holds under {MASK_AGREEMENT:.0%} of the object's points.</p>
 <img src="report/photos.png" alt="every photo with its mask">
 <h2>Cameras and the object's points</h2>
-<p>Every posed photo's camera in the object's frame and the object's points from
-structure from motion (magenta: outside the object's sphere). Turn it in
-<code>artgen view {e(str(folder))}</code>.</p>
+<p>Every posed photo's camera in the object's frame, the object's sphere (blue) and
+{points}. Turn it in <code>artgen view {e(str(named))}</code>.</p>
 <img src="report/scene.png" alt="the recovered cameras">
 """))

@@ -126,7 +126,7 @@ def make_capture(photos_dir: str | Path, out: str | Path, poses: str | Path | No
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         _write(tmp, Path(photos_dir), found, frame, views, checks, warnings, held, larm)
-        write_report(tmp, found, masks, checks, {v.name for v in views}, warnings)
+        write_report(tmp, found, masks, checks, {v.name for v in views}, warnings, out)
         if out.exists():
             out.rmdir()
         os.replace(tmp, out)
