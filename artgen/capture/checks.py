@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from artgen.capture.frame import mask_votes, pixels_of
 from artgen.capture.poses import Poses, Posed
 
 SHARP_SIDE = 512          # pixels: the longer side sharpness is measured at
@@ -46,14 +47,6 @@ def sharpness(rgb: np.ndarray) -> float:
     return float(cv2.Laplacian(grey.astype(np.float32), cv2.CV_32F).var())
 
 
-def _in_frame(posed: Posed, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(u, v, in frame) of `points` in `posed`'s photo."""
-    cam = posed.camera
-    uv, z = cam.project(points)
-    u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
-    return u, v, (z > 0) & (u >= 0) & (v >= 0) & (u < cam.width) & (v < cam.height)
-
-
 def _grown(mask: np.ndarray) -> np.ndarray:
     """`mask` grown by MASK_SLACK: a point's projection may miss it by that much."""
     import cv2
@@ -64,11 +57,7 @@ def _grown(mask: np.ndarray) -> np.ndarray:
 def held(group: list[Posed], masks: list[np.ndarray], points: np.ndarray) -> np.ndarray:
     """(N,) bool: the points the masks of one state hold (the object's: in the frame of
     3 photos at least, inside MASK_CONSENSUS of the masks that have them in frame)."""
-    inside, seen = np.zeros(len(points)), np.zeros(len(points))
-    for posed, mask in zip(group, masks):
-        u, v, frame = _in_frame(posed, points)
-        seen += frame
-        inside[frame] += mask[v[frame], u[frame]]
+    inside, seen = mask_votes(points, [p.camera for p in group], masks)
     return (seen >= 3) & (inside >= MASK_CONSENSUS * seen)
 
 
@@ -82,7 +71,7 @@ def mask_agreements(group: list[Posed], masks: list[np.ndarray], points: np.ndar
         return [None] * len(group)
     out = []
     for posed, mask in zip(group, grown):
-        u, v, frame = _in_frame(posed, shared)
+        u, v, frame = pixels_of(posed.camera, shared)
         out.append(float(mask[v[frame], u[frame]].mean()) if frame.any() else None)
     return out
 

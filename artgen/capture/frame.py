@@ -100,18 +100,37 @@ def support_plane(points: np.ndarray, cameras: list[Camera], near: np.ndarray,
     return (normal if normal @ n > 0 else -normal), centre
 
 
+def pixels_of(camera: Camera, points: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u, v, in frame) of `points` in `camera`'s image: the pixel each falls in."""
+    uv, z = camera.project(points)
+    u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    return u, v, (z > 0) & (u >= 0) & (v >= 0) & (u < camera.width) & (v < camera.height)
+
+
+def mask_votes(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """((N,) how many masks hold each point, (N,) how many photos have it in frame)."""
+    inside, seen = np.zeros(len(points)), np.zeros(len(points))
+    for cam, mask in zip(cameras, masks):
+        u, v, frame = pixels_of(cam, points)
+        seen += frame
+        inside[frame] += mask[v[frame], u[frame]] > 0
+    return inside, seen
+
+
 def inside_masks(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarray]
                  ) -> np.ndarray:
     """(N,) bool: points inside the masks of IN_MASKS of the photos that have them in
     frame (half the photos at least)."""
-    inside, seen = np.zeros(len(points)), np.zeros(len(points))
-    for cam, mask in zip(cameras, masks):
-        uv, z = cam.project(points)
-        u, v = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
-        frame = (z > 0) & (u >= 0) & (v >= 0) & (u < cam.width) & (v < cam.height)
-        seen += frame
-        inside[frame] += mask[v[frame], u[frame]] > 0
+    inside, seen = mask_votes(points, cameras, masks)
     return (seen >= 0.5 * len(cameras)) & (inside >= IN_MASKS * seen)
+
+
+def cube_cells(centre: np.ndarray, half: float, n: int = GRID) -> np.ndarray:
+    """(n^3, 3) the centres of an n x n x n grid over the cube about `centre`."""
+    axis = np.linspace(-half, half, n)
+    return np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + centre
 
 
 def cameras_up(cameras: list[Camera]) -> np.ndarray:
@@ -175,8 +194,7 @@ def visual_hull(cameras: list[Camera], masks: list[np.ndarray]
     where the masks' rays meet."""
     centre = rays_meeting_point(cameras, masks)
     half = 0.6 * min(float(np.linalg.norm(c.c2w[:3, 3] - centre)) for c in cameras)
-    axis = np.linspace(-half, half, GRID)
-    cells = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + centre
+    cells = cube_cells(centre, half)
     kept = cells[inside_masks(cells, cameras, masks)]
     if not len(kept):
         raise DataError("the masks share no point in space: are the poses and the masks "

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageOps
 
-from artgen.capture.frame import inside_masks, object_points
+from artgen.capture.frame import cube_cells, inside_masks, object_points
 from artgen.capture.photos import Photo
 from artgen.capture.poses import Poses
 from artgen.errors import DataError
@@ -121,8 +121,7 @@ def refined_masks(photos: list[Photo], cameras: list, first: list[np.ndarray],
     then what all the photos agree the object can be, cut again by its own colours."""
     import cv2
     centre, radius = sphere
-    axis = np.linspace(-radius, radius, HULL_GRID)
-    cells = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3) + centre
+    cells = cube_cells(centre, radius, HULL_GRID)
     hull = cells[inside_masks(cells, cameras, first)]
     if not len(hull):
         return first
