@@ -64,6 +64,18 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: (-slow[item.path], first_seen[item.path]))
 
 
+MODULE_SERVERS: list = []                 # the `s3` fixture's servers, while their module runs
+
+
+@pytest.fixture(autouse=True)
+def module_servers_alive():
+    """A module's S3 server that died between its tests fails the next test with the
+    server's own last words, not a connection refused that hides why."""
+    for server in MODULE_SERVERS:
+        server.check()
+    yield
+
+
 @pytest.fixture(scope="module")
 def s3(tmp_path_factory):
     """An S3 endpoint on 127.0.0.1 for one test module, its bucket `bkt` made, the
@@ -73,6 +85,7 @@ def s3(tmp_path_factory):
     pytest.importorskip("moto")
     from helpers import S3Server
     server = S3Server()
+    MODULE_SERVERS.append(server)
     env = {**server.env, "ARTGEN_CACHE": str(tmp_path_factory.mktemp("cache"))}
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
@@ -81,6 +94,7 @@ def s3(tmp_path_factory):
         fs.mkdir("bkt")
         yield fs
     finally:
+        MODULE_SERVERS.remove(server)
         server.stop()
         for k, v in saved.items():
             if v is None:

@@ -130,17 +130,32 @@ class S3Server:
         return s3fs.S3FileSystem(skip_instance_cache=True, endpoint_url=self.env[
             "AWS_ENDPOINT_URL"], key="test", secret="test")
 
-    def stop(self) -> None:
-        """Stop the server; one that had died already says so, with its log's tail (a
-        server lost in the middle of a module fails every test after it)."""
-        import sys
+    def check(self) -> None:
+        """Raise, with the log's tail, if the server has exited or takes no connection."""
+        import socket
         from pathlib import Path
+        if self.log.closed:
+            return
+        state = None if self.process.poll() is None else f"had exited ({self.process.returncode})"
+        if state is None and hasattr(self, "port"):
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=5).close()
+            except OSError as e:
+                state = f"runs but takes no connection ({e})"
+        if state:
+            tail = Path(self.log.name).read_text(errors="replace")[-2000:]
+            raise RuntimeError(f"moto on port {getattr(self, 'port', '?')} {state}: {tail}")
+
+    def stop(self) -> None:
+        """Stop the server (again: nothing); one that had died already says so, with its
+        log's tail (a server lost in the middle of a module fails every test after it)."""
+        import sys
         if self.log.closed:                       # stopped already (a test took it away)
             return
-        if self.process.poll() is not None:
-            tail = Path(self.log.name).read_text(errors="replace")[-2000:]
-            print(f"moto on port {getattr(self, 'port', '?')} had exited "
-                  f"({self.process.returncode}): {tail}", file=sys.stderr)
+        try:
+            self.check()
+        except RuntimeError as died:
+            print(died, file=sys.stderr)
         self.process.terminate()
         self.process.wait(10)
         self.log.close()
