@@ -336,3 +336,56 @@ def test_structure_from_motion_poses_a_capture_in_a_room(partnet_root, tmp_path)
     refined, seeded = iou(auto_masks(capture.poses)), iou(first)
     assert np.median(refined) > 0.75 and refined.min() > 0.5
     assert np.median(refined) > np.median(seeded) + 0.02     # the hull's pass helps
+
+
+def test_a_walk_pairs_each_photo_with_its_neighbours_and_the_other_states_spread():
+    """Photos in the order shot: each with the NEIGHBOURS either side in its state's
+    walk (the walk closing on itself), and with every ACROSS-th photo of the other
+    state; each pair once, far fewer than every pair."""
+    from artgen.capture.photos import Photo
+    from artgen.capture.sfm import ACROSS, NEIGHBOURS, walk_pairs
+    photos = [Photo(Path(f"state_{q:.2f}/{i:03d}.jpg"), q, 64, 64, None, False)
+              for q in (0.0, 1.0) for i in range(30)]
+    pairs = walk_pairs(photos)
+    assert len(pairs) == len(set(pairs)) and all(a < b for a, b in pairs)
+    within = {(a, b) for a, b in pairs if photos[a].q == photos[b].q}
+    gaps = {min(b - a, 30 - (b - a)) for a, b in within}
+    assert gaps == set(range(1, NEIGHBOURS + 1)) and len(within) == 2 * 30 * NEIGHBOURS
+    assert (0, 29) in within                                  # the walk closes
+    across = [(a, b) for a, b in pairs if photos[a].q != photos[b].q]
+    for k in range(60):                                       # every photo reaches the
+        theirs = {b if a == k else a for a, b in across if k in (a, b)}   # other walk
+        assert len(theirs) >= 30 // ACROSS
+        assert max(np.diff(sorted(t % 30 for t in theirs)), default=0) <= ACROSS
+    assert len(pairs) < 0.5 * 60 * 59 / 2
+
+
+@pytest.mark.slow
+def test_a_photo_out_of_its_walks_order_is_matched_with_every_photo_and_posed(
+        partnet_root, tmp_path, monkeypatch):
+    """Pairs from the walk (as for a long capture), one photo renamed to the end of its
+    state's walk and no state's spread reaching its viewpoint: the walk's pairs leave
+    it unposed, so it is matched with every other photo and the photos mapped again;
+    every photo posed, as exhaustive matching poses them."""
+    from artgen.assets.loading import load
+    from artgen.capture import sfm
+    from artgen.capture.photos import read_photos
+    truth = render_capture(load(partnet_root / "7128"), "joint_0", tmp_path, per_state=14,
+                           size=384, room=True)
+    moved = tmp_path / "photos" / "state_0.00" / "007.jpg"
+    moved.rename(moved.with_name("100.jpg"))
+    monkeypatch.setattr(sfm, "EXHAUSTIVE_UP_TO", 10)
+    monkeypatch.setattr(sfm, "NEIGHBOURS", 2)
+    monkeypatch.setattr(sfm, "ACROSS", 14)
+    poses = sfm.structure_from_motion(read_photos(tmp_path / "photos"))
+    assert "unposed_again" in poses.seconds and not poses.unposed
+    from artgen.capture.rendered import umeyama
+    names = [p.photo.name for p in poses.posed]
+    assert "state_0.00/100.jpg" in names and len(names) == 28
+    got = np.array([p.camera.c2w[:3, 3] for p in poses.posed])
+    want = np.array([truth.cameras[n.replace("100", "007")].c2w[:3, 3] for n in names])
+    s, r, t = umeyama(got, want)
+    error = np.linalg.norm(s * got @ r.T + t - want, axis=1)     # in the truth's units
+    scene = np.ptp(want, axis=0).max()
+    assert error[names.index("state_0.00/100.jpg")] < 0.02 * scene   # where it was shot
+    assert np.median(error) < 0.02 * scene

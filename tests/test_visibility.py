@@ -110,3 +110,30 @@ def test_a_plan_counts_the_part_as_the_stored_masks_do(remote_folder):
     assert all(r.passed for r in results)
     visible = next(r for r in check_framing(sample) if r.check == "part_visible")
     assert visible.passed
+
+
+def test_the_plans_two_group_label_pass_counts_what_the_render_stores(remote_folder,
+                                                                      microwave):
+    """A plan measures with two primitives (the links that stay put, the part) where the
+    render draws one per link: view by view, over cameras all round at a state each,
+    the object's and the part's pixels are the stored fg and part masks' exactly (a
+    group posed wrong, or labelled as the other, would miss by whole parts)."""
+    from artgen.render.plan import Plan, View
+    config = CameraConfig(width=64, height=64, azimuth_deg=(-180, 180),
+                          elevation_deg=(-60, 80))
+    renderer = get_renderer("pyrender")
+    seen = 0
+    for obj, joint in ((load(remote_folder), "joint_3"), (microwave, "joint_0")):
+        variant = make_variant(obj, joint, 1, seed=2)
+        rng = np.random.default_rng(3)
+        cams = [sample_camera(rng, config) for _ in range(24)]
+        qs = [float(q) for q in rng.uniform(0, 1, len(cams))]
+        fg, part = renderer.measure(renderer.scene(variant), cams, qs)
+        views = renderer.render(variant, Plan([View(c, q, i) for i, (c, q) in
+                                               enumerate(zip(cams, qs))], PlanConfig()))
+        assert np.array_equal(np.round(fg * 64 * 64).astype(int),
+                              [np.count_nonzero(m) for m in views.fg])
+        stored = [np.count_nonzero(m) for m in views.part]
+        assert np.array_equal(np.round(part * 64 * 64).astype(int), stored)
+        seen += sum(n > 0 for n in stored)
+    assert seen >= 12                   # the parts were in view, not only the bodies

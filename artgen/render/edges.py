@@ -54,9 +54,6 @@ class EdgeCaster:
         self.scene = scene
         rest = scene.poses(0.0)
         moved = set(scene.part_links)
-        self._anchor = min(moved) if moved else None
-        self._rest_inverse = None if self._anchor is None else _rigid_inverse(
-            rest[self._anchor])
         self._groups = [g for g in (
             self._group(rest, [k for k in range(len(rest)) if k not in moved], False),
             self._group(rest, sorted(moved), True)) if g is not None]
@@ -65,12 +62,6 @@ class EdgeCaster:
         """(mesh of `links` posed at q = 0, face -> link index, moves) or None if empty."""
         mesh, face_link = posed_mesh(self.scene.object, self.scene.link_names, rest, links)
         return None if mesh is None else (mesh, face_link, moves)
-
-    def motion(self, q: float) -> np.ndarray:
-        """The rigid motion (4x4, world) of the moved links from q = 0 to q."""
-        if self._anchor is None:
-            return np.eye(4)
-        return self.scene.poses(q)[self._anchor] @ self._rest_inverse
 
     def cast(self, camera: Camera, q: float, u: np.ndarray, v: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray]:
@@ -82,7 +73,7 @@ class EdgeCaster:
         ids = np.zeros(len(u), np.uint16)
         unsure = np.zeros(len(u), bool)
         for mesh, face_link, moves in self._groups:
-            motion = self.motion(q) if moves else np.eye(4)
+            motion = self.scene.motion(q) if moves else np.eye(4)
             back = _rigid_inverse(motion)       # the rays move back, not the meshes on
             lo, ld = o @ back[:3, :3].T + back[:3, 3], d @ back[:3, :3].T
             tri = mesh.ray.intersects_first(lo, ld)

@@ -13,6 +13,13 @@ single faces drawn double-sided would be lit from the wrong side half the time. 
 label pass draws a second, lighter copy of each link (one indexed primitive per link
 with both windings; pyrender culls back faces in SEG mode whatever the material says),
 hidden from the colour pass.
+
+A plan's measurement needs only the object's pixels and the part's, not which link is
+which, so it draws a third copy: two primitives, the links that stay put and the links
+the target joint moves (posed at q = 0, moved together by the joint's one rigid
+motion, as the edge rays move them), labelled with one link of each. Pyrender spends
+its time per primitive in Python (uniforms, pose lookups: 0.1 s a pass for a 59-link
+remote), so a plan's label pass costs what a one-link object's does.
 """
 from __future__ import annotations
 
@@ -91,7 +98,7 @@ class PyrenderRenderer(Renderer):
             raise BackendUnavailable(f"pyrender cannot start: {exc} (install libegl1 "
                                      "libegl-mesa0 libgl1-mesa-dri libgles2)") from exc
         self._pr = pyrender
-        self._cached: tuple | None = None   # (scene, pr.Scene, link nodes, label nodes)
+        self._cached: tuple | None = None   # (scene, pr.Scene, link nodes, labels, groups)
 
     def version(self) -> str:
         return self._pr.__version__
@@ -123,7 +130,9 @@ class PyrenderRenderer(Renderer):
             material=self._pr.MetallicRoughnessMaterial())
 
     def _upload(self, scene: Scene):
-        """The pyrender scene of `scene` (cached for the last one drawn)."""
+        """The pyrender scene of `scene`, its link nodes, their label nodes (node, id)
+        and the groups' scene and label nodes (see `_groups`); cached for the last one
+        drawn."""
         if self._cached is not None and self._cached[0] is scene:
             return self._cached[1:]
         pr = self._pr
@@ -148,8 +157,28 @@ class PyrenderRenderer(Renderer):
             pose = np.eye(4)
             pose[:3, :3] = _basis(np.asarray(lt.direction))   # shines along -z = -direction
             prs.add(pr.DirectionalLight(color=lt.colour, intensity=lt.intensity), pose=pose)
-        self._cached = (scene, prs, nodes, labels)
-        return prs, nodes, labels
+        self._cached = (scene, prs, nodes, labels, self._groups(scene))
+        return self._cached[1:]
+
+    def _groups(self, scene: Scene) -> tuple:
+        """A pyrender scene of the links that stay put and those the target joint moves,
+        each one primitive posed at q = 0, and its label nodes (node, id, moves), each
+        labelled by its first link. A scene of its own: pyrender sorts and poses every
+        mesh node of a scene each pass, hidden ones too."""
+        rest, moved = scene.poses(0.0), set(scene.part_links)
+        prs, groups = self._pr.Scene(), []
+        for moves in (False, True):
+            parts = [p for p in scene.parts if (p.link in moved) == moves and len(p.faces)]
+            if parts:
+                vertices, faces = concatenate([
+                    (p.vertices @ rest[p.link][:3, :3].T + rest[p.link][:3, 3], p.faces)
+                    for p in parts])
+                node = self._pr.Node(mesh=self._pr.Mesh([self._pr.Primitive(
+                    positions=vertices, indices=np.concatenate([faces, faces[:, ::-1]]),
+                    material=self._pr.MetallicRoughnessMaterial())], is_visible=False))
+                prs.add_node(node)
+                groups.append((node, min(p.link for p in parts) + 1, moves))
+        return prs, groups
 
     def _target(self, width: int, height: int):
         return offscreen(width, height)
@@ -159,6 +188,17 @@ class PyrenderRenderer(Renderer):
             poses[q] = scene.poses(q)
         for node, pose in zip(nodes, poses[q]):
             prs.set_pose(node, pose)
+        self._look(prs, scene, camera)
+
+    def _place_groups(self, prs, groups, scene: Scene, camera: Camera, q: float) -> None:
+        """Pose the groups' moving one at `q` (the joint's rigid motion from q = 0)."""
+        for node, _, moves in groups:
+            if moves:
+                prs.set_pose(node, scene.motion(q))
+        self._look(prs, scene, camera)
+
+    def _look(self, prs, scene: Scene, camera: Camera) -> None:
+        """Put the scene's one camera at `camera`, its clip planes round the object."""
         dist = float(np.linalg.norm(camera.c2w[:3, 3]))
         # the object (or a room around it), and the look-at jitter
         reach = max(OBJECT_RADIUS, scene.radius) + LOOK_AT_MARGIN
@@ -176,7 +216,7 @@ class PyrenderRenderer(Renderer):
                ) -> tuple[np.ndarray, np.ndarray]:
         """(ids uint16, planar depth float32) from the single-sample SEG pass (of the
         links whose ids are in `only`, when given)."""
-        labels = [(node, k) for node, k in labels if only is None or k in only]
+        labels = [(node, k) for node, k, *_ in labels if only is None or k in only]
         seg_map = {node: (k & 255, k >> 8, 0) for node, k in labels}
         for node, _ in labels:
             node.mesh.is_visible = True
@@ -188,12 +228,12 @@ class PyrenderRenderer(Renderer):
                 node.mesh.is_visible = False
         self.passes += 1
         ids = colour[..., 0].astype(np.uint16)
-        if len(labels) > 254:                     # ids past 255 continue in green
+        if max((k for _, k in labels), default=0) > 255:   # ids past 255 go on in green
             ids |= colour[..., 1].astype(np.uint16) << 8
         return ids, depth
 
     def _draw(self, scene: Scene, views: Sequence[View]):
-        prs, nodes, labels = self._upload(scene)
+        prs, nodes, labels, _ = self._upload(scene)
         w, h = views[0].camera.width, views[0].camera.height
         n = len(views)
         rgb = np.empty((n, h, w, 3), np.uint8)
@@ -212,13 +252,14 @@ class PyrenderRenderer(Renderer):
         cameras' own resolution, their edges settled as a render settles them: a plan
         counts a part's pixels by the rule QA counts the stored masks. With
         `part_pixels`, only views whose edges could carry the part's count across it
-        are settled (a settled edge pixel changes the count by one at most)."""
-        prs, nodes, labels = self._upload(scene)
+        are settled (a settled edge pixel changes the count by one at most). Drawn
+        by the two groups' label pass (see the module docstring)."""
+        _, _, _, (group_scene, groups) = self._upload(scene)
         part_ids = np.asarray(scene.part_links) + 1
-        fg, part, poses = [], [], {}
+        fg, part = [], []
         for cam, q in zip(cameras, states):
-            self._place(prs, nodes, scene, cam, q, poses)
-            ids, depth = self.labels(prs, labels, cam.width, cam.height)
+            self._place_groups(group_scene, groups, scene, cam, q)
+            ids, depth = self.labels(group_scene, groups, cam.width, cam.height)
             if self.settings.edge_rays and (part_pixels is None or abs(
                     int(np.isin(ids, part_ids).sum()) - part_pixels)
                     <= int(edge_pixels(depth, ids).sum())):
@@ -231,7 +272,7 @@ class PyrenderRenderer(Renderer):
                   size: int = 256) -> np.ndarray:
         """(L,) for each link, how many pixels of the part it hides over the views:
         the label pass of the part's links alone against that of the whole scene."""
-        prs, nodes, labels = self._upload(scene)
+        prs, nodes, labels, _ = self._upload(scene)
         part_ids = {k + 1 for k in scene.part_links}
         hidden, poses = np.zeros(len(scene.link_names) + 1, np.int64), {}
         for cam, q in zip(cameras, states):

@@ -146,6 +146,20 @@ class Scene:
         transforms = self.object.link_transforms(q={**self.held, **target})
         return np.stack([transforms[name] for name in self.link_names])
 
+    def motion(self, q: float) -> np.ndarray:
+        """(4, 4) the world rigid motion of the part's links from q = 0 to q: they all
+        move by it (one joint moves them). Kept per q: a plan measures each camera
+        slot's state again and again."""
+        motions = self.__dict__.setdefault("_motions", {})
+        if q not in motions:
+            motions[q] = np.eye(4) if not self.part_links else \
+                self.poses(q)[min(self.part_links)] @ self._rest_inverse
+        return motions[q]
+
+    @cached_property
+    def _rest_inverse(self) -> np.ndarray:
+        return np.linalg.inv(self.poses(0.0)[min(self.part_links)])
+
 
 def _vertex_colours(mesh: trimesh.Trimesh) -> np.ndarray | None:
     """(V, 4) sRGB colours in [0, 1] of a mesh coloured per vertex, else None."""
