@@ -3,6 +3,7 @@ URDF itself, the recipe's targets and whether they can be planned; resumed from 
 log; the numbers a dry run uses."""
 import dataclasses
 import json
+import re
 import shutil
 import time
 
@@ -285,7 +286,7 @@ def test_a_job_the_plan_refuses_is_skipped_by_the_calibration(partnet_root, remo
         categories.update({o.name: o.category for o in plan.objects})
     cal = calibrate(recipe, jobs, categories, n=2)
     assert [k for k, _ in cal.skipped] == [jobs[0].key]
-    assert "the moving part is visible in 0 of" in cal.skipped[0][1]
+    assert re.search(r"the moving part is visible in (at most )?0 of", cal.skipped[0][1])
     (m,) = cal.measured
     assert m.key == jobs[1].key and m.views == 4 and m.load_s > 0
     assert m.view_s > 0 and m.bytes_per_view > 0 and m.cpu_view_s > 0

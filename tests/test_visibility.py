@@ -89,6 +89,31 @@ def test_with_the_map_held_a_hidden_part_is_refused_before_any_label_pass(remote
     assert screened.value.required == searched.value.required == 4
 
 
+def test_a_search_that_can_no_longer_see_the_part_enough_stops_with_its_refusal(
+        remote_folder):
+    """A button some draws of the map lets through, in too few slots once measured:
+    the plan redraws until the slots seen, with those whose draws left include one the
+    map lets through, are fewer than required, then refuses as the whole search does,
+    in a fraction of its label passes."""
+    obj = load(remote_folder)
+    config = PlanConfig(views=8, camera=CameraConfig(width=64, height=64))
+    variant = make_variant(obj, "joint_18", 0, seed=1)
+    renderer = get_renderer("pyrender")
+    renderer.visibility_map(obj)
+    before = renderer.passes
+    with pytest.raises(PartHiddenError, match="judged by the object's visibility map") \
+            as screened:
+        plan_views(variant, config, renderer, source=obj)
+    early = renderer.passes - before
+    before = renderer.passes
+    with pytest.raises(PartHiddenError) as searched:
+        plan_views(variant, dataclasses.replace(config, visibility="search"), renderer,
+                   source=obj)
+    searched_passes = renderer.passes - before
+    assert early > 8                            # past the cover: the search had begun
+    assert early < searched_passes / 3
+    assert searched.value.seen <= screened.value.seen < screened.value.required
+
 def test_a_plan_counts_the_part_as_the_stored_masks_do(remote_folder):
     """The plan's label passes are the render's, edges settled, at the stored size: a
     button aimed at counts the same pixels in the plan's measure and in the sample's

@@ -240,20 +240,22 @@ class ArticulatedObject:
                      q_range: tuple[float, float] = (0.0, 1.0),
                      held: Mapping[str, float] | None = None,
                      moved_only: bool = False) -> np.ndarray:
-        """Hull vertices of every link (with `moved_only`, of the links `joint` moves)
-        at states sampled over `joint`'s range of q (joint None: at rest, for static
-        objects).
+        """The convex hull's vertices of every link (with `moved_only`, of the links
+        `joint` moves) at states sampled over `joint`'s range of q (joint None: at
+        rest, for static objects).
 
         Other joints are at rest, or at the states `held` gives them (q per joint).
         Revolute sweeps are sampled at <= 2 degree steps; prismatic motion is linear,
         so its two ends bound it. Hull vertices suffice: bounds and farthest-point
-        distances are attained on them.
+        distances are attained on them, and a convex set is in a camera's frame (a
+        convex frustum) when they are; the hull of all the links' hulls, not each
+        link's, since plans test every camera draw against them.
         """
         held = dict(held or {})
         if joint is None:
             rest = self.link_transforms(q=held)
-            return np.concatenate([trimesh.transform_points(self.link_hull(n), rest[n])
-                                   for n in self.links])
+            return _hull_points(np.concatenate([
+                trimesh.transform_points(self.link_hull(n), rest[n]) for n in self.links]))
         j = self._movable(joint)
         moved = set(self.moved_links(joint))
         if steps is None:
@@ -266,7 +268,7 @@ class ArticulatedObject:
         for q in np.linspace(q_range[0], q_range[1], steps):
             posed = self.link_transforms(q={**held, joint: q})
             points += [trimesh.transform_points(hulls[n], posed[n]) for n in moved]
-        return np.concatenate(points)
+        return _hull_points(np.concatenate(points))
 
     def bounds(self, joint: str | None = None,
                q_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
@@ -320,9 +321,11 @@ def make_plan(variant, config: PlanConfig | None = None,
     a PartHiddenError. With ``visibility = "map"`` and `screens`, the redrawn and
     aimed draws a screen says cannot show SCREEN_SLACK of `min_part_pixels` fail in
     their round without being measured (rounds as in a search, so the plan is the
-    search's wherever the screen rules out only draws a label pass would fail); when a screen is at hand from the start (the
-    object's map is held), a part that too few slots' draws could show is refused
-    before any label pass.
+    search's wherever the screen rules out only draws a label pass would fail); when a
+    screen is at hand from the start (the object's map is held), a part that too few
+    slots' draws could show is refused before any label pass, and a redraw that can
+    no longer reach the required slots (those seen, with those whose draws left
+    include one the screen lets through) stops with the refusal it would end in.
     """
     config = config or PlanConfig()
     config.validate()
@@ -359,6 +362,8 @@ class _Slots:
             self.states = [list(map(float, config.states))] * n
         self.rngs = [np.random.default_rng(seed_sequence(*seed_path, "view", i))
                      for i in range(n)]
+        self.initial = copy.deepcopy(self.rngs)      # each slot's stream from its start
+        self.passed: dict[tuple[int, int], np.ndarray] = {}   # see `screened`
         self.shared = shared_intrinsics(np.random.default_rng(
             seed_sequence(*seed_path, "intrinsics")), cam)
         self.cameras: list[Camera | None] = [None] * n
@@ -396,6 +401,7 @@ class _Slots:
                     break
         return out
 
+    @cached_property
     def part_points(self) -> tuple[np.ndarray, np.ndarray, float]:
         """The part's swept points, their centre and radius (what aimed cameras see)."""
         points = self.variant.object.sweep_points(self.variant.joint, held=self.held,
@@ -403,34 +409,55 @@ class _Slots:
         centre = 0.5 * (points.min(0) + points.max(0))
         return points, centre, max(float(np.linalg.norm(points - centre, axis=1).max()), 1e-3)
 
+    def screened(self, i: int, screen: Screen, phase: int) -> np.ndarray:
+        """(max_attempts,) whether each of slot `i`'s draws in `phase` (0: whole-object
+        cameras, 1: aimed ones, drawn after them) is in frame and one `screen` lets
+        through: its stream replayed from the start (a copy). Kept: a plan has one screen."""
+        if (i, phase) in self.passed:
+            return self.passed[i, phase]
+        cam, least = self.cam, SCREEN_SLACK * self.cam.min_part_pixels
+        points, centre, radius = self.part_points
+        rng, qs = copy.deepcopy(self.initial[i]), self.states[i]
+        for k in range(phase + 1):             # each phase's draws at once
+            drawn = sample_cameras(rng, cam, cam.max_attempts, self.shared,
+                                   None if k == 0 else (centre, radius))
+        framed = np.flatnonzero(in_frames(drawn, self.swept if phase == 0 else points,
+                                          margin=cam.frame_margin))
+        passed = np.zeros(len(drawn), bool)
+        if len(framed):
+            shown = screen([drawn[j] for j in framed for _ in qs], list(qs) * len(framed))
+            passed[framed] = shown.reshape(len(framed), len(qs)).min(1) >= least
+        self.passed[i, phase] = passed
+        return passed
+
     def refuse_unseeable(self) -> None:
-        """0) With a screen at hand, count the slots whose draws (each slot's own
-        stream, copied: whole-object draws, then aimed ones with "aim") include one
-        the screen lets through; fewer than are required: a PartHiddenError now."""
+        """0) With a screen at hand, count the slots whose draws (whole-object draws,
+        then aimed ones with "aim") include one the screen lets through; fewer than
+        are required: a PartHiddenError now."""
         screen = None if self.screens is None or not self.need_part else self.screens(0)
         if screen is None:
             return
         cam, least = self.cam, SCREEN_SLACK * self.cam.min_part_pixels
-        points, centre, radius = self.part_points()
-        aims = [None] + ([(centre, radius)] if cam.small_parts == "aim" else [])
+        phases = 2 if cam.small_parts == "aim" else 1
         nearest = cam.distance[0] - float(np.linalg.norm(screen.centre)) \
             - math.sqrt(3) * cam.lookat_jitter
-        if len(aims) == 1 and screen.most(cam.height, cam.fov_deg[0], nearest) < least:
-            self.refuse_by_map(0, len(aims))        # too small from anywhere: no replay
-        can = 0
-        for i, rng in enumerate(self.rngs):
-            rng, qs = copy.deepcopy(rng), self.states[i]
-            for aim in aims:         # each phase's draws at once (a copy: all of them)
-                drawn = sample_cameras(rng, cam, cam.max_attempts, self.shared, aim)
-                framed = [c for c, ok in zip(drawn, in_frames(
-                    drawn, self.swept if aim is None else points, margin=cam.frame_margin))
-                    if ok]
-                if framed and (screen([c for c in framed for _ in qs], list(qs) * len(framed))
-                               .reshape(len(framed), len(qs)).min(1) >= least).any():
-                    can += 1
-                    break
+        if phases == 1 and screen.most(cam.height, cam.fov_deg[0], nearest) < least:
+            self.refuse_by_map(0, phases)           # too small from anywhere: no replay
+        can = sum(any(self.screened(i, screen, k).any() for k in range(phases))
+                  for i in range(self.config.views))
         if can < self.need_part:
-            self.refuse_by_map(can, len(aims))
+            self.refuse_by_map(can, phases)
+
+    def refuse_hopeless(self, screen: Screen) -> None:
+        """While slots are redrawn for the part (the last phase when small parts are
+        refused): the slots that see it, with those whose draws left include one the
+        screen lets through, are fewer than are required: the search can only fail,
+        so it fails now, with the reason it would give."""
+        hopeful = np.array([self.screened(i, screen, 0) for i in range(self.config.views)])
+        left = np.arange(self.cam.max_attempts)[None] >= self.attempts[:, None]
+        can = int((self.part_seen | (hopeful & left).any(1)).sum())
+        if can < self.need_part:
+            self.refuse_by_map(can, 1)
 
     def refuse_by_map(self, can: int, phases: int) -> None:
         """The PartHiddenError of a part the map says `can` slots at most could show."""
@@ -472,6 +499,8 @@ class _Slots:
         least = SCREEN_SLACK * self.cam.min_part_pixels
         while self.part_seen.sum() < self.need_part:
             screen = None if self.screens is None else self.screens(self.redrawn)
+            if screen is not None and aim is None and self.cam.small_parts == "refuse":
+                self.refuse_hopeless(screen)
             drawn = self.draw([i for i in slots if not self.part_seen[i]], aim)
             if not drawn:
                 return
@@ -493,7 +522,7 @@ class _Slots:
         cam, n = self.cam, self.config.views
         if self.part_seen.sum() >= self.need_part:
             return
-        part_points, centre, radius = self.part_points()
+        part_points, centre, radius = self.part_points
         aim = cam.small_parts == "aim"
         most = largest_part_pixels(cam, radius)
         if not aim and 2 * most < cam.min_part_pixels:     # no draw can show it: say so now
