@@ -399,7 +399,7 @@ def capture_table() -> list[str]:
                      + (", room" if x.get("room") else ""), f"{x['posed']:.0%}",
                      f"{x['rotation_deg']['median']:.2g} / {x['rotation_deg']['max']:.2g}",
                      f"{x['centre_error']['median']:.2g} / {x['centre_error']['max']:.2g}",
-                     f"{x['up_deg']:.2f} ({x['up_from']})",
+                     f"{x['up_deg']:.2f} ({x['up_from']}) / {x['front_deg']:.1f}",
                      f"{x['object_centre_error']:.0%} / {x['object_radius_error']:.0%}"
                      + (" (holds it)" if x["holds_object"] else " (LEAVES it)"),
                      "-" if iou is None else f"{iou['median']:.2f} (min {iou['min']:.2f})"
@@ -409,7 +409,7 @@ def capture_table() -> list[str]:
                      if x.get("sfm_s") else "-"])
     return _table(["case", "poses", "photos a state", "posed",
                    "rotation error deg: median / max", "centre error: median / max",
-                   "up error deg", "sphere: centre / radius error", "auto mask IoU",
+                   "up / front error deg", "sphere: centre / radius error", "auto mask IoU",
                    "capture s", "SfM s: features / matching / mapping"], rows)
 
 

@@ -44,8 +44,8 @@ def test_the_cameras_come_back_in_the_object_frame(captured):
     assert score["rotation_deg"]["max"] < 1e-3 and score["centre_error"]["max"] < 1e-6
     assert score["up_deg"] < 3
     assert capture.frame.shape_from == "visual hull"
-    assert score["holds_object"]
-    assert score["object_centre_error"] < 0.4 and score["object_radius_error"] < 0.4
+    assert score["holds_object"] and score["front_deg"] < 3    # the door's way out
+    assert score["object_centre_error"] < 0.1 and score["object_radius_error"] < 0.1
     record = json.loads((out / "poses.json").read_text())
     assert record["source"] == "transforms.json" and len(record["views"]) == 20
     assert record["photos_frame"]["up_from"] == "cameras"
@@ -158,6 +158,36 @@ def test_a_colmap_model_gives_the_cameras_a_transforms_json_gives(captured, tmp_
     for v in theirs:
         assert np.allclose(v["c2w"], mine[v["image"]]["c2w"], atol=1e-5)
         assert np.allclose(v["fxfycxcy"], mine[v["image"]]["fxfycxcy"], atol=1e-6)
+
+
+def test_the_front_is_the_side_the_part_comes_out_of_else_the_cameras_arc_faces():
+    """A box turned 30 degrees about up: the front is the face a slab (a door, a
+    drawer) comes out of in the other state, wherever the photos were taken from;
+    with a lid that opens upwards, the face nearest the middle of the cameras' arc
+    (40 degrees off the front, more photos at one end of it), not their direction."""
+    from artgen.capture.frame import front_of
+    rng = np.random.default_rng(0)
+    box = rng.uniform(-1, 1, (2000, 3)) * [0.4, 0.8, 0.3]
+    turn = np.radians(30)
+    rot = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0],
+                    [0, 0, 1]])
+    up = np.array([0.0, 0, 1])
+
+    def arc(middle, half, n=12):
+        a = np.radians(middle + np.concatenate([np.linspace(-half, half, n),
+                                                np.full(6, half - 5)]))
+        return np.stack([np.cos(a), np.sin(a), np.full(len(a), 0.5)], 1) @ rot.T
+    drawer = np.concatenate([box, rng.uniform(-1, 1, (500, 3)) * [0.3, 0.6, 0.1]
+                             + [-0.6, 0, 0]])          # slid out of -X
+    lid = np.concatenate([box, rng.uniform(-1, 1, (500, 3)) * [0.4, 0.8, 0.02]
+                          + [0, 0, 0.6]])               # lifted above the top
+    turned = [h @ rot.T for h in (box, drawer, lid)]
+    assert np.allclose(front_of(turned[:2], 0.02, up, arc(90, 60)), rot @ [-1.0, 0, 0],
+                       atol=1e-3)
+    front = front_of([turned[0], turned[2]], 0.02, up, arc(180 - 40, 150))
+    assert np.allclose(front, rot @ [-1.0, 0, 0], atol=1e-3)
+    assert np.allclose(front_of([turned[0], turned[2]], 0.02, up, arc(100, 60)),
+                       rot @ [0, 1.0, 0], atol=1e-3)
 
 
 def test_the_inputs_are_three_a_state_looking_at_the_object_upright(captured):
@@ -295,7 +325,8 @@ def test_structure_from_motion_poses_a_capture_in_a_room(partnet_root, tmp_path)
         assert len(capture.poses.of_state(q)) >= 12
     assert score["rotation_deg"]["median"] < 1 and score["centre_error"]["median"] < 0.02
     assert capture.frame.up_from == "support plane" and score["up_deg"] < 3
-    assert score["holds_object"]
+    assert score["holds_object"] and score["front_deg"] < 3
+    assert score["object_centre_error"] < 0.05 and score["object_radius_error"] < 0.05
     assert capture.poses.reprojection_px is not None and capture.poses.reprojection_px < 2
     assert all(p.reprojection_px is not None and p.reprojection_px < 2
                for p in capture.poses.posed)

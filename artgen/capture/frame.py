@@ -15,8 +15,16 @@ front towards -X (docs/design.md). From photos:
   photo looks from (above a top seen only from high up; below it without a support
   plane). The scene's points inside the masks are too few on plain surfaces to bound
   it: on a rendered microwave, 27 a state, whose extent is 14% short of the object's;
-- **front**: the cameras' mean direction, seen from above, is the front (-X): people
-  photograph an object from where its front is.
+- **front**: the object's sides are those of the smallest rectangle, seen from above,
+  round a state's hull, the state whose rectangle is smallest (OpenCV's
+  `minAreaRect`: a closed cabinet's faces). The front (-X) is the side the moving part comes out of in the other
+  states (a door swings out of the front, a drawer slides out of it): the side most
+  of their hull's cells lie beyond. Where the part stays within the footprint (a lid),
+  it is the side nearest the middle of the cameras' arc, opposite the widest gap
+  between them (people leave out an object's back). The cameras' mean direction is
+  no axis: photos all round nearly cancel; it came 23 degrees off a microwave's
+  front, its box then measured on the slant (the centre 22 % of the radius off, not 4
+  %), and 90 degrees off with 10 photos a state.
 
 `ObjectFrame.similarity` maps the photos' frame to the object's (``x' = s R (x - c)``);
 `scale` is s, so a reconstruction in the object frame is taken back to the photos'
@@ -36,6 +44,7 @@ GRID = 64                 # cells a side of the visual hull's grid
 IN_MASKS = 1.0            # share of the photos (where a cell is in frame) that keep it
 PLANE_TOLERANCE = 0.01    # of the plane search's reach: RANSAC's inlier distance
 PLANE_SHARE = 0.2         # a support plane holds at least this share of the points
+MOVED_OUT = 0.01          # of the other states' hull cells beyond a side: the part's way out
 
 
 @dataclass
@@ -202,6 +211,32 @@ def visual_hull(cameras: list[Camera], masks: list[np.ndarray]
     return kept, 2 * half / (GRID - 1)
 
 
+def front_of(hulls: list[np.ndarray], cell: float, up: np.ndarray, eyes: np.ndarray
+             ) -> np.ndarray:
+    """The unit horizontal normal of the object's front (see the module docstring):
+    `hulls` per state and `eyes` (the cameras) from the object's centre, `up` unit."""
+    import cv2
+    e1 = np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    rects = [cv2.minAreaRect(np.stack([h @ e1, h @ e2], 1).astype(np.float32))
+             for h in hulls]
+    k = int(np.argmin([w * h for _, (w, h), _ in rects]))   # the smallest footprint
+    rest, angle = hulls[k], np.radians(rects[k][2])
+    side = np.cos(angle) * e1 + np.sin(angle) * e2
+    sides = [side, np.cross(up, side), -side, -np.cross(up, side)]
+    moved = [h for j, h in enumerate(hulls) if j != k]
+    beyond = [sum(int(np.sum(h @ d > (rest @ d).max() + 2 * cell)) for h in moved)
+              for d in sides]
+    if max(beyond) >= MOVED_OUT * sum(len(h) for h in moved) > 0:
+        return sides[int(np.argmax(beyond))]
+    azimuth = np.sort(np.arctan2(eyes @ e2, eyes @ e1))
+    gaps = np.diff(np.append(azimuth, azimuth[0] + 2 * np.pi))
+    back = azimuth[np.argmax(gaps)] + 0.5 * gaps.max()
+    toward = -(np.cos(back) * e1 + np.sin(back) * e2)
+    return max(sides, key=lambda d: float(d @ toward))
+
+
 def object_frame(states: list[tuple[list[Camera], list[np.ndarray]]],
                  points: np.ndarray, seed: int = 0) -> ObjectFrame:
     """The object frame of posed, masked photos, (cameras, masks) per state (see the
@@ -212,20 +247,15 @@ def object_frame(states: list[tuple[list[Camera], list[np.ndarray]]],
     up, up_from = (plane[0], "support plane") if plane is not None else \
         (cameras_up(cameras), "cameras")
     hulls = [visual_hull(group, masks) for group, masks in states]
-    hull, cell = np.concatenate([h for h, _ in hulls]), max(c for _, c in hulls)
-    if plane is not None:
-        hull = hull[(hull - plane[1]) @ plane[0] >= -cell]
+    cell = max(c for _, c in hulls)
+    hulls = [h if plane is None else h[(h - plane[1]) @ plane[0] >= -cell] for h, _ in hulls]
+    hull = np.concatenate(hulls)
     shape_from = "visual hull" + (" above the support plane" if plane is not None else "")
     z = up
     eyes = np.array([c.c2w[:3, 3] for c in cameras])
     centre = 0.5 * (hull.min(0) + hull.max(0))
-    toward = np.mean(eyes - centre, axis=0)
-    front = toward - (toward @ z) * z              # the cameras' side, horizontal
-    if np.linalg.norm(front) < 1e-9:
-        front = np.cross(z, [1.0, 0, 0] if abs(z[0]) < 0.9 else [0, 1.0, 0])
-    x = -front / np.linalg.norm(front)              # the front faces -X
-    y = np.cross(z, x)
-    rotation = np.stack([x, y, z])                  # rows: the object axes
+    x = -front_of([h - centre for h in hulls], cell, z, eyes - centre)   # front: -X
+    rotation = np.stack([x, np.cross(z, x), z])     # rows: the object axes
     local = (hull - centre) @ rotation.T
     centre = centre + rotation.T @ (0.5 * (local.min(0) + local.max(0)))
     radius = float(np.linalg.norm(hull - centre, axis=1).max()) + cell

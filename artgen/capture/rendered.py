@@ -221,8 +221,8 @@ def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, 
 def score_capture(poses_json: str | Path, truth: Truth) -> dict:
     """A capture's cameras (poses.json, object frame) against the truth after the best
     similarity: rotation error (degrees), camera-centre error (share of the sphere's
-    diameter, 1), the share posed; and its object frame in the truth's: up error
-    (degrees), the error of its sphere's centre and radius (shares of the radius of
+    diameter, 1), the share posed; and its object frame in the truth's: up error and
+    front error (its X turned about up from the truth's; degrees), the error of its sphere's centre and radius (shares of the radius of
     the object's vertices at the captured states)."""
     record = json.loads(Path(poses_json).read_text())
     names = [v["image"] for v in record["views"]]
@@ -236,6 +236,7 @@ def score_capture(poses_json: str | Path, truth: Truth) -> dict:
             "rotation_deg": {"median": float(np.median(rot)), "max": float(np.max(rot))},
             "centre_error": {"median": float(np.median(centre)), "max": float(centre.max())},
             "up_deg": float(np.degrees(np.arccos(np.clip(r[2, 2], -1, 1)))),
+            "front_deg": float(np.degrees(abs(np.arctan2(r[1, 0], r[0, 0])))),
             "object_centre_error": float(np.linalg.norm(t - truth.centre) / truth.radius),
             "object_radius_error": float(abs(s * 0.5 - truth.radius) / truth.radius),
             # whether the capture's sphere holds the object (its vertices at its states)
