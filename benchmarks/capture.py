@@ -8,6 +8,7 @@ The microwave 7128's door at q = 0 and 1 (artgen.capture.rendered), hand-held ph
 phone's frame (a seeded similarity of the object's); "sfm": 14 a state at 384 px on a
 textured plinth in a textured room (JPEG, noise, some shaken), posed by structure from
 motion, masks given, and `--mask auto`'s masks against the rendered ones (IoU);
+"sfm_seed1": the same with the render's seed 1 (another room, object texture, walk);
 "sfm_1024": 30 a state at 1024 px, for the time structure from motion takes. Then the
 cameras against the truth after the best similarity (rotation, centre), the object
 frame's up, centre and radius; and the photo checks of the room cases against what was
@@ -92,22 +93,22 @@ def photo_checks(capture, truth, masks: Path) -> dict:
                                             default=None)}
 
 
-CASES = {"transforms": (12, 256, False), "sfm": (14, 384, True),
-         "sfm_1024": (30, 1024, True)}
+CASES = {"transforms": (12, 256, False, 0), "sfm": (14, 384, True, 0),
+         "sfm_seed1": (14, 384, True, 1), "sfm_1024": (30, 1024, True, 0)}
 
 
 def run_case(name: str, tmp: Path) -> dict:
-    per_state, size, room = CASES[name]
+    per_state, size, room, seed = CASES[name]
     started = time.perf_counter()
     truth = render_capture(load(ROOT.parent / "shared" / "partnet_mobility" / OBJECT),
-                           JOINT, tmp, per_state=per_state, size=size, room=room)
+                           JOINT, tmp, per_state=per_state, size=size, room=room, seed=seed)
     rendered_s = time.perf_counter() - started
     started = time.perf_counter()
     capture = make_capture(tmp / "photos", tmp / "capture",
                            poses=None if room else tmp / "transforms.json",
                            mask=str(tmp / "masks") if room else "alpha", size=256)
     record = {"object": OBJECT, "joint": JOINT, "photos_per_state": per_state,
-              "size": size, "poses": capture.poses.source, "room": room,
+              "size": size, "seed": seed, "poses": capture.poses.source, "room": room,
               "render_s": round(rendered_s, 1),
               "capture_s": round(time.perf_counter() - started, 1),
               "reprojection_px": capture.poses.reprojection_px,
@@ -119,6 +120,7 @@ def run_case(name: str, tmp: Path) -> dict:
     if name == "sfm":
         Image.open(tmp / "capture" / "report" / "photos.png").save(REPORT_FIGURE, quality=85)
         Image.open(tmp / "capture" / "report" / "scene.png").save(CAMERAS_FIGURE)
+    if name.startswith("sfm") and size < 1024:
         want = [np.asarray(Image.open(tmp / "masks" / Path(p.photo.name).with_suffix(
             ".png"))) > 0 for p in capture.poses.posed]
         points, sphere = object_points(capture.poses.points,

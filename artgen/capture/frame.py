@@ -16,15 +16,15 @@ front towards -X (docs/design.md). From photos:
   plane). The scene's points inside the masks are too few on plain surfaces to bound
   it: on a rendered microwave, 27 a state, whose extent is 14% short of the object's;
 - **front**: the object's sides are those of the smallest rectangle, seen from above,
-  round a state's hull, the state whose rectangle is smallest (OpenCV's
-  `minAreaRect`: a closed cabinet's faces). The front (-X) is the side the moving part comes out of in the other
-  states (a door swings out of the front, a drawer slides out of it): the side most
-  of their hull's cells lie beyond. Where the part stays within the footprint (a lid),
-  it is the side nearest the middle of the cameras' arc, opposite the widest gap
-  between them (people leave out an object's back). The cameras' mean direction is
-  no axis: photos all round nearly cancel; it came 23 degrees off a microwave's
-  front, its box then measured on the slant (the centre 22 % of the radius off, not 4
-  %), and 90 degrees off with 10 photos a state.
+  round a state's hull, the state whose rectangle is smallest (OpenCV's `minAreaRect`:
+  a closed cabinet's faces). The front (-X) is the side the moving part comes out of
+  in the other states (a door swings out of the front, a drawer slides out of it): the
+  side most of their hull's cells lie beyond. Where the part stays within the
+  footprint (a lid), it is the side nearest the middle of the cameras' arc, opposite
+  the widest gap between them (people leave out an object's back). The cameras' mean
+  direction is no axis: photos all round nearly cancel; it came 23 degrees off a
+  microwave's front, its box then measured on the slant (the centre 22 % of the radius
+  off, not 4 %), and 90 degrees off with 10 photos a state.
 
 `ObjectFrame.similarity` maps the photos' frame to the object's (``x' = s R (x - c)``);
 `scale` is s, so a reconstruction in the object frame is taken back to the photos'
@@ -128,12 +128,12 @@ def mask_votes(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarray
     return inside, seen
 
 
-def inside_masks(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarray]
-                 ) -> np.ndarray:
-    """(N,) bool: points inside the masks of IN_MASKS of the photos that have them in
+def inside_masks(points: np.ndarray, cameras: list[Camera], masks: list[np.ndarray],
+                 share: float = IN_MASKS) -> np.ndarray:
+    """(N,) bool: points inside the masks of `share` of the photos that have them in
     frame (half the photos at least)."""
     inside, seen = mask_votes(points, cameras, masks)
-    return (seen >= 0.5 * len(cameras)) & (inside >= IN_MASKS * seen)
+    return (seen >= 0.5 * len(cameras)) & (inside >= share * seen)
 
 
 def cube_cells(centre: np.ndarray, half: float, n: int = GRID) -> np.ndarray:

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageOps
 
-from artgen.capture.frame import cube_cells, inside_masks, object_points
+from artgen.capture.frame import (cube_cells, inside_masks, object_points,
+                                  rays_meeting_point, support_plane)
 from artgen.capture.photos import Photo
 from artgen.capture.poses import Poses
 from artgen.errors import DataError
@@ -110,22 +111,29 @@ def auto_mask(photo: Photo, camera, points: np.ndarray, sphere: tuple[np.ndarray
 
 
 HULL_GRID = 64            # cells a side of the hull's grid, over the object's sphere
+PLANE_CELLS = 1.0         # a hull cell this near the support plane (in cells) is the support
 
 
 def refined_masks(photos: list[Photo], cameras: list, first: list[np.ndarray],
-                  sphere: tuple[np.ndarray, float]) -> list[np.ndarray]:
+                  sphere: tuple[np.ndarray, float],
+                  plane: tuple[np.ndarray, np.ndarray] | None = None) -> list[np.ndarray]:
     """GrabCut again in each photo of one state, seeded by the visual hull of the
     state's `first` masks (the cells of a grid over the object's `sphere` inside every
-    mask that has them in frame): inside the hull's silhouette probably the object, a
-    band of a cell around it probably not, beyond it surely not. Each photo's mask is
-    then what all the photos agree the object can be, cut again by its own colours."""
+    mask that has them in frame, more than PLANE_CELLS cells above the support `plane`,
+    (normal, point), where there is one): inside the hull's silhouette probably the
+    object, a band of a cell around it probably not, beyond it surely not. Each photo's
+    mask is then what all the photos agree the object can be, cut again by its own
+    colours; the support's top round the object's foot, which the first masks take
+    (it lies inside the object's points' outline), is not the object."""
     import cv2
     centre, radius = sphere
+    cell = 2 * radius / (HULL_GRID - 1)
     cells = cube_cells(centre, radius, HULL_GRID)
     hull = cells[inside_masks(cells, cameras, first)]
+    if plane is not None:
+        hull = hull[(hull - plane[1]) @ plane[0] > PLANE_CELLS * cell]
     if not len(hull):
         return first
-    cell = 2 * radius / (HULL_GRID - 1)
     out = []
     for photo, cam, mask in zip(photos, cameras, first):
         uv, z = cam.project(hull)
@@ -157,12 +165,15 @@ def auto_masks(poses: Poses, seed: int = 0) -> list[np.ndarray]:
     """`--mask auto`: every posed photo's mask, in `poses.posed`'s order: GrabCut seeded
     by the object's points (:func:`auto_mask`), then by its state's visual hull of
     those (:func:`refined_masks`)."""
-    points, sphere = object_points(poses.points, [p.camera for p in poses.posed], seed)
+    cameras = [p.camera for p in poses.posed]
+    points, sphere = object_points(poses.points, cameras, seed)
+    plane = support_plane(poses.points, cameras, rays_meeting_point(cameras),
+                          np.random.default_rng(seed))
     first = {p.photo.name: auto_mask(p.photo, p.camera, points, sphere) for p in poses.posed}
     masks = {}
     for q in sorted({p.photo.q for p in poses.posed}):
         group = poses.of_state(q)
         masks.update(zip([p.photo.name for p in group], refined_masks(
             [p.photo for p in group], [p.camera for p in group],
-            [first[p.photo.name] for p in group], sphere)))
+            [first[p.photo.name] for p in group], sphere, plane)))
     return [masks[p.photo.name] for p in poses.posed]

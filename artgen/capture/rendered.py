@@ -222,8 +222,9 @@ def score_capture(poses_json: str | Path, truth: Truth) -> dict:
     """A capture's cameras (poses.json, object frame) against the truth after the best
     similarity: rotation error (degrees), camera-centre error (share of the sphere's
     diameter, 1), the share posed; and its object frame in the truth's: up error and
-    front error (its X turned about up from the truth's; degrees), the error of its sphere's centre and radius (shares of the radius of
-    the object's vertices at the captured states)."""
+    front error (its X turned about up from the truth's; degrees), the error of its
+    sphere's centre and radius (shares of the radius of the object's vertices at the
+    captured states)."""
     record = json.loads(Path(poses_json).read_text())
     names = [v["image"] for v in record["views"]]
     got = np.array([np.asarray(v["c2w"]) for v in record["views"]])

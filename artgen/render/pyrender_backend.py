@@ -98,7 +98,8 @@ class PyrenderRenderer(Renderer):
             raise BackendUnavailable(f"pyrender cannot start: {exc} (install libegl1 "
                                      "libegl-mesa0 libgl1-mesa-dri libgles2)") from exc
         self._pr = pyrender
-        self._cached: tuple | None = None   # (scene, pr.Scene, link nodes, labels, groups)
+        self._cached: tuple | None = None   # (scene, pr.Scene, link nodes, labels)
+        self._grouped: tuple | None = None  # (scene, its groups' pr.Scene, their labels)
 
     def version(self) -> str:
         return self._pr.__version__
@@ -130,9 +131,8 @@ class PyrenderRenderer(Renderer):
             material=self._pr.MetallicRoughnessMaterial())
 
     def _upload(self, scene: Scene):
-        """The pyrender scene of `scene`, its link nodes, their label nodes (node, id)
-        and the groups' scene and label nodes (see `_groups`); cached for the last one
-        drawn."""
+        """The pyrender scene of `scene`, its link nodes and their label nodes (node,
+        id); cached for the last one drawn."""
         if self._cached is not None and self._cached[0] is scene:
             return self._cached[1:]
         pr = self._pr
@@ -157,7 +157,7 @@ class PyrenderRenderer(Renderer):
             pose = np.eye(4)
             pose[:3, :3] = _basis(np.asarray(lt.direction))   # shines along -z = -direction
             prs.add(pr.DirectionalLight(color=lt.colour, intensity=lt.intensity), pose=pose)
-        self._cached = (scene, prs, nodes, labels, self._groups(scene))
+        self._cached = (scene, prs, nodes, labels)
         return self._cached[1:]
 
     def _groups(self, scene: Scene) -> tuple:
@@ -233,7 +233,7 @@ class PyrenderRenderer(Renderer):
         return ids, depth
 
     def _draw(self, scene: Scene, views: Sequence[View]):
-        prs, nodes, labels, _ = self._upload(scene)
+        prs, nodes, labels = self._upload(scene)
         w, h = views[0].camera.width, views[0].camera.height
         n = len(views)
         rgb = np.empty((n, h, w, 3), np.uint8)
@@ -254,7 +254,9 @@ class PyrenderRenderer(Renderer):
         `part_pixels`, only views whose edges could carry the part's count across it
         are settled (a settled edge pixel changes the count by one at most). Drawn
         by the two groups' label pass (see the module docstring)."""
-        _, _, _, (group_scene, groups) = self._upload(scene)
+        if self._grouped is None or self._grouped[0] is not scene:
+            self._grouped = (scene, *self._groups(scene))
+        _, group_scene, groups = self._grouped
         part_ids = np.asarray(scene.part_links) + 1
         fg, part = [], []
         for cam, q in zip(cameras, states):
@@ -272,7 +274,7 @@ class PyrenderRenderer(Renderer):
                   size: int = 256) -> np.ndarray:
         """(L,) for each link, how many pixels of the part it hides over the views:
         the label pass of the part's links alone against that of the whole scene."""
-        prs, nodes, labels, _ = self._upload(scene)
+        prs, nodes, labels = self._upload(scene)
         part_ids = {k + 1 for k in scene.part_links}
         hidden, poses = np.zeros(len(scene.link_names) + 1, np.int64), {}
         for cam, q in zip(cameras, states):
@@ -286,4 +288,4 @@ class PyrenderRenderer(Renderer):
         return hidden[1:]
 
     def close(self) -> None:
-        self._cached = None   # the GL context stays for the process (see offscreen)
+        self._cached = self._grouped = None   # the GL context stays (see offscreen)
