@@ -239,7 +239,10 @@ def test_a_generator_and_everything_it_started_are_stopped(tmp_path):
     pids = tmp_path / "pids"
     for body, timeout, message in (
             (f"sleep 300 & echo $! > {pids}\nsleep 300", 2, "ran past 2 s and was stopped"),
-            (f"(sleep 300 & echo $! > {pids}; wait) &\nexit 3", 60, "failed \\(exit 3\\)")):
+            (f"(sleep 300 & echo $! > {pids}; wait) &\n"      # exits once its child
+             f"until [ -s {pids} ]; do sleep 0.01; done\nexit 3",  # has said its pid
+             60, "failed \\(exit 3\\)")):
+        pids.unlink(missing_ok=True)
         python = fake_python(tmp_path, body)
         started = time.monotonic()
         with pytest.raises(infinigen.GenerationError, match=message):
