@@ -123,9 +123,10 @@ class PyrenderRenderer(Renderer):
         return pr.Primitive(positions=positions, normals=normals, color_0=colours,
                             texcoord_0=uv if texture is not None else None, material=material)
 
-    def _label_primitive(self, parts: list[ScenePart]):
-        """All of a link's faces, both windings, in one indexed primitive (no shading)."""
-        vertices, faces = concatenate([(p.vertices, p.faces) for p in parts])
+    def _label_primitive(self, meshes: list[tuple[np.ndarray, np.ndarray]]):
+        """All the faces of (vertices, faces) `meshes`, both windings, in one indexed
+        primitive (no shading)."""
+        vertices, faces = concatenate(meshes)
         return self._pr.Primitive(
             positions=vertices, indices=np.concatenate([faces, faces[:, ::-1]]),
             material=self._pr.MetallicRoughnessMaterial())
@@ -150,7 +151,8 @@ class PyrenderRenderer(Renderer):
             prs.add_node(node)
             nodes.append(node)
             if parts:
-                label = pr.Node(mesh=pr.Mesh([self._label_primitive(parts)], is_visible=False))
+                label = pr.Node(mesh=pr.Mesh([self._label_primitive(
+                    [(p.vertices, p.faces) for p in parts])], is_visible=False))
                 prs.add_node(label, parent_node=node)
                 labels.append((label, k + 1))
         for lt in light.lights:
@@ -170,12 +172,9 @@ class PyrenderRenderer(Renderer):
         for moves in (False, True):
             parts = [p for p in scene.parts if (p.link in moved) == moves and len(p.faces)]
             if parts:
-                vertices, faces = concatenate([
+                node = self._pr.Node(mesh=self._pr.Mesh([self._label_primitive([
                     (p.vertices @ rest[p.link][:3, :3].T + rest[p.link][:3, 3], p.faces)
-                    for p in parts])
-                node = self._pr.Node(mesh=self._pr.Mesh([self._pr.Primitive(
-                    positions=vertices, indices=np.concatenate([faces, faces[:, ::-1]]),
-                    material=self._pr.MetallicRoughnessMaterial())], is_visible=False))
+                    for p in parts])], is_visible=False))
                 prs.add_node(node)
                 groups.append((node, min(p.link for p in parts) + 1, moves))
         return prs, groups
