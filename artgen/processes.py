@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,19 @@ def check_timeout(timeout_s: float, what: str = "timeout") -> float:
     return value
 
 
+def exits_within(proc: subprocess.Popen, timeout_s: float) -> bool:
+    """Whether `proc` exits within `timeout_s` seconds; it is left unreaped, so its pid,
+    which is its session's and its group's id, cannot be given to a new process before
+    `stop_session` has killed the group (killed after the reaping, the group's id
+    could be a stranger's)."""
+    deadline = time.monotonic() + timeout_s
+    while os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is None:
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def stop_session(proc: subprocess.Popen) -> None:
     """Kill every process of `proc`'s session (it leads it) and reap `proc`."""
     try:
@@ -58,13 +72,12 @@ def run_bounded(command: list[str], timeout_s: float, cwd: str | Path | None = N
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
                                 cwd=cwd, env=env, start_new_session=True)
-        code = None
+        exited = False
         try:
-            code = proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            pass
+            exited = exits_within(proc, timeout_s)
         finally:
             stop_session(proc)
+        code = proc.returncode if exited else None
         texts = []
         for f in (out, err):
             f.seek(0)

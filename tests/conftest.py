@@ -76,6 +76,21 @@ def module_servers_alive():
     yield
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test (or a fixture of it) that fails while a module's S3 server is up says, in
+    its report, whether that server is still alive and taking connections."""
+    report = (yield).get_result()
+    if report.failed:
+        for server in MODULE_SERVERS:
+            try:
+                server.check()
+                said = f"moto on port {server.port} alive and taking connections"
+            except RuntimeError as dead:
+                said = str(dead)
+            report.sections.append(("S3 server", said))
+
+
 @pytest.fixture(scope="module")
 def s3(tmp_path_factory):
     """An S3 endpoint on 127.0.0.1 for one test module, its bucket `bkt` made, the

@@ -120,6 +120,11 @@ class S3Server:
                                    + Path(self.log.name).read_text(errors="replace"))
             time.sleep(0.2)
         self.port = int(said[1])
+        try:
+            self.check()                  # said its port: it must take a connection on it
+        except RuntimeError:
+            self.stop()
+            raise
         self.env = {"AWS_ENDPOINT_URL": f"http://127.0.0.1:{self.port}",
                     "AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test",
                     "AWS_DEFAULT_REGION": "us-east-1", "AWS_EC2_METADATA_DISABLED": "true"}

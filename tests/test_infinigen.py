@@ -252,6 +252,23 @@ def test_a_generator_and_everything_it_started_are_stopped(tmp_path):
         assert not _alive(int(pids.read_text())), "a child of the generator lives on"
 
 
+def test_a_finished_session_is_killed_before_its_leader_is_reaped():
+    """The session's id is its leader's pid: killed after the leader was reaped, the id
+    could already be a new process's (a test's S3 server, a stranger's build)."""
+    import subprocess
+    from artgen.processes import exits_within, stop_session
+    proc = subprocess.Popen(["sh", "-c", "exit 4"], start_new_session=True)
+    assert exits_within(proc, 30)
+    state = Path(f"/proc/{proc.pid}/stat").read_text().split(")")[-1].split()[0]
+    assert state == "Z", "the leader was reaped before its session was killed"
+    stop_session(proc)
+    assert proc.returncode == 4 and not Path(f"/proc/{proc.pid}").exists()
+    slow = subprocess.Popen(["sleep", "30"], start_new_session=True)
+    assert not exits_within(slow, 0.2)
+    stop_session(slow)
+    assert slow.returncode == -9
+
+
 @pytest.mark.parametrize("result, message", [
     ("ARTGEN_RESULT {not json", "JSONDecodeError"),
     ('ARTGEN_RESULT {"urdf": "x"}', "KeyError"),

@@ -4,9 +4,10 @@ A calibration renders several real jobs of the recipe on its renderer, drawn acr
 its objects (round robin over categories; within one, from the largest and the
 smallest folders on disk in turn), each with the recipe's own views. Per job it
 measures apart what a build pays once per object (loading it), once per variant (the
-variant's draw, UVs, scene and plan) and once per view: the job is rendered at its
-full view count and at a quarter of it, after a warm-up render that starts the
-renderer. Bytes per view are the job's real encodings as a shard stores them (tar
+variant's draw, UVs and plan) and once per view (the render, the renderer's scene of
+the variant included, and the encoding): one render of the job, after a warm-up render
+that starts the renderer, timed stage by stage (a difference of two renders' times,
+as before, was lost in a loaded machine's noise at small sizes). Bytes per view are the job's real encodings as a shard stores them (tar
 headers and padding included). It also starts one worker process as a build does
 (spawn, imports, renderer, texture bank) to measure a worker's start. A job the plan
 refuses (a part too small to see) is skipped and said, never the end of the dry run.
@@ -19,7 +20,6 @@ pays and what a build on a shared machine is fairly compared with.
 """
 from __future__ import annotations
 
-import copy
 import multiprocessing as mp
 import shutil
 import statistics
@@ -196,25 +196,21 @@ def calibrate(recipe: Recipe, jobs: list[Job], categories: dict[str, str],
     categories."""
     from artgen.builder.shard_worker import ShardWorker
     from artgen.builder.target import FolderTarget
-    small = copy.deepcopy(recipe)
-    small.plan.views = max(1, recipe.plan.views // 4)
     scratch = tempfile.mkdtemp(prefix="artgen-cal-")
-    full_worker = ShardWorker(recipe, FolderTarget(Path(scratch)))
-    small_worker = ShardWorker(small, FolderTarget(Path(scratch)))
+    worker = ShardWorker(recipe, FolderTarget(Path(scratch)))
     measured, skipped, warm = [], [], False
     try:
         for job in candidates(jobs, categories, recipe.seed):
             if len(measured) == n or len(skipped) >= 3 * n:
                 break
             try:
-                measured.append(_measure(job, full_worker, small_worker, warm))
+                measured.append(_measure(job, worker, warm))
                 warm = True
             except Exception as exc:  # noqa: BLE001 - a job that cannot calibrate is said
                 text = str(exc).strip() or type(exc).__name__
                 skipped.append((job.key, text.splitlines()[0]))
     finally:
-        full_worker.close()
-        small_worker.close()
+        worker.close()
         shutil.rmtree(scratch, ignore_errors=True)
     startup_s, cpu_startup_s = _worker_start(recipe) if measured else (0.0, 0.0)
     return Calibration(measured, skipped, startup_s, cpu_startup_s)
@@ -240,31 +236,23 @@ def _worker_start(recipe: Recipe) -> tuple[float, float]:
     return time.perf_counter() - t, cpu_seconds() - c
 
 
-def _measure(job: Job, full, small, warm: bool) -> Measured:
-    """`job`'s rates: its object loaded (timed), then, unless the workers are `warm`, a
-    render by each that starts its renderer and draws its texture bank, then the timed
-    renders at a quarter and at all of its views."""
+def _measure(job: Job, worker, warm: bool) -> Measured:
+    """`job`'s rates: its object loaded (timed), then, unless the worker is `warm`, a
+    render that starts its renderer and draws its texture bank, then a render timed
+    stage by stage: the variant's draw and plan, then its views' render and encoding."""
     t, c = time.perf_counter(), cpu_seconds()
-    small.obj(job.folder)
+    worker.obj(job.folder)
     load, cpu_load = time.perf_counter() - t, cpu_seconds() - c
-    full.obj(job.folder)
     if not warm:
-        small.render_job(job)
-        full.render_job(job)
-    t, c = time.perf_counter(), cpu_seconds()
-    _, m = small.render_job(job)
-    t_small, c_small = time.perf_counter() - t, cpu_seconds() - c
-    t, c = time.perf_counter(), cpu_seconds()
-    members, n = full.render_job(job)
-    t_full, c_full = time.perf_counter() - t, cpu_seconds() - c
-
-    def split(small_s: float, full_s: float) -> tuple[float, float]:
-        view = (full_s - small_s) / (n - m) if n > m else full_s / n
-        return max(0.0, small_s - m * view) if n > m else 0.0, max(view, 0.0)
-    variant_s, view_s = split(t_small, t_full)
-    cpu_variant_s, cpu_view_s = split(c_small, c_full)
-    return Measured(job.key, job.object, n, load, variant_s, view_s, cpu_load,
-                    cpu_variant_s, cpu_view_s, tar_bytes(members) / n)
+        worker.render_job(job)
+    marks: dict[str, tuple[float, float]] = {}
+    members, n = worker.render_job(
+        job, lambda stage: marks.setdefault(stage, (time.perf_counter(), cpu_seconds())))
+    end = time.perf_counter(), cpu_seconds()
+    (t_plan, c_plan), (t_views, c_views) = marks["plan"], marks["render"]
+    return Measured(job.key, job.object, n, load, t_views - t_plan, (end[0] - t_views) / n,
+                    cpu_load, c_views - c_plan, (end[1] - c_views) / n,
+                    tar_bytes(members) / n)
 
 
 @dataclass(frozen=True)

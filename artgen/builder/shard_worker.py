@@ -99,23 +99,31 @@ class ShardWorker:
         self._renderer = self._measurer = None
 
     # -- one variant --------------------------------------------------------------------
-    def render_job(self, job: Job) -> tuple[dict[str, bytes], int]:
+    def render_job(self, job: Job, lap: Callable[[str], None] = lambda stage: None
+                   ) -> tuple[dict[str, bytes], int]:
         """The sample's members and its view count; raises with `.stage` set on the
-        exception."""
+        exception. `lap(stage)` is called as each stage begins (the calibration times
+        them)."""
         from artgen.builder.draw import draw_variant
         stage, r = "load", self.recipe
+
+        def begin(name: str) -> None:
+            nonlocal stage
+            stage = name
+            lap(name)
         check_memory(r.plan.variant_bytes, f"{r.plan.total_views} views of "
                      f"{r.plan.camera.width}x{r.plan.camera.height}")
         try:
+            begin("load")
             obj = self.obj(self.target.object_folder(job))
-            stage = "plan"
+            begin("plan")
             variant, plan = draw_variant(obj, job.joint, job.index, r.seed,
                                          r.variants.augment_config(), self.bank(),
                                          r.joints.others, r.plan, self.measurer())
-            stage = "render"
+            begin("render")
             views = self.renderer().render(
                 variant, plan, provenance=Provenance(job.source, job.split, self.recipe.name))
-            stage = "encode"
+            begin("encode")
             return views.all_members(self.recipe.render.links), len(views)
         except Exception as exc:
             exc.stage = stage
