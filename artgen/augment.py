@@ -78,8 +78,7 @@ def swap_textures(obj: ArticulatedObject, bank: TextureBank, rng: np.random.Gene
         swap = len(bank) > 0 and rng.random() < prob
         chosen[key] = bank.sample(rng) if swap else None
     images = {e: e.image(size) for e in set(chosen.values()) if e is not None}
-    out = ArticulatedObject(obj.name, {}, obj.joints, obj.category, obj.source,
-                            dict(obj.meta), list(obj.warnings))
+    out = obj.with_links({})
     for name, link in obj.links.items():
         parts = []
         for p in link.parts:

@@ -149,6 +149,31 @@ def test_normalization_puts_the_sweep_in_the_half_unit_sphere(partnet_root, join
     np.testing.assert_allclose(boxes[:, 0].min(axis=0) + boxes[:, 1].max(axis=0), 0, atol=2e-3)
 
 
+@pytest.mark.parametrize("pid", ["102387", "7128", "40147"])
+def test_a_sweep_is_every_vertex_posed_at_every_step(partnet_root, pid):
+    """A sweep moves the part's hull rigidly (the joint's one motion per step) instead
+    of posing every link: the same extent as every vertex of every link posed through
+    the tree at every step, the other joints held away from rest (a door's knob
+    nested under it, a microwave's continuous helpers)."""
+    obj = load_object(partnet_root / pid)
+    for joint in [j.name for j in obj.movable_joints()][:3]:
+        held = {j.name: 0.37 for j in obj.movable_joints() if j.name != joint}
+        moved = set(obj.moved_links(joint))
+        for moved_only in (False, True):
+            hull = obj.sweep_points(joint, steps=7, held=held, moved_only=moved_only)
+            every = []
+            for q in np.linspace(0, 1, 7):
+                posed = obj.link_transforms(q={**held, joint: q})
+                every += [trimesh.transform_points(obj.link_vertices(n), posed[n])
+                          for n in obj.links if n in moved or not moved_only]
+            every = np.concatenate(every)
+            np.testing.assert_allclose(hull.min(0), every.min(0), atol=1e-9)
+            np.testing.assert_allclose(hull.max(0), every.max(0), atol=1e-9)
+            far = np.array([3.0, -2.0, 1.0])
+            assert abs(np.linalg.norm(hull - far, axis=1).max()
+                       - np.linalg.norm(every - far, axis=1).max()) < 1e-9
+
+
 def test_bounds_over_a_state_range_grow_with_the_range(partnet_root):
     obj = load_object(partnet_root / "40147")
     rest = obj.bounds()

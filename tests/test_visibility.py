@@ -162,3 +162,39 @@ def test_the_plans_two_group_label_pass_counts_what_the_render_stores(remote_fol
         assert np.array_equal(np.round(part * 64 * 64).astype(int), stored)
         seen += sum(n > 0 for n in stored)
     assert seen >= 12                   # the parts were in view, not only the bodies
+
+
+def test_a_map_kept_in_a_build_folder_is_surveyed_once_for_every_process(
+        partnet_root, tmp_path, monkeypatch):
+    """A build's workers keep maps in its folder: a second process's renderer (its own
+    load of the object) holds the map before any survey and reads the same map, its
+    meshes posed again (a small part's zoomed survey agrees); a damaged file is
+    surveyed again, and a changed object never reads another's map."""
+    import artgen.render.base as base
+    from artgen.render.visibility import map_name
+    first = get_renderer("pyrender")
+    first.map_folder = tmp_path / "maps"
+    surveyed = first.visibility_map(load(partnet_root / "7128"))
+    (path,) = (tmp_path / "maps").glob("*.npz")
+
+    def no_survey(*args, **kwargs):
+        raise AssertionError("surveyed again")
+    monkeypatch.setattr(base, "survey", no_survey)
+    again, second = load(partnet_root / "7128"), get_renderer("pyrender")
+    second.map_folder = tmp_path / "maps"
+    assert second.holds_map(again)
+    kept = second.visibility_map(again)
+    for name in ("states", "directions", "areas", "centre"):
+        np.testing.assert_array_equal(getattr(kept, name), getattr(surveyed, name))
+    assert kept.link_names == surveyed.link_names and kept.radius == surveyed.radius
+    button = [surveyed.link_names.index(n) for n in again.moved_links("joint_1")]
+    np.testing.assert_array_equal(kept._zoom(button), surveyed._zoom(button))
+    monkeypatch.undo()
+    path.write_bytes(path.read_bytes()[:100])                  # a worker killed mid-copy
+    third = get_renderer("pyrender")
+    third.map_folder = tmp_path / "maps"
+    np.testing.assert_array_equal(third.visibility_map(load(partnet_root / "7128")).areas,
+                                  surveyed.areas)
+    assert len(path.read_bytes()) > 100                        # written whole again
+    assert map_name(again.transformed(np.diag([1.0, 1.0, 1.2]))) != path.name
+    assert map_name(again, (0.25,)) != path.name

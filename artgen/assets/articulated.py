@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 import trimesh
@@ -88,8 +88,8 @@ class Joint:
     @property
     def rest(self) -> float:
         """The value non-target joints are held at: the lower limit, clamped."""
-        return float(np.clip(0.0 if not self.limited else self.lower, self.lower,
-                             self.upper))
+        value = 0.0 if not self.limited else float(self.lower)
+        return min(max(value, float(self.lower)), float(self.upper))
 
     @property
     def range(self) -> float:
@@ -196,19 +196,32 @@ class ArticulatedObject:
 
     def part_motion(self, joint: str, q: float) -> np.ndarray:
         """World motion (4x4) of `joint`'s part from q=0 to q, other joints at rest."""
-        child = self.joints[joint].child
-        return (self.link_transforms(q={joint: q})[child]
-                @ np.linalg.inv(self.link_transforms(q={joint: 0.0})[child]))
+        return self.part_mover(joint, start=0.0)(q)
+
+    def part_mover(self, joint: str, held: Mapping[str, float] | None = None,
+                   start: float | None = None) -> Callable[[float], np.ndarray]:
+        """q -> the world motion (4x4) of `joint`'s part from where it is with the joint
+        at q = `start` (None: at rest), the others at rest or at `held` (q per joint):
+        the tree walked once, then one joint's motion per state (every link the joint
+        moves moves by it)."""
+        j = self._movable(joint)
+        posed = self.link_transforms(q={**(held or {}),
+                                        **({} if start is None else {joint: start})})
+        base, back = posed[j.parent], np.linalg.inv(posed[j.child])
+        return lambda q: base @ j.motion(j.value(q)) @ back
 
     # ---- geometry -------------------------------------------------------------------
     def link_hull(self, link: str) -> np.ndarray:
         """The vertices of `link`'s convex hull at zero configuration (kept: sweeps ask
         for them often, and a copy made by `transformed` maps them instead of
         recomputing: an affine map keeps a hull's vertices its hull's)."""
-        hulls = self.__dict__.setdefault("_hulls", {})
+        hulls = self._kept_hulls()
         if link not in hulls:
             hulls[link] = _hull_points(self.link_vertices(link))
         return hulls[link]
+
+    def _kept_hulls(self) -> dict[str, np.ndarray]:
+        return self.__dict__.setdefault("_hulls", {})
 
     def link_vertices(self, link: str) -> np.ndarray:
         parts = self.links[link].parts
@@ -261,13 +274,14 @@ class ArticulatedObject:
         if steps is None:
             span = np.degrees(abs(j.upper - j.lower) * (q_range[1] - q_range[0]))
             steps = 2 if j.type == "prismatic" else max(2, int(np.ceil(span / 2)) + 1)
-        hulls = {n: self.link_hull(n) for n in self.links}
         rest = self.link_transforms(q=held)
-        points = [trimesh.transform_points(hulls[n], rest[n])
+        points = [trimesh.transform_points(self.link_hull(n), rest[n])
                   for n in self.links if n not in moved and not moved_only]
-        for q in np.linspace(q_range[0], q_range[1], steps):
-            posed = self.link_transforms(q={**held, joint: q})
-            points += [trimesh.transform_points(hulls[n], posed[n]) for n in moved]
+        part = _hull_points(np.concatenate(      # the part at rest, moved rigidly by q
+            [trimesh.transform_points(self.link_hull(n), rest[n]) for n in moved]))
+        mover = self.part_mover(joint, held)
+        points += [trimesh.transform_points(part, mover(q))
+                   for q in np.linspace(q_range[0], q_range[1], steps)]
         return _hull_points(np.concatenate(points))
 
     def bounds(self, joint: str | None = None,
@@ -293,6 +307,14 @@ class ArticulatedObject:
         if radius <= 0:
             raise AssetError(self.source or self.name, "the object has no extent")
         return centre, OBJECT_RADIUS / radius
+
+    def with_links(self, links: dict[str, Link]) -> "ArticulatedObject":
+        """A copy with `links` in place of the links (the same geometry drawn another
+        way: its kept hulls are shared)."""
+        out = copy.copy(self)
+        out.links, out.meta, out.warnings = links, dict(self.meta), list(self.warnings)
+        out._hulls = self._kept_hulls()
+        return out
 
     # ---- affine maps ----------------------------------------------------------------
     def transformed(self, linear: np.ndarray, offset: np.ndarray | None = None

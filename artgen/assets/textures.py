@@ -7,6 +7,7 @@ painted, stone, fabric, glass) from a seed, so everything runs without the datas
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from PIL import Image
 from artgen.errors import DataError, UsageError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff", ".webp")
+IMAGES_KEPT = 32      # texture images a process keeps (32 of 512 px: 25 MB)
 LOOKS = ("wood", "metal", "plastic", "painted", "stone", "fabric", "glass")
 
 PALETTES = {
@@ -82,15 +84,22 @@ class TextureEntry:
     seed: int = 0
 
     def image(self, size: int = 256) -> Image.Image:
-        if self.source == "file":
-            with Image.open(self.path) as im:
-                return im.convert("RGB")
-        return procedural_texture(self.look, self.seed, size)
+        """The texture's image (`size` a side, procedural ones), kept for the next
+        variants that draw it (read only: meshes share it)."""
+        return _image(self, size)
 
     def record(self) -> dict:
         if self.source == "file":
             return {"source": "file", "path": self.path}
         return {"source": "procedural", "look": self.look, "seed": self.seed}
+
+
+@functools.lru_cache(maxsize=IMAGES_KEPT)
+def _image(entry: TextureEntry, size: int) -> Image.Image:
+    if entry.source == "file":
+        with Image.open(entry.path) as im:
+            return im.convert("RGB")
+    return procedural_texture(entry.look, entry.seed, size)
 
 
 @dataclass

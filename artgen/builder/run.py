@@ -211,6 +211,7 @@ class Build:
         partial = self.folder.partial_dir()
         if partial.exists() and not any(partial.iterdir()):
             partial.rmdir()
+        shutil.rmtree(self.folder.maps_dir, ignore_errors=True)   # every plan is drawn
         return BuildSummary(out=self.where, samples=len(index), failures=len(failures),
                             rendered_now=rendered, seconds=seconds,
                             views=self.recipe.plan.total_views,

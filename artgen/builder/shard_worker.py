@@ -91,6 +91,7 @@ class ShardWorker:
         if self._measurer is None:
             from artgen.render import measurer_for
             self._measurer = measurer_for(self.renderer())
+            self._measurer.map_folder = self.folder.maps_dir
         return self._measurer
 
     def close(self) -> None:

@@ -56,11 +56,10 @@ def plan_views(variant, config: PlanConfig | None = None,
     config = config or PlanConfig()
     measurer = measurer_for(renderer)
     try:
-        scene = measurer.scene(variant)
         screens = None if source is None else Screens(measurer, source, variant, config)
-        least = config.camera.min_part_pixels
-        return make_plan(variant, config,
-                         lambda cams, qs: measurer.measure(scene, cams, qs, least), screens)
+        least = config.camera.min_part_pixels      # the scene made at the first measure
+        return make_plan(variant, config, lambda cams, qs: measurer.measure(
+            measurer.scene(variant), cams, qs, least), screens)
     finally:
         if measurer is not renderer:
             measurer.close()

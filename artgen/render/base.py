@@ -6,18 +6,22 @@ disagree on anything but pixels.
 """
 from __future__ import annotations
 
+import fcntl
+import os
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Protocol, Sequence
 
 import numpy as np
 
 from artgen.contract import Provenance, sample_meta
 from artgen.errors import ArtgenError, HelperLost
+from artgen.files import open_own
 from artgen.render.edges import EdgeCaster, settle_edges
 from artgen.render.plan import Plan, View
 from artgen.render.scene import LightingConfig, Scene, build_scene
 from artgen.render.viewset import ViewSet, assemble
-from artgen.render.visibility import VisibilityMap, survey
+from artgen.render.visibility import VisibilityMap, load_map, map_name, save_map, survey
 
 
 class RenderError(ArtgenError):
@@ -86,6 +90,8 @@ class Renderer:
         self._last: tuple[object, Scene] | None = None   # (variant, its scene)
         self._caster: EdgeCaster | None = None            # of the last scene rendered
         self._map: tuple | None = None                    # (object, states, its map)
+        self._map_path: tuple | None = None               # (object, states, its file)
+        self.map_folder = None            # where a build's processes keep maps, if set
         self.passes = 0                                   # label passes drawn so far
 
     # -- what backends provide ----------------------------------------------------------
@@ -124,15 +130,51 @@ class Renderer:
 
     def visibility_map(self, obj, states=()) -> VisibilityMap:
         """`obj`'s visibility map at `states` (see :mod:`artgen.render.visibility`);
-        the last one is kept, so the variants of one object share it."""
-        if not self.holds_map(obj, states):
-            self._map = (obj, tuple(map(float, states)), survey(obj, states))
+        the last one is kept, so the variants of one object share it, and with a
+        `map_folder` it is kept there too, so the processes of one build survey an
+        object once."""
+        if not self._holds(obj, states):
+            self._map = (obj, tuple(map(float, states)), self._kept_map(obj, states))
         return self._map[2]
 
-    def holds_map(self, obj, states=()) -> bool:
-        """Whether `obj`'s map at `states` is the one kept."""
+    def _holds(self, obj, states) -> bool:
         return (self._map is not None and self._map[0] is obj
                 and self._map[1] == tuple(map(float, states)))
+
+    def _kept_map(self, obj, states) -> VisibilityMap:
+        """`obj`'s map from `map_folder`, else surveyed (and kept there). One process
+        surveys an object at a time: the others wait for its map (on a lock the kernel
+        drops when the process ends, however it ends) instead of surveying it too."""
+        path = self._map_file(obj, states)
+        if path is None:
+            return survey(obj, states)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = open_own(path.with_suffix(".lock"), os.O_RDWR | os.O_CREAT)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            vmap = load_map(path, obj)
+            if vmap is None:
+                vmap = survey(obj, states)
+                save_map(vmap, path)
+            return vmap
+        finally:
+            os.close(fd)
+
+    def _map_file(self, obj, states) -> Path | None:
+        """Where `obj`'s map at `states` is kept in `map_folder` (None without one)."""
+        if self.map_folder is None:
+            return None
+        key = tuple(map(float, states))
+        if self._map_path is None or self._map_path[:2] != (obj, key):
+            self._map_path = (obj, key, Path(self.map_folder) / map_name(obj, states))
+        return self._map_path[2]
+
+    def holds_map(self, obj, states=()) -> bool:
+        """Whether `obj`'s map at `states` is the one kept, or is in `map_folder`."""
+        if self._holds(obj, states):
+            return True
+        path = self._map_file(obj, states)
+        return path is not None and path.is_file()
 
     def render(self, variant, plan: Plan, scene: Scene | None = None,
                provenance: Provenance | None = None) -> ViewSet:

@@ -152,13 +152,12 @@ class Scene:
         slot's state again and again."""
         motions = self.__dict__.setdefault("_motions", {})
         if q not in motions:
-            motions[q] = np.eye(4) if not self.part_links else \
-                self.poses(q)[min(self.part_links)] @ self._rest_inverse
+            motions[q] = np.eye(4) if not self.part_links else self._mover(float(q))
         return motions[q]
 
     @cached_property
-    def _rest_inverse(self) -> np.ndarray:
-        return np.linalg.inv(self.poses(0.0)[min(self.part_links)])
+    def _mover(self):
+        return self.object.part_mover(self.joint, self.held, start=0.0)
 
 
 def _vertex_colours(mesh: trimesh.Trimesh) -> np.ndarray | None:

@@ -19,12 +19,17 @@ a screen, never a verdict: every camera a plan keeps is measured by a real label
 """
 from __future__ import annotations
 
+import hashlib
+import io
+import zipfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from artgen.cameras import Camera
+from artgen.files import write_bytes
 from artgen.render.scene import posed_mesh
 
 DIRECTIONS = 162          # directions around the object (a Fibonacci sphere)
@@ -122,16 +127,22 @@ def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x, np.cross(u, x)
 
 
+def _posed(obj, names: list[str], qs: Sequence[float]) -> list:
+    """Per state, `obj` posed as one mesh (every movable joint at that q), face -> link."""
+    posed = []
+    for q in qs:
+        moved = obj.link_transforms(q={j.name: q for j in obj.movable_joints()})
+        posed.append(posed_mesh(obj, names, [moved[n] for n in names]))
+    return posed
+
+
 def survey(obj, states: Sequence[float] = (), size: int = SIZE,
            directions: int = DIRECTIONS) -> VisibilityMap:
     """The visibility map of `obj` (as loaded) at `map_states(states)`: `directions`
     orthographic images of `size` x `size` pixel-centre rays per state."""
     names = list(obj.links)
     qs = map_states(states)
-    posed = []
-    for q in qs:
-        moved = obj.link_transforms(q={j.name: q for j in obj.movable_joints()})
-        posed.append(posed_mesh(obj, names, [moved[n] for n in names]))
+    posed = _posed(obj, names, qs)
     toward = sphere_directions(directions)
     areas = np.zeros((len(qs), len(toward), len(names)))
     if posed[0][0] is None:                     # no faces: nothing is seen from anywhere
@@ -150,6 +161,54 @@ def survey(obj, states: Sequence[float] = (), size: int = SIZE,
             areas[s, d] = np.bincount(face_link[tri[tri >= 0]], minlength=len(names))
     return VisibilityMap(names, np.array(qs), toward, areas * pixel_area, pixel_area,
                          centre, radius, posed)
+
+
+#: what a kept map file was surveyed with; a file of another is surveyed again
+MAP_FORMAT = f"artgen-visibility-1/{DIRECTIONS}/{SIZE}"
+_ARRAYS = ("states", "directions", "areas", "centre")
+
+
+def map_name(obj, states: Sequence[float] = ()) -> str:
+    """The file name of `obj`'s map at `states`: a digest of the object's geometry and
+    joints, the states and MAP_FORMAT (an object changed on disk is surveyed again)."""
+    h = hashlib.sha256(f"{MAP_FORMAT}|{map_states(states)}".encode())
+    for name, link in obj.links.items():
+        h.update(f"|link {name}".encode())
+        for part in link.parts:
+            h.update(np.ascontiguousarray(part.mesh.vertices, "<f8").tobytes())
+            h.update(np.ascontiguousarray(part.mesh.faces, "<i8").tobytes())
+    for j in obj.joints.values():
+        h.update(f"|joint {j.name} {j.type} {j.parent} {j.child} {j.lower!r} "
+                 f"{j.upper!r}".encode())
+        h.update(np.asarray([*j.axis, *j.origin], "<f8").tobytes())
+    return f"{h.hexdigest()[:32]}.npz"
+
+
+def save_map(vmap: VisibilityMap, path: Path) -> None:
+    """Write `vmap` (its arrays; no meshes, no pickles) to `path` atomically."""
+    buffer = io.BytesIO()
+    np.savez(buffer, format=np.array(MAP_FORMAT), links=np.array(vmap.link_names),
+             pixel_area=np.array(vmap.pixel_area), radius=np.array(vmap.radius),
+             **{k: getattr(vmap, k) for k in _ARRAYS})
+    write_bytes(path, buffer.getvalue())
+
+
+def load_map(path: Path, obj) -> VisibilityMap | None:
+    """The map of `obj` kept at `path` (its meshes posed again), or None when there is
+    none or it is not a whole map of `obj` in MAP_FORMAT (it is then surveyed again)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in ("format", "links", "pixel_area", "radius", *_ARRAYS)}
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        return None
+    names = list(obj.links)
+    if str(data["format"]) != MAP_FORMAT or list(data["links"]) != names \
+            or data["areas"].shape[1:] != (DIRECTIONS, len(names)) \
+            or data["areas"].shape[0] != len(data["states"]):
+        return None
+    return VisibilityMap(names, data["states"], data["directions"], data["areas"],
+                         float(data["pixel_area"]), data["centre"], float(data["radius"]),
+                         _posed(obj, names, data["states"]))
 
 
 class PartScreen:

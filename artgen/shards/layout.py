@@ -9,6 +9,7 @@
     objects/          generated procedural objects (procedural recipes)
     qa/               QA reports (artgen qa, build --qa)
     .partial/ .logs/  staging of unfinished shards, worker logs
+    .maps/            objects' visibility maps, surveyed once for all workers
     .lock             held by the one build writing the folder
 
 `BuildLayout` names these paths; `artgen.shards.staging` writes a folder (the build
@@ -31,10 +32,12 @@ class BuildLayout:
     PARTIAL = ".partial"
     FAILED = ".failed.json"       # a failed variant's record, beside the staged ones
     LOGS = ".logs"
+    MAPS = ".maps"
     LOCK = ".lock"
 
     #: the names a build writes in its folder (a user's file of such a name would be lost)
-    OWN = frozenset({BUILD, MANIFEST, INDEX, FAILURES, PARTIAL, LOGS, LOCK, "objects", "qa"})
+    OWN = frozenset({BUILD, MANIFEST, INDEX, FAILURES, PARTIAL, LOGS, MAPS, LOCK, "objects",
+                     "qa"})
 
     #: the names artgen writes atomically in a build folder (their temporaries are its own)
     WRITTEN = re.compile(r"(build\.json|manifest\.json|README\.md|.+\.tar"
@@ -84,6 +87,11 @@ class BuildLayout:
 
     def shard_path(self, name: str) -> Path:
         return self.path / name
+
+    @property
+    def maps_dir(self) -> Path:
+        """Where a build's processes keep the visibility maps they surveyed."""
+        return self.path / self.MAPS
 
     def partial_dir(self, shard: str | None = None) -> Path:
         """The staging folder of unfinished shards (of `shard`, when given)."""
