@@ -9,6 +9,8 @@ phone's frame (a seeded similarity of the object's); "sfm": 14 a state at 384 px
 textured plinth in a textured room (JPEG, noise, some shaken), posed by structure from
 motion, masks given, and `--mask auto`'s masks against the rendered ones (IoU);
 "sfm_seed1": the same with the render's seed 1 (another room, object texture, walk);
+"sfm_seed2": seed 2, the validation capture `--mask auto`'s constants were chosen on
+(HULL_SHARE, PLANE_CELLS in artgen.capture.masks), the others score them;
 "sfm_1024": 30 a state at 1024 px, for the time structure from motion takes. Then the
 cameras against the truth after the best similarity (rotation, centre), the object
 frame's up, centre and radius; and the photo checks of the room cases against what was
@@ -94,7 +96,8 @@ def photo_checks(capture, truth, masks: Path) -> dict:
 
 
 CASES = {"transforms": (12, 256, False, 0), "sfm": (14, 384, True, 0),
-         "sfm_seed1": (14, 384, True, 1), "sfm_1024": (30, 1024, True, 0)}
+         "sfm_seed1": (14, 384, True, 1), "sfm_seed2": (14, 384, True, 2),
+         "sfm_1024": (30, 1024, True, 0)}
 
 
 def run_case(name: str, tmp: Path) -> dict:

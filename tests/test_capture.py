@@ -351,9 +351,10 @@ def test_structure_from_motion_poses_a_capture_in_a_room(partnet_root, tmp_path)
     xyz, rgb = read_points(tmp_path / "capture")
     assert len(xyz) >= 30 and np.mean(np.linalg.norm(xyz, axis=1) <= 0.51) > 0.98
     # --mask auto on the same poses: GrabCut seeded by the object's points, then by the
-    # state's visual hull of those masks, against the rendered foreground (a median IoU
-    # of 0.85 on this capture, the minimum 0.75; seeded by the points alone 0.77 and
-    # 0.56; the target is 0.9; a mask of the object's whole sphere scores about 0.3)
+    # state's two visual hulls of those masks, against the rendered foreground (a median
+    # IoU of 0.91 on this capture, the minimum 0.71; seeded by the points alone 0.72 and
+    # 0.42; the target is 0.9; structure from motion's points vary from run to run, and
+    # a mask of the object's whole sphere scores about 0.3)
     from artgen.capture.frame import object_points
     from artgen.capture.masks import auto_mask, auto_masks
     want = [np.asarray(Image.open(tmp_path / "masks" / Path(p.photo.name).with_suffix(
@@ -365,8 +366,44 @@ def test_structure_from_motion_poses_a_capture_in_a_room(partnet_root, tmp_path)
     def iou(masks):
         return np.array([(a & b).sum() / (a | b).sum() for a, b in zip(masks, want)])
     refined, seeded = iou(auto_masks(capture.poses)), iou(first)
-    assert np.median(refined) > 0.75 and refined.min() > 0.5
-    assert np.median(refined) > np.median(seeded) + 0.02     # the hull's pass helps
+    assert np.median(refined) > 0.82 and refined.min() > 0.55
+    assert np.median(refined) > np.median(seeded) + 0.05     # the hulls' pass helps
+    # GrabCut's k-means draws from OpenCV's one random state: each photo's is set from
+    # the run's seed and its name, so a mask does not hang on what was cut before it
+    p = capture.poses.posed[0]
+    assert np.array_equal(auto_mask(p.photo, p.camera, points, sphere), first[0])
+
+
+def test_a_part_one_first_mask_missed_is_not_carved_from_every_photo(captured):
+    """The hulls' pass: cut a third of the object (the open door's side) out of one
+    photo's first mask, and grow every first mask by a band of background. Every
+    photo's vote alone would carve that third from all of them; with the second hull
+    the photos' colours keep it, and the band is cut away."""
+    import cv2
+    from artgen.capture.frame import visual_hull
+    from artgen.capture.masks import alpha_mask, refined_masks
+    capture, _, _ = captured
+    group = capture.poses.of_state(1.0)
+    cameras = [p.camera for p in group]
+    truth = [alpha_mask(p.photo) for p in group]
+    cells, _ = visual_hull(cameras, truth)
+    centre = 0.5 * (cells.min(0) + cells.max(0))
+    sphere = (centre, 1.2 * float(np.linalg.norm(cells - centre, axis=1).max()))
+    grown = [cv2.dilate(m.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0 for m in truth]
+    first = [g.copy() for g in grown]
+    body = cv2.erode(truth[0].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    cols = np.flatnonzero(body.any(0))
+    cut = np.zeros_like(body)
+    cut[:, cols[0]:cols[0] + (cols[-1] - cols[0]) // 3] = True   # a third of the object
+    first[0] = grown[0] & ~cut
+    refined = refined_masks([p.photo for p in group], cameras, first, sphere)
+
+    def iou(a, b):
+        return (a & b).sum() / (a | b).sum()
+    lost = truth[0] & cut
+    assert lost.sum() > 50 and (refined[0] & lost).sum() > 0.8 * lost.sum()
+    assert np.median([iou(r, t) for r, t in zip(refined, truth)]) > \
+        np.median([iou(g, t) for g, t in zip(grown, truth)]) + 0.03
 
 
 def test_a_walk_pairs_each_photo_with_its_neighbours_and_the_other_states_spread():

@@ -11,12 +11,13 @@ photo with no mask, a mask with no object pixel: a DataError naming the file.
 """
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageOps
 
-from artgen.capture.frame import (cube_cells, inside_masks, object_points,
+from artgen.capture.frame import (cube_cells, mask_votes, object_points,
                                   rays_meeting_point, support_plane)
 from artgen.capture.photos import Photo
 from artgen.capture.poses import Poses
@@ -77,11 +78,12 @@ SEED_RADIUS = 0.01        # of the photo's diagonal: the disc a projected point 
 GRABCUT_ITERATIONS = 5
 
 
-def auto_mask(photo: Photo, camera, points: np.ndarray, sphere: tuple[np.ndarray, float]
-              ) -> np.ndarray:
+def auto_mask(photo: Photo, camera, points: np.ndarray, sphere: tuple[np.ndarray, float],
+              seed: int = 0) -> np.ndarray:
     """(H, W) bool: GrabCut's foreground in `photo`, seeded by the object's `points`
     (probably the object where they project, and in their hull) and its `sphere`
-    (centre, radius: surely background outside it)."""
+    (centre, radius: surely background outside it); `seed`: GrabCut's, with the
+    photo's name."""
     import cv2
     image = np.asarray(photo.image().convert("RGB"))[..., ::-1].copy()     # BGR
     h, w = image.shape[:2]
@@ -104,61 +106,89 @@ def auto_mask(photo: Photo, camera, points: np.ndarray, sphere: tuple[np.ndarray
         dot = max(1, int(SEED_RADIUS * np.hypot(w, h)))
         for x, y in shown:
             cv2.circle(seeds, (int(x), int(y)), dot, cv2.GC_FGD, -1)
+    return _checked(grabcut(image, seeds, _seed(photo, seed)), photo.path)
+
+
+def _seed(photo: Photo, seed: int) -> int:
+    """GrabCut's seed for `photo`: from the run's `seed` and the photo's name (its
+    k-means draws from OpenCV's one random state, which every call moves on)."""
+    return zlib.crc32(f"{seed}/{photo.name}".encode()) & 0x7FFFFFFF
+
+
+def grabcut(image: np.ndarray, seeds: np.ndarray, seed: int) -> np.ndarray:
+    """(H, W) bool: GrabCut's foreground of the BGR `image` from the label `seeds`
+    (cv2.GC_*; changed in place), its random state set from `seed`."""
+    import cv2
+    cv2.setRNGSeed(seed)
     background, foreground = np.zeros((1, 65)), np.zeros((1, 65))
     cv2.grabCut(image, seeds, None, background, foreground, GRABCUT_ITERATIONS,
                 cv2.GC_INIT_WITH_MASK)
-    return _checked((seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD), photo.path)
+    return (seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD)
 
 
 HULL_GRID = 64            # cells a side of the hull's grid, over the object's sphere
-PLANE_CELLS = 1.0         # a hull cell this near the support plane (in cells) is the support
+HULL_SHARE = 0.5          # of the photos that have a cell in frame, those that must hold it
+PLANE_CELLS = 2.0         # a hull cell this near the support plane (in cells) is the support
 
 
 def refined_masks(photos: list[Photo], cameras: list, first: list[np.ndarray],
                   sphere: tuple[np.ndarray, float],
-                  plane: tuple[np.ndarray, np.ndarray] | None = None) -> list[np.ndarray]:
-    """GrabCut again in each photo of one state, seeded by the visual hull of the
-    state's `first` masks (the cells of a grid over the object's `sphere` inside every
-    mask that has them in frame, more than PLANE_CELLS cells above the support `plane`,
-    (normal, point), where there is one): inside the hull's silhouette probably the
-    object, a band of a cell around it probably not, beyond it surely not. Each photo's
-    mask is then what all the photos agree the object can be, cut again by its own
-    colours; the support's top round the object's foot, which the first masks take
-    (it lies inside the object's points' outline), is not the object."""
+                  plane: tuple[np.ndarray, np.ndarray] | None = None, seed: int = 0
+                  ) -> list[np.ndarray]:
+    """GrabCut again in each photo of one state, seeded by two visual hulls of the
+    state's `first` masks: the cells of a grid over the object's `sphere` inside every
+    mask that has them in frame, and those inside the masks of HULL_SHARE of them, each
+    more than PLANE_CELLS cells above the support `plane` (normal, point), where there
+    is one. Inside the first hull's silhouette probably the object; inside the second's,
+    and a band of a cell round both, probably not, for the photo's colours to decide;
+    beyond, surely not. Every photo's vote alone would let one first mask that missed a
+    thin door carve it from all; most photos' votes alone would keep the support round
+    the object's foot that most first masks take. `seed`: GrabCut's, with each photo's
+    name."""
     import cv2
     centre, radius = sphere
     cell = 2 * radius / (HULL_GRID - 1)
     cells = cube_cells(centre, radius, HULL_GRID)
-    hull = cells[inside_masks(cells, cameras, first)]
     if plane is not None:
-        hull = hull[(hull - plane[1]) @ plane[0] > PLANE_CELLS * cell]
-    if not len(hull):
+        cells = cells[(cells - plane[1]) @ plane[0] > PLANE_CELLS * cell]
+    inside, seen = mask_votes(cells, cameras, first)
+    framed = seen >= 0.5 * len(cameras)
+    sure, most = cells[framed & (inside >= seen)], cells[framed & (inside >= HULL_SHARE * seen)]
+    if not len(sure):
         return first
     out = []
     for photo, cam, mask in zip(photos, cameras, first):
-        uv, z = cam.project(hull)
-        h, w = cam.height, cam.width
-        keep = (z > 0) & np.all((uv >= 0) & (uv < [w, h]), axis=1)
-        if not keep.any():
+        drawn = _silhouette(cam, sure, cell)
+        if drawn is None:
             out.append(mask)
             continue
-        r = max(1, int(np.ceil(cam.fy * cell / float(np.median(z[keep])))))
-        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        dots = np.zeros((h, w), np.uint8)
-        dots[uv[keep, 1].astype(int), uv[keep, 0].astype(int)] = 1
-        silhouette = cv2.dilate(dots, disc)
-        seeds = np.full((h, w), cv2.GC_BGD, np.uint8)
-        seeds[cv2.dilate(silhouette, disc) > 0] = cv2.GC_PR_BGD
+        silhouette, disc = drawn
+        loose = np.maximum(silhouette, _silhouette(cam, most, cell)[0])
+        seeds = np.full(silhouette.shape, cv2.GC_BGD, np.uint8)
+        seeds[cv2.dilate(loose, disc) > 0] = cv2.GC_PR_BGD
         seeds[silhouette > 0] = cv2.GC_PR_FGD
         seeds[cv2.erode(silhouette, cv2.getStructuringElement(
-            cv2.MORPH_ELLIPSE, (4 * r + 1, 4 * r + 1))) > 0] = cv2.GC_FGD
+            cv2.MORPH_ELLIPSE, (2 * disc.shape[0] - 1,) * 2)) > 0] = cv2.GC_FGD
         image = np.asarray(photo.image().convert("RGB"))[..., ::-1].copy()     # BGR
-        background, foreground = np.zeros((1, 65)), np.zeros((1, 65))
-        cv2.grabCut(image, seeds, None, background, foreground, GRABCUT_ITERATIONS,
-                    cv2.GC_INIT_WITH_MASK)
-        got = (seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD)
+        got = grabcut(image, seeds, _seed(photo, seed))
         out.append(got if got.any() else mask)
     return out
+
+
+def _silhouette(cam, cells: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """((H, W) uint8 the `cells` drawn in `cam`'s photo as discs of a cell's size, that
+    disc), or None when none is in frame."""
+    import cv2
+    uv, z = cam.project(cells)
+    h, w = cam.height, cam.width
+    keep = (z > 0) & np.all((uv >= 0) & (uv < [w, h]), axis=1)
+    if not keep.any():
+        return None
+    r = max(1, int(np.ceil(cam.fy * cell / float(np.median(z[keep])))))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    dots = np.zeros((h, w), np.uint8)
+    dots[uv[keep, 1].astype(int), uv[keep, 0].astype(int)] = 1
+    return cv2.dilate(dots, disc), disc
 
 
 def auto_masks(poses: Poses, seed: int = 0) -> list[np.ndarray]:
@@ -169,11 +199,12 @@ def auto_masks(poses: Poses, seed: int = 0) -> list[np.ndarray]:
     points, sphere = object_points(poses.points, cameras, seed)
     plane = support_plane(poses.points, cameras, rays_meeting_point(cameras),
                           np.random.default_rng(seed))
-    first = {p.photo.name: auto_mask(p.photo, p.camera, points, sphere) for p in poses.posed}
+    first = {p.photo.name: auto_mask(p.photo, p.camera, points, sphere, seed)
+             for p in poses.posed}
     masks = {}
     for q in sorted({p.photo.q for p in poses.posed}):
         group = poses.of_state(q)
         masks.update(zip([p.photo.name for p in group], refined_masks(
             [p.photo for p in group], [p.camera for p in group],
-            [first[p.photo.name] for p in group], sphere, plane)))
+            [first[p.photo.name] for p in group], sphere, plane, seed)))
     return [masks[p.photo.name] for p in poses.posed]
