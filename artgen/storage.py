@@ -123,7 +123,9 @@ class Store:
             raise StorageError(f"{self.shown}: '.' and '..' are not folder names in a "
                                "storage URL (name the prefix itself)")
         try:
-            self.fs, self.root = fsspec.core.url_to_fs(self.url)
+            # a client of its own: fsspec's cached one would keep the endpoint and
+            # credentials the environment had when it was first made
+            self.fs, self.root = fsspec.core.url_to_fs(self.url, skip_instance_cache=True)
         except ImportError as exc:         # a known protocol whose package is missing
             raise StorageError(f"{self.shown}: cannot be opened here: {exc}"
                                + (" (pip install 'artgen[s3]')"
@@ -360,7 +362,7 @@ def register_gopen() -> None:
     from webdataset.gopen import gopen_schemes
 
     def fsspec_open(url, mode="rb", bufsize=8192, **kw):
-        return fsspec.open(url, mode).open()
+        return fsspec.open(url, mode, skip_instance_cache=True).open()
     for scheme in fsspec.available_protocols():
         if scheme not in ("file", "local") and scheme not in gopen_schemes:
             gopen_schemes[scheme] = fsspec_open

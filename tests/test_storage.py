@@ -302,3 +302,26 @@ def test_a_url_build_deleted_and_begun_again_reuses_nothing_staged_for_the_old_o
     s3.rm(url, recursive=True)
     again = Build(load_recipe(recipe_path), url).run(workers=1, progress=False)
     assert again.rendered_now == again.samples == 6 and not stale.exists()
+
+
+def test_a_store_reaches_the_endpoint_the_environment_names_now(s3, monkeypatch):
+    """fsspec keeps one client per URL's settings, made with the environment of its
+    day: a Store (and a reader's stream) opened after the endpoint changed reaches the
+    new service, not the first one (seen as a module's builds refused by a server an
+    earlier module had stopped)."""
+    from helpers import S3Server
+    from artgen.storage import Store
+    Store("s3://bkt/ends").write_bytes("which.txt", b"first")
+    other = S3Server()
+    try:
+        monkeypatch.setenv("AWS_ENDPOINT_URL", other.env["AWS_ENDPOINT_URL"])
+        other.filesystem().mkdir("bkt")
+        assert Store("s3://bkt/ends").read_bytes("which.txt") is None
+        Store("s3://bkt/ends").write_bytes("which.txt", b"second")
+        from artgen.storage import register_gopen
+        register_gopen()
+        from webdataset.gopen import gopen
+        with gopen("s3://bkt/ends/which.txt") as stream:
+            assert stream.read() == b"second"
+    finally:
+        other.stop()

@@ -91,15 +91,17 @@ def test_with_the_map_held_a_hidden_part_is_refused_before_any_label_pass(remote
 
 def test_a_search_that_can_no_longer_see_the_part_enough_stops_with_its_refusal(
         remote_folder):
-    """A button some draws of the map lets through, in too few slots once measured:
-    the plan redraws until the slots seen, with those whose draws left include one the
-    map lets through, are fewer than required, then refuses as the whole search does,
-    in a fraction of its label passes."""
+    """A button some draws of the map lets through, in too few slots once measured,
+    its map surveyed only once the search grew long: the plan redraws until the slots
+    seen, with those whose draws left include one the map (and its rays) let through,
+    are fewer than required, then refuses as the whole search does, in a fraction of
+    its label passes. (With the map held from the start, the rays refuse it before any
+    label pass.)"""
+    from artgen.render.backends import SURVEY_AFTER
     obj = load(remote_folder)
     config = PlanConfig(views=8, camera=CameraConfig(width=64, height=64))
     variant = make_variant(obj, "joint_18", 0, seed=1)
     renderer = get_renderer("pyrender")
-    renderer.visibility_map(obj)
     before = renderer.passes
     with pytest.raises(PartHiddenError, match="judged by the object's visibility map") \
             as screened:
@@ -110,8 +112,13 @@ def test_a_search_that_can_no_longer_see_the_part_enough_stops_with_its_refusal(
         plan_views(variant, dataclasses.replace(config, visibility="search"), renderer,
                    source=obj)
     searched_passes = renderer.passes - before
-    assert early > 8                            # past the cover: the search had begun
+    assert early >= 8 + SURVEY_AFTER            # the cover, and the search before the map
     assert early < searched_passes / 3
+    assert renderer.holds_map(obj)
+    before = renderer.passes
+    with pytest.raises(PartHiddenError, match="judged by the object's visibility map"):
+        plan_views(variant, config, renderer, source=obj)
+    assert renderer.passes == before
     assert searched.value.seen <= screened.value.seen < screened.value.required
 
 def test_a_plan_counts_the_part_as_the_stored_masks_do(remote_folder):
@@ -198,3 +205,29 @@ def test_a_map_kept_in_a_build_folder_is_surveyed_once_for_every_process(
     assert len(path.read_bytes()) > 100                        # written whole again
     assert map_name(again.transformed(np.diag([1.0, 1.0, 1.2]))) != path.name
     assert map_name(again, (0.25,)) != path.name
+
+
+def test_the_rays_count_a_parts_pixels_as_the_label_pass_does(microwave):
+    """The ray check counts the part's pixel centres over its outline's box: the count
+    the plan's label pass (edges settled, the labels' rule) gives, camera by camera,
+    for a small part (the button) and a large one (the door, past the rays' bound: not
+    counted)."""
+    config = CameraConfig(width=64, height=64, azimuth_deg=(-180, 180),
+                          elevation_deg=(-40, 70))
+    rng = np.random.default_rng(3)
+    cameras = [sample_camera(rng, config) for _ in range(40)]
+    states = list(rng.uniform(0, 1, len(cameras)))
+    renderer = get_renderer("pyrender")
+    for joint, most in (("joint_1", 1024), ("joint_0", 64)):
+        variant = make_variant(microwave, joint, 2, seed=4)
+        scene = renderer.scene(variant)
+        _, part = renderer.measure(scene, cameras, states)
+        counted = renderer.caster(scene).part_pixels(cameras, states, most)
+        labelled = np.round(part * 64 * 64).astype(int)
+        if joint == "joint_1":
+            assert None not in counted and labelled.max() > 20
+            assert np.abs(np.array(counted) - labelled).max() <= 1
+            assert (np.array(counted) == labelled).mean() > 0.9
+        else:
+            assert sum(c is None for c in counted) > 30      # the door's box is large
+            assert all(c == n for c, n in zip(counted, labelled) if c is not None)

@@ -11,7 +11,7 @@ import importlib
 
 from artgen.render.base import Renderer, RenderError
 from artgen.render.plan import Plan, PlanConfig, make_plan
-from artgen.render.visibility import part_screen
+from artgen.render.visibility import RAY_PIXELS, RayChecked, part_screen
 
 #: backend name -> (module, class)
 BACKENDS = {
@@ -80,11 +80,20 @@ class Screens:
         self.states = tuple(config.states) if config.mode == "paired" else ()
         self.screen = None
         self.asked = False
+        self.least = config.camera.min_part_pixels
 
     def __call__(self, measured: int):
         if not self.asked and (measured >= SURVEY_AFTER or self.measurer.holds_map(
                 self.source, self.states)):
             self.asked = True
-            self.screen = part_screen(self.measurer.visibility_map(self.source, self.states),
-                                      self.variant)
+            screen = part_screen(self.measurer.visibility_map(self.source, self.states),
+                                 self.variant)
+            self.screen = None if screen is None else RayChecked(
+                screen, self._rays, self.least)
         return self.screen
+
+    def _rays(self, cameras, states) -> list[int | None]:
+        """The part's pixels in each camera at its q by pixel-centre rays (None: too
+        large to cast), against the variant's scene the plan measures."""
+        scene = self.measurer.scene(self.variant)
+        return self.measurer.caster(scene).part_pixels(cameras, states, RAY_PIXELS)

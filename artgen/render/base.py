@@ -196,11 +196,14 @@ class Renderer:
                ids: np.ndarray) -> None:
         """Ray cast the edge pixels of (N, H, W) `depth` and `ids` in place, when the
         settings say so: what a render stores, and so what a plan measures."""
-        if not self.settings.edge_rays:
-            return
+        if self.settings.edge_rays:
+            settle_edges(self.caster(scene), cameras, states, depth, ids)
+
+    def caster(self, scene: Scene) -> EdgeCaster:
+        """Pixel-centre rays against `scene` (the last scene's kept)."""
         if self._caster is None or self._caster.scene is not scene:
             self._caster = EdgeCaster(scene)
-        settle_edges(self._caster, cameras, states, depth, ids)
+        return self._caster
 
     def __enter__(self):
         return self

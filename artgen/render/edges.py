@@ -16,6 +16,7 @@ move together (by the joint's one rigid motion), so rays are moved instead of me
 """
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -94,6 +95,70 @@ class EdgeCaster:
         depth[np.isinf(depth)] = 0.0
         depth[unsure] = np.nan
         return depth.astype(np.float32), ids
+
+
+    def part_pixels(self, cameras: Sequence[Camera], states: Sequence[float], most: int
+                    ) -> list[int | None]:
+        """How many of each camera's pixel centres see the part at its q: rays cast over
+        the box the part's outline spans in the image (all of it in front of the
+        camera), the labels' own rule, every camera's rays at once; None for a camera
+        whose box holds more than `most` pixels."""
+        outline, part_ids = self._part_outline, np.asarray(self.scene.part_links) + 1
+        counts: list[int | None] = [0] * len(cameras)
+        origins, steps, owner, qs = [], [], [], []
+        for i, (camera, q) in enumerate(zip(cameras, states)):
+            if outline is None:
+                break
+            motion = self.scene.motion(q)
+            uv, z = camera.project(outline @ motion[:3, :3].T + motion[:3, 3])
+            if (z <= 0).any():
+                counts[i] = None
+                continue
+            lo = np.maximum(np.ceil(uv.min(0) - 0.5), 0).astype(int)
+            hi = np.minimum(np.floor(uv.max(0) - 0.5),
+                            [camera.width - 1, camera.height - 1]).astype(int)
+            if (hi < lo).any():
+                continue                            # out of the image: 0
+            if np.prod(hi - lo + 1) > most:
+                counts[i] = None
+                continue
+            v, u = np.mgrid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+            o, d = rays_through(camera, u.ravel() + 0.5, v.ravel() + 0.5)
+            origins.append(o)
+            steps.append(d)
+            owner.append(np.full(len(d), i))
+            qs.append(np.full(len(d), float(q)))
+        if not origins:
+            return counts
+        o, d, owner, qs = map(np.concatenate, (origins, steps, owner, qs))
+        nearest = np.full(len(d), np.inf)
+        label = np.zeros(len(d), np.int64)
+        for mesh, face_link, moves in self._groups:
+            lo_, ld = o.copy(), d.copy()
+            if moves:                               # each ray moved back by its q's motion
+                for q in np.unique(qs):
+                    back = _rigid_inverse(self.scene.motion(float(q)))
+                    at = qs == q
+                    lo_[at] = o[at] @ back[:3, :3].T + back[:3, 3]
+                    ld[at] = d[at] @ back[:3, :3].T
+            tri = mesh.ray.intersects_first(lo_, ld)
+            hit = np.nonzero(tri >= 0)[0]
+            normal = mesh.face_normals[tri[hit]]
+            corner = mesh.vertices[mesh.faces[tri[hit], 0]]
+            facing = (ld[hit] * normal).sum(1)
+            t = ((corner - lo_[hit]) * normal).sum(1) / np.where(
+                np.abs(facing) < GRAZING, 1.0, facing)
+            nearer = t < nearest[hit]
+            nearest[hit[nearer]] = t[nearer]
+            label[hit[nearer]] = face_link[tri[hit[nearer]]] + 1
+        seen = np.bincount(owner[np.isin(label, part_ids)], minlength=len(cameras))
+        return [None if c is None else int(seen[i]) for i, c in enumerate(counts)]
+
+    @cached_property
+    def _part_outline(self) -> np.ndarray | None:
+        """The vertices of the convex hull of the links the joint moves, at q = 0."""
+        mesh = next((m for m, _, moves in self._groups if moves), None)
+        return None if mesh is None else mesh.convex_hull.vertices
 
 
 def _rigid_inverse(m: np.ndarray) -> np.ndarray:

@@ -30,6 +30,7 @@ import numpy as np
 
 from artgen.cameras import Camera
 from artgen.files import write_bytes
+from artgen.render.plan import SCREEN_SLACK
 from artgen.render.scene import posed_mesh
 
 DIRECTIONS = 162          # directions around the object (a Fibonacci sphere)
@@ -248,3 +249,40 @@ def part_screen(vmap: VisibilityMap, variant) -> PartScreen | None:
     if variant.is_static or variant.held:
         return None
     return PartScreen(vmap, variant, variant.object.moved_links(variant.joint))
+
+
+#: a ray-checked draw is passed over when its pixel-centre rays count under this share
+#: of min_part_pixels (they are the labels' own rule; a grazing ray keeps the render's
+#: label, so a little is left to spare)
+RAY_SHARE = 0.8
+#: the most rays a check casts for one draw (a part larger in the image is left to the
+#: label pass, which it will likely pass)
+RAY_PIXELS = 1024
+
+
+class RayChecked:
+    """A map's screen, and for each draw it lets through, the part's pixels counted by
+    pixel-centre rays over the part's outline in the image (`rays(cameras, states)`:
+    per camera a count, or None when too large to cast; a small part: a few dozen
+    rays): a draw the map judges
+    only roughly (a button that shows 6-11 pixels where 12 are required) is ruled out
+    without a label pass, and a search whose slots cannot reach the required count
+    ends at once. Values are on the map's scale (compared with SCREEN_SLACK of
+    `least`, min_part_pixels)."""
+
+    def __init__(self, screen: PartScreen, rays, least: int):
+        self.screen, self.rays, self.least = screen, rays, least
+        self.centre = screen.centre
+
+    def most(self, height: int, fov_deg: float, distance: float) -> float:
+        return self.screen.most(height, fov_deg, distance)
+
+    def __call__(self, cameras: Sequence[Camera], states: Sequence[float]) -> np.ndarray:
+        shown = np.asarray(self.screen(cameras, states), float)
+        check = np.flatnonzero(shown >= SCREEN_SLACK * self.least)
+        if len(check):
+            counted = self.rays([cameras[i] for i in check], [float(states[i]) for i in check])
+            for i, n in zip(check, counted):
+                if n is not None:
+                    shown[i] = min(shown[i], n * SCREEN_SLACK / RAY_SHARE)
+        return shown
