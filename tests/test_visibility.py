@@ -191,6 +191,7 @@ def test_a_map_kept_in_a_build_folder_is_surveyed_once_for_every_process(
     second.map_folder = tmp_path / "maps"
     assert second.holds_map(again)
     kept = second.visibility_map(again)
+    assert second.holds_map(load(partnet_root / "7128"))     # a worker's object loaded anew
     for name in ("states", "directions", "areas", "centre"):
         np.testing.assert_array_equal(getattr(kept, name), getattr(surveyed, name))
     assert kept.link_names == surveyed.link_names and kept.radius == surveyed.radius

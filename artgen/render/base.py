@@ -165,7 +165,8 @@ class Renderer:
         if self.map_folder is None:
             return None
         key = tuple(map(float, states))
-        if self._map_path is None or self._map_path[:2] != (obj, key):
+        if self._map_path is None or self._map_path[0] is not obj \
+                or self._map_path[1] != key:
             self._map_path = (obj, key, Path(self.map_folder) / map_name(obj, states))
         return self._map_path[2]
 

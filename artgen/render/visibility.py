@@ -207,9 +207,10 @@ def load_map(path: Path, obj) -> VisibilityMap | None:
             or data["areas"].shape[1:] != (DIRECTIONS, len(names)) \
             or data["areas"].shape[0] != len(data["states"]):
         return None
+    posed = _posed(obj, names, data["states"])
     return VisibilityMap(names, data["states"], data["directions"], data["areas"],
                          float(data["pixel_area"]), data["centre"], float(data["radius"]),
-                         _posed(obj, names, data["states"]))
+                         posed if posed and posed[0][0] is not None else [])
 
 
 class PartScreen:
