@@ -272,8 +272,16 @@ def store(request, s3) -> str:
     return "s3://bkt/leases/one" if request.param == "s3" else "memory://leases/one"
 
 
+def opened(url: str) -> Store:
+    """The store at `url`, its client's first request made (an S3 client sets up its
+    session then: on a loaded machine longer than these tests' 1 s leases)."""
+    bucket = Store(url)
+    bucket.read_bytes(".lock")
+    return bucket
+
+
 def test_a_paused_holder_loses_its_lease_and_never_renews_or_releases_the_takers(store):
-    bucket = Store(store)
+    bucket = opened(store)
     paused = Lease(bucket, seconds=1.0)
     paused.acquire()
     with pytest.raises(FolderBusy, match="is being built by process"):
@@ -295,7 +303,7 @@ def test_a_paused_holder_loses_its_lease_and_never_renews_or_releases_the_takers
 
 def test_a_stale_lease_taken_by_two_builds_at_once_goes_to_one(store):
     """Two builds find the same stale lease: the conditional write lets one in."""
-    bucket = Store(store)
+    bucket = opened(store)
     stale = Lease(bucket, seconds=1.0)
     stale.acquire()
     time.sleep(1.3)
